@@ -1,0 +1,65 @@
+"""Private helpers that value objects use to check what they are given."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import InvalidModelError
+
+
+def finite_vector(field: str, value, n: int) -> np.ndarray:
+    """A read-only float array of shape ``(n,)`` with finite entries, or InvalidModelError."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidModelError(field, f"expected a list of {n} numbers, got {value!r}") from None
+    if arr.shape != (n,):
+        raise InvalidModelError(field, f"expected {n} numbers, got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidModelError(field, f"must be finite, got {arr.tolist()}")
+    arr.setflags(write=False)
+    return arr
+
+
+def finite_matrix(field: str, value, shape: tuple[int, int]) -> np.ndarray:
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InvalidModelError(field, f"expected a {shape[0]}x{shape[1]} matrix, got {value!r}") from None
+    if arr.shape != shape:
+        raise InvalidModelError(field, f"expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise InvalidModelError(field, "must be finite")
+    arr.setflags(write=False)
+    return arr
+
+
+def positive(field: str, value, *, allow_zero: bool = False) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise InvalidModelError(field, f"expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InvalidModelError(field, f"must be finite, got {v}")
+    if v < 0 or (v == 0 and not allow_zero):
+        raise InvalidModelError(field, f"must be {'>= 0' if allow_zero else '> 0'}, got {v}")
+    return v
+
+
+def finite_number(field: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
+        raise InvalidModelError(field, f"expected a number, got {value!r}")
+    v = float(value)
+    if not math.isfinite(v):
+        raise InvalidModelError(field, f"must be finite, got {v}")
+    return v
+
+
+def unit_quaternion(field: str, value, tol: float = 1e-6) -> np.ndarray:
+    """A scalar-last unit quaternion. Never silently normalized: ``| |q| - 1 | > tol`` is an error."""
+    q = finite_vector(field, value, 4)
+    norm = float(np.linalg.norm(q))
+    if abs(norm - 1.0) > tol:
+        raise InvalidModelError(field, f"quaternion [qx, qy, qz, qw] must have unit norm (|norm - 1| <= {tol:g}), got norm {norm:.9g}")
+    return q

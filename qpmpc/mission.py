@@ -1,0 +1,106 @@
+"""Inspection points and missions: what the ground operator asks the vehicle to fly."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+import numpy as np
+
+from ._checks import finite_number, finite_vector, positive, unit_quaternion
+from .errors import InvalidModelError
+from .station import Station
+from .vehicle import Vehicle
+
+
+class Mode(str, enum.Enum):
+    """``linger``: timed arrival and hold at each point; ``flyby``: contouring, no stops."""
+
+    FLYBY = "flyby"
+    LINGER = "linger"
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Box bounds: each component of the velocity in S [m/s] and of the body rate [rad/s]."""
+
+    v_max: float
+    w_max: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "v_max", positive("v_max", self.v_max))
+        object.__setattr__(self, "w_max", positive("w_max", self.w_max))
+
+
+@dataclass(frozen=True)
+class InspectionPoint:
+    """The paper's ``x_ins = [t, t_l | r | q]`` plus the keep-in radius.
+
+    Attributes:
+        t: desired arrival time [s] (linger mode).
+        t_l: linger time [s] (linger mode).
+        r: position in S [m].
+        q: attitude B -> S, scalar last.
+        r_in: keep-in tube radius here [m], linearly interpolated to the next point.
+    """
+
+    t: float
+    t_l: float
+    r: np.ndarray
+    q: np.ndarray
+    r_in: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "t", finite_number("t", self.t))
+        object.__setattr__(self, "t_l", positive("t_l", self.t_l, allow_zero=True))
+        object.__setattr__(self, "r", finite_vector("r", self.r, 3))
+        object.__setattr__(self, "q", unit_quaternion("q", self.q))
+        object.__setattr__(self, "r_in", positive("r_in", self.r_in))
+
+
+@dataclass(frozen=True)
+class Mission:
+    """A checked mission: points in order, the station, the vehicle, the mode and the limits."""
+
+    name: str
+    mode: Mode
+    points: tuple[InspectionPoint, ...]
+    station: Station
+    vehicle: Vehicle
+    limits: Limits
+
+    def __post_init__(self):
+        object.__setattr__(self, "mode", Mode(self.mode))
+        pts = tuple(self.points)
+        object.__setattr__(self, "points", pts)
+        if len(pts) < 2:
+            raise InvalidModelError("inspection_points", f"at least two inspection points are needed, got {len(pts)}")
+        for i in range(1, len(pts)):
+            if np.linalg.norm(pts[i].r - pts[i - 1].r) < 1e-6:
+                raise InvalidModelError(f"inspection_points[{i}].r", f"duplicates the previous point {pts[i - 1].r.tolist()}")
+        if self.mode is Mode.LINGER:
+            for i in range(1, len(pts)):
+                if not pts[i].t > pts[i - 1].t:
+                    raise InvalidModelError(f"inspection_points[{i}].t", f"arrival times must increase strictly in linger mode ({pts[i].t} after {pts[i - 1].t})")
+        rho = self.vehicle.radius
+        for i, p in enumerate(pts):
+            if p.r_in <= rho:
+                raise InvalidModelError(f"inspection_points[{i}].r_in", f"must be larger than the vehicle radius {rho}, got {p.r_in}")
+            for b in self.station.bodies:
+                lvl = float(b.keep_out.level(p.r))
+                if lvl < 1.0:
+                    raise InvalidModelError(f"inspection_points[{i}].r", f"lies inside the keep-out ellipsoid of body '{b.name}' (level {lvl:.3f} < 1)")
+                d = float(b.signed_distance(p.r))
+                if d < rho:
+                    raise InvalidModelError(f"inspection_points[{i}].r", f"is {d:.3f} m from body '{b.name}', closer than the vehicle radius {rho}")
+
+    @property
+    def positions(self) -> np.ndarray:
+        return np.array([p.r for p in self.points])
+
+    @property
+    def route_length(self) -> float:
+        return float(np.sum(np.linalg.norm(np.diff(self.positions, axis=0), axis=1)))
+
+    def with_mode(self, mode: Mode | str) -> "Mission":
+        return Mission(self.name, Mode(mode), self.points, self.station, self.vehicle, self.limits)

@@ -1,0 +1,109 @@
+"""What one controller step hands back: the solve record and the plan read off the solution."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+class SolveStatus(enum.Enum):
+    """Outcome of one QP solve, after the controller's own checks of what the solver returned."""
+
+    SOLVED = "solved"  #: solved to tolerance and re-checked
+    SOLVED_INACCURATE = "solved_inaccurate"  #: solver says inaccurate; not used as a plan
+    MAX_ITER = "max_iter"
+    TIME_LIMIT = "time_limit"
+    PRIMAL_INFEASIBLE = "primal_infeasible"
+    DUAL_INFEASIBLE = "dual_infeasible"
+    NON_FINITE = "non_finite"  #: the solution had NaN or inf entries
+    CONSTRAINT_VIOLATION = "constraint_violation"  #: re-check of the constraints failed
+    ERROR = "error"  #: the backend raised or returned an unknown status
+
+    @property
+    def ok(self) -> bool:
+        return self is SolveStatus.SOLVED
+
+    @property
+    def message(self) -> str:
+        return _MESSAGES[self]
+
+
+_MESSAGES = {
+    SolveStatus.SOLVED: "solved to tolerance; constraints re-checked",
+    SolveStatus.SOLVED_INACCURATE: "the solver stopped with an inaccurate solution",
+    SolveStatus.MAX_ITER: "the iteration limit was reached",
+    SolveStatus.TIME_LIMIT: "the time limit was reached",
+    SolveStatus.PRIMAL_INFEASIBLE: "the QP is primal infeasible",
+    SolveStatus.DUAL_INFEASIBLE: "the QP is dual infeasible (unbounded)",
+    SolveStatus.NON_FINITE: "the solution has non-finite entries",
+    SolveStatus.CONSTRAINT_VIOLATION: "the solution violates the hard constraints beyond tolerance",
+    SolveStatus.ERROR: "the backend failed",
+}
+
+
+@dataclass(frozen=True)
+class SolveResult:
+    """One QP solve: status, iterations, residuals and time spent inside the backend."""
+
+    status: SolveStatus
+    iterations: int = 0
+    primal_residual: float = float("nan")
+    dual_residual: float = float("nan")
+    objective: float = float("nan")
+    solve_ms: float = 0.0
+    message: str = ""
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A predicted trajectory.
+
+    Attributes:
+        t0: time of the first knot [s].
+        dt: knot spacing [s].
+        states: ``(N + 1, 13)`` predicted states ``[r, q, v, w]`` (r, v in S; q B->S scalar last).
+        inputs: ``(N, n)`` thruster forces [N].
+        progress: ``(N + 1,)`` path progress [m] (flyby), else ``None``.
+    """
+
+    t0: float
+    dt: float
+    states: np.ndarray
+    inputs: np.ndarray
+    progress: np.ndarray | None = None
+
+    @property
+    def horizon(self) -> int:
+        return len(self.inputs)
+
+    @property
+    def positions(self) -> np.ndarray:
+        return self.states[:, 0:3]
+
+    @property
+    def times(self) -> np.ndarray:
+        return self.t0 + self.dt * np.arange(len(self.states))
+
+
+@dataclass(frozen=True)
+class StepInfo:
+    """Record of one controller step (everything the monitor and the logs need).
+
+    Attributes:
+        result: the QP solve (after re-checks).
+        used_previous_plan: the QP failed and the shifted previous plan was used instead.
+        slack: largest slack used per constraint group [m or m/s], e.g. ``{"keep_out": 0.0}``.
+        linearize_ms, build_ms, total_ms: wall time of the parts of the step [ms];
+            ``result.solve_ms`` is the backend's share.
+        sqp_iterations: QP solves done this step.
+    """
+
+    result: SolveResult
+    used_previous_plan: bool = False
+    slack: dict = field(default_factory=dict)
+    linearize_ms: float = 0.0
+    build_ms: float = 0.0
+    total_ms: float = 0.0
+    sqp_iterations: int = 1

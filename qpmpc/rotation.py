@@ -1,0 +1,148 @@
+"""Unit quaternions, scalar-last ``[qx, qy, qz, qw]`` (Hamilton convention).
+
+A quaternion ``q`` rotates body vectors into the station frame: ``v_S = R(q) v_B``. The
+composition ``q_a * q_b`` means "first ``q_b`` then ``q_a``" when acting on vectors, as for
+rotation matrices. Small rotations are expressed in the body frame: ``q = qbar * Exp(dtheta)``.
+
+Every function accepts a single quaternion of shape ``(4,)`` or a stack of shape ``(..., 4)``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+_CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product ``p * q`` of scalar-last quaternions (broadcasts over leading axes)."""
+    px, py, pz, pw = np.moveaxis(np.asarray(p, dtype=float), -1, 0)
+    qx, qy, qz, qw = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    return np.stack(
+        [
+            pw * qx + px * qw + py * qz - pz * qy,
+            pw * qy - px * qz + py * qw + pz * qx,
+            pw * qz + px * qy - py * qx + pz * qw,
+            pw * qw - px * qx - py * qy - pz * qz,
+        ],
+        axis=-1,
+    )
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    """Conjugate (the inverse of a unit quaternion)."""
+    return np.asarray(q, dtype=float) * _CONJ
+
+
+def quat_normalize(q: np.ndarray) -> np.ndarray:
+    """``q / |q|`` along the last axis."""
+    q = np.asarray(q, dtype=float)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def quat_left(q: np.ndarray) -> np.ndarray:
+    """Matrix ``L(q)`` with ``q * p = L(q) @ p`` (shape ``(..., 4, 4)``)."""
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    return np.stack(
+        [
+            np.stack([w, -z, y, x], -1),
+            np.stack([z, w, -x, y], -1),
+            np.stack([-y, x, w, z], -1),
+            np.stack([-x, -y, -z, w], -1),
+        ],
+        axis=-2,
+    )
+
+
+def quat_right(q: np.ndarray) -> np.ndarray:
+    """Matrix ``Rm(q)`` with ``p * q = Rm(q) @ p`` (shape ``(..., 4, 4)``)."""
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    return np.stack(
+        [
+            np.stack([w, z, -y, x], -1),
+            np.stack([-z, w, x, y], -1),
+            np.stack([y, -x, w, z], -1),
+            np.stack([-x, -y, -z, w], -1),
+        ],
+        axis=-2,
+    )
+
+
+def quat_to_rot(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix ``R(q)`` (B -> S) of a unit quaternion, shape ``(..., 3, 3)``.
+
+    Uses the homogeneous quadratic form, so for a non-unit ``q`` it returns ``|q|^2`` times the
+    rotation of ``q / |q|``; the dynamics rely on that (it keeps the model polynomial).
+    """
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
+    return np.stack(
+        [
+            np.stack([w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
+            np.stack([2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)], -1),
+            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z], -1),
+        ],
+        axis=-2,
+    )
+
+
+def rot_to_quat(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (scalar last, ``qw >= 0``) of a rotation matrix (Shepperd's method)."""
+    R = np.asarray(R, dtype=float)
+    tr = np.trace(R)
+    d = np.array([R[0, 0], R[1, 1], R[2, 2], tr])
+    i = int(np.argmax(d))
+    if i == 3:
+        w = 0.5 * np.sqrt(1.0 + tr)
+        q = np.array([(R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w), w])
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        s = 0.5 * np.sqrt(max(1.0 + R[i, i] - R[j, j] - R[k, k], 0.0))
+        q = np.zeros(4)
+        q[i] = s
+        q[j] = (R[j, i] + R[i, j]) / (4 * s)
+        q[k] = (R[k, i] + R[i, k]) / (4 * s)
+        q[3] = (R[k, j] - R[j, k]) / (4 * s)
+    if q[3] < 0:
+        q = -q
+    return q / np.linalg.norm(q)
+
+
+def quat_exp(theta: np.ndarray) -> np.ndarray:
+    """Unit quaternion of the rotation vector ``theta`` [rad] (axis times angle)."""
+    theta = np.asarray(theta, dtype=float)
+    ang = np.linalg.norm(theta, axis=-1, keepdims=True)
+    half = 0.5 * ang
+    # sin(a/2)/a with its Taylor series near zero (no division by zero, smooth)
+    small = ang < 1e-8
+    safe = np.where(small, 1.0, ang)
+    k = np.where(small, 0.5 - ang * ang / 48.0, np.sin(half) / safe)
+    return np.concatenate([k * theta, np.cos(half)], axis=-1)
+
+
+def quat_log(q: np.ndarray) -> np.ndarray:
+    """Rotation vector [rad] of a unit quaternion, the shortest one (angle in ``[0, pi]``)."""
+    q = np.asarray(q, dtype=float)
+    q = np.where(q[..., 3:4] < 0.0, -q, q)
+    v = q[..., :3]
+    s = np.linalg.norm(v, axis=-1, keepdims=True)
+    ang = 2.0 * np.arctan2(s, q[..., 3:4])
+    small = s < 1e-8
+    k = np.where(small, 2.0 / np.where(small, q[..., 3:4], 1.0), ang / np.where(small, 1.0, s))
+    return k * v
+
+
+def quat_error(q: np.ndarray, qbar: np.ndarray) -> np.ndarray:
+    """Body-frame rotation vector ``dtheta`` with ``q = qbar * Exp(dtheta)``."""
+    return quat_log(quat_mul(quat_conj(qbar), q))
+
+
+def slerp(q0: np.ndarray, q1: np.ndarray, tau: float) -> np.ndarray:
+    """Spherical interpolation from ``q0`` (``tau = 0``) to ``q1`` (``tau = 1``), shortest arc."""
+    return quat_mul(q0, quat_exp(tau * quat_error(q1, q0)))
+
+
+def skew(v: np.ndarray) -> np.ndarray:
+    """Cross-product matrix ``[v]x`` with ``[v]x @ a = v x a`` (shape ``(..., 3, 3)``)."""
+    x, y, z = np.moveaxis(np.asarray(v, dtype=float), -1, 0)
+    o = np.zeros_like(x)
+    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)

@@ -1,0 +1,246 @@
+"""Station geometry: the true shapes of its bodies and the planner's keep-out ellipsoids.
+
+Plain data shared by all three packages: ``safety`` turns the shapes into FCL objects, ``sim``
+into MuJoCo geoms, and the MPC reads only the ellipsoids.
+
+Shapes live in a body-local frame: centred at the origin, cylinder and capsule axes along local
+``z``; ``Body.q`` (scalar last) rotates local vectors into S and ``Body.center`` places them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Union
+
+import numpy as np
+from scipy.optimize import minimize, minimize_scalar
+
+from ._checks import finite_vector, positive, unit_quaternion
+from .errors import InvalidModelError
+from .rotation import quat_to_rot
+
+
+@dataclass(frozen=True)
+class Sphere:
+    radius: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "radius", positive("radius", self.radius))
+
+
+@dataclass(frozen=True)
+class Cylinder:
+    """Solid cylinder along local z: ``radius`` [m], ``length`` [m] end to end."""
+
+    radius: float
+    length: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "radius", positive("radius", self.radius))
+        object.__setattr__(self, "length", positive("length", self.length))
+
+
+@dataclass(frozen=True)
+class Capsule:
+    """Cylinder of ``length`` (the straight part) along local z with hemispherical caps."""
+
+    radius: float
+    length: float
+
+    def __post_init__(self):
+        object.__setattr__(self, "radius", positive("radius", self.radius))
+        object.__setattr__(self, "length", positive("length", self.length))
+
+
+@dataclass(frozen=True)
+class Box:
+    """Box with full edge lengths ``size = [lx, ly, lz]`` along local x, y, z [m]."""
+
+    size: np.ndarray
+
+    def __post_init__(self):
+        s = finite_vector("size", self.size, 3)
+        if np.any(s <= 0):
+            raise InvalidModelError("size", f"every edge length must be > 0, got {s.tolist()}")
+        object.__setattr__(self, "size", s)
+
+
+Shape = Union[Sphere, Cylinder, Capsule, Box]
+
+
+@dataclass(frozen=True)
+class Ellipsoid:
+    """Keep-out zone ``{p : (p - c)^T P (p - c) <= 1}`` with ``P = R diag(1/a^2) R^T``.
+
+    Attributes:
+        center: ``c`` in S [m].
+        semi_axes: ``a``, along the local axes [m].
+        q: local -> S rotation, scalar last.
+    """
+
+    center: np.ndarray
+    semi_axes: np.ndarray
+    q: np.ndarray
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", finite_vector("center", self.center, 3))
+        a = finite_vector("semi_axes", self.semi_axes, 3)
+        if np.any(a <= 0):
+            raise InvalidModelError("semi_axes", f"every semi-axis must be > 0, got {a.tolist()}")
+        object.__setattr__(self, "semi_axes", a)
+        object.__setattr__(self, "q", unit_quaternion("q", self.q))
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """Local -> S rotation matrix; its columns are the principal axes in S."""
+        return quat_to_rot(self.q)
+
+    @property
+    def P(self) -> np.ndarray:
+        R = self.rotation
+        return R @ np.diag(1.0 / self.semi_axes**2) @ R.T
+
+    def level(self, p: np.ndarray) -> np.ndarray:
+        """``(p - c)^T P (p - c)`` for points ``p`` of shape ``(..., 3)``; < 1 inside."""
+        local = (np.asarray(p, dtype=float) - self.center) @ self.rotation
+        return np.sum((local / self.semi_axes) ** 2, axis=-1)
+
+
+@dataclass(frozen=True)
+class Body:
+    """One station body: its true shape, pose, and the planner's keep-out ellipsoid."""
+
+    name: str
+    shape: Shape
+    center: np.ndarray
+    q: np.ndarray
+    keep_out: Ellipsoid
+
+    def __post_init__(self):
+        object.__setattr__(self, "center", finite_vector("center", self.center, 3))
+        object.__setattr__(self, "q", unit_quaternion("q", self.q))
+
+    @property
+    def rotation(self) -> np.ndarray:
+        return quat_to_rot(self.q)
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """Signed distance [m] from points ``p`` (``(..., 3)`` in S) to the true shape (< 0 inside)."""
+        local = (np.asarray(p, dtype=float) - self.center) @ self.rotation
+        return shape_signed_distance(self.shape, local)
+
+
+@dataclass(frozen=True)
+class Station:
+    name: str
+    bodies: tuple[Body, ...]
+
+    def __post_init__(self):
+        object.__setattr__(self, "bodies", tuple(self.bodies))
+        if not self.bodies:
+            raise InvalidModelError("bodies", "a station needs at least one body")
+        names = [b.name for b in self.bodies]
+        dup = sorted({n for n in names if names.count(n) > 1})
+        if dup:
+            raise InvalidModelError("bodies", f"duplicate body names {dup}")
+
+    @property
+    def keep_outs(self) -> tuple[Ellipsoid, ...]:
+        return tuple(b.keep_out for b in self.bodies)
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """Smallest signed distance [m] from points ``p`` to any body (< 0 inside one)."""
+        return np.min(np.stack([b.signed_distance(p) for b in self.bodies]), axis=0)
+
+
+def shape_signed_distance(shape: Shape, p: np.ndarray) -> np.ndarray:
+    """Exact signed distance [m] from local points ``p`` (``(..., 3)``) to a shape at the origin."""
+    p = np.asarray(p, dtype=float)
+    if isinstance(shape, Sphere):
+        return np.linalg.norm(p, axis=-1) - shape.radius
+    if isinstance(shape, Capsule):
+        h = 0.5 * shape.length
+        zc = np.clip(p[..., 2], -h, h)
+        q = p.copy()
+        q[..., 2] = p[..., 2] - zc
+        return np.linalg.norm(q, axis=-1) - shape.radius
+    if isinstance(shape, Cylinder):
+        d = np.stack([np.linalg.norm(p[..., :2], axis=-1) - shape.radius, np.abs(p[..., 2]) - 0.5 * shape.length], -1)
+        return _box_like(d)
+    if isinstance(shape, Box):
+        return _box_like(np.abs(p) - 0.5 * shape.size)
+    raise TypeError(f"unknown shape {type(shape).__name__}")
+
+
+def _box_like(d: np.ndarray) -> np.ndarray:
+    outside = np.linalg.norm(np.maximum(d, 0.0), axis=-1)
+    inside = np.minimum(np.max(d, axis=-1), 0.0)
+    return outside + inside
+
+
+# --------------------------------------------------------------------------------------------
+# Keep-out derivation
+# --------------------------------------------------------------------------------------------
+
+def enclosing_ellipsoid(shape: Shape, center, q, grow: float) -> Ellipsoid:
+    r"""The smallest-volume ellipsoid, aligned with the shape's axes, enclosing ``shape (+) B(grow)``.
+
+    ``shape (+) B(grow)`` is the shape grown by a ball of radius ``grow`` (the vehicle radius), so
+    the vehicle *centre* may be constrained outside the result. By symmetry the minimum-volume
+    enclosing ellipsoid of these centrally symmetric shapes is aligned with their axes. Inclusion
+    of convex sets is compared through support functions:
+
+    .. math:: E \supseteq S \oplus B(\rho) \iff
+              \sqrt{n^T \mathrm{diag}(a^2) n} \ge h_S(n) + \rho \quad \forall |n| = 1
+
+    The volume ``prod(a)`` is minimized over the axis ratios; for each ratio the scale is the
+    largest ratio of the two sides over a dense set of directions. The result is then checked on a
+    four times denser set and scaled up by any shortfall plus 1e-6, so it always encloses.
+    (With ``grow = 0`` this recovers the classical ``sqrt(3) L/2`` axial, ``sqrt(3/2) r`` radial
+    cylinder ellipsoid and ``sqrt(3)`` times the half-sizes of a box.)
+    """
+    g = float(grow)
+    if isinstance(shape, Sphere):
+        a = np.full(3, shape.radius + g)
+        return Ellipsoid(center, a * (1 + 1e-9), q)
+    if isinstance(shape, (Cylinder, Capsule)):
+        h = 0.5 * shape.length
+        rc, off = (shape.radius, g) if isinstance(shape, Cylinder) else (0.0, shape.radius + g)
+        phi = np.linspace(0.0, 0.5 * np.pi, 2001)
+        s, c = np.sin(phi), np.cos(phi)
+        support = h * s + rc * c + off
+
+        def scale(t, s=s, c=c, support=support):  # t = axial / radial semi-axis
+            return np.max(support / np.sqrt(t * t * s * s + c * c))
+
+        res = minimize_scalar(lambda lt: np.log(np.exp(lt)) + 3.0 * np.log(scale(np.exp(lt))),
+                              bounds=(-8.0, 8.0), method="bounded", options={"xatol": 1e-10})
+        t = float(np.exp(res.x))
+        phi_f = np.linspace(0.0, 0.5 * np.pi, 8001)
+        b = scale(t, np.sin(phi_f), np.cos(phi_f), h * np.sin(phi_f) + rc * np.cos(phi_f) + off) * (1 + 1e-6)
+        return Ellipsoid(center, np.array([b, b, t * b]), q)
+    if isinstance(shape, Box):
+        half = 0.5 * shape.size
+
+        def dirs(k):
+            th = np.linspace(0.0, 0.5 * np.pi, k)
+            T, P_ = np.meshgrid(th, th, indexing="ij")
+            return np.stack([np.sin(T) * np.cos(P_), np.sin(T) * np.sin(P_), np.cos(T)], -1).reshape(-1, 3)
+
+        n = dirs(121)
+        sup = n @ half + g
+
+        def scale(a, n=n, sup=sup):
+            return np.max(sup / np.sqrt((n * n) @ (a * a)))
+
+        def vol(x):
+            a = np.exp(np.array([0.0, x[0], x[1]]))
+            return np.sum(np.log(a)) + 3.0 * np.log(scale(a))
+
+        x0 = np.log((half[1:] + g) / (half[0] + g))
+        res = minimize(vol, x0, method="Nelder-Mead", options={"xatol": 1e-9, "fatol": 1e-12, "maxiter": 4000})
+        a = np.exp(np.array([0.0, res.x[0], res.x[1]]))
+        nf = dirs(481)
+        a = a * scale(a, nf, nf @ half + g) * (1 + 1e-6)
+        return Ellipsoid(center, a, q)
+    raise TypeError(f"unknown shape {type(shape).__name__}")

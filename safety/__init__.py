@@ -1,0 +1,1 @@
+"""Runtime safety monitor, independent of the MPC, and the stop-and-hold fallback."""
