@@ -8,12 +8,25 @@ import numpy as np
 
 from .errors import InvalidModelError
 
+_REAL = (int, float, np.floating, np.integer)
+
+
+def _only_numbers(value) -> bool:
+    """False if a (nested) list/tuple holds anything but real numbers (bools and strings are not)."""
+    if isinstance(value, (list, tuple)):
+        return all(_only_numbers(v) for v in value)
+    if isinstance(value, np.ndarray):
+        return value.dtype.kind in "iuf"
+    return isinstance(value, _REAL) and not isinstance(value, (bool, np.bool_))
+
 
 def finite_vector(field: str, value, n: int) -> np.ndarray:
     """A read-only float array of shape ``(n,)`` with finite entries, or InvalidModelError."""
     try:
+        if not _only_numbers(value):
+            raise TypeError
         arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InvalidModelError(field, f"expected a list of {n} numbers, got {value!r}") from None
     if arr.shape != (n,):
         raise InvalidModelError(field, f"expected {n} numbers, got shape {arr.shape}")
@@ -25,8 +38,10 @@ def finite_vector(field: str, value, n: int) -> np.ndarray:
 
 def finite_matrix(field: str, value, shape: tuple[int, int]) -> np.ndarray:
     try:
+        if not _only_numbers(value):
+            raise TypeError
         arr = np.array(value, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         raise InvalidModelError(field, f"expected a {shape[0]}x{shape[1]} matrix, got {value!r}") from None
     if arr.shape != shape:
         raise InvalidModelError(field, f"expected shape {shape}, got {arr.shape}")
@@ -39,7 +54,10 @@ def finite_matrix(field: str, value, shape: tuple[int, int]) -> np.ndarray:
 def positive(field: str, value, *, allow_zero: bool = False) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise InvalidModelError(field, f"expected a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise InvalidModelError(field, "must be finite, got an integer too large for a float") from None
     if not math.isfinite(v):
         raise InvalidModelError(field, f"must be finite, got {v}")
     if v < 0 or (v == 0 and not allow_zero):
@@ -50,7 +68,10 @@ def positive(field: str, value, *, allow_zero: bool = False) -> float:
 def finite_number(field: str, value) -> float:
     if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
         raise InvalidModelError(field, f"expected a number, got {value!r}")
-    v = float(value)
+    try:
+        v = float(value)
+    except OverflowError:
+        raise InvalidModelError(field, "must be finite, got an integer too large for a float") from None
     if not math.isfinite(v):
         raise InvalidModelError(field, f"must be finite, got {v}")
     return v

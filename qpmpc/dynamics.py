@@ -59,6 +59,15 @@ class RigidBodyModel:
         return np.linalg.inv(self.inertia)
 
 
+_C1 = [1, 2, 0]
+_C2 = [2, 0, 1]
+
+
+def _cross(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a x b`` along the last axis (faster than np.cross for small batches)."""
+    return a[..., _C1] * b[..., _C2] - a[..., _C2] * b[..., _C1]
+
+
 def make_state(r, q, v=(0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0)) -> np.ndarray:
     """Pack a 13-vector ``[r, q, v, w]``."""
     return np.concatenate([np.asarray(r, float), np.asarray(q, float), np.asarray(v, float), np.asarray(w, float)])
@@ -83,18 +92,16 @@ class Dynamics:
 
     # ---- continuous ------------------------------------------------------------------------
     def xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Time derivative of the 13-state, batched over leading axes."""
+        """Time derivative of the 13-state, batched over a leading axis (``x`` and ``u`` alike)."""
         q = x[..., Q_]
-        v = x[..., V_]
         w = x[..., W_]
-        out = np.empty(np.broadcast_shapes(x.shape, x.shape))
-        out[..., R_] = v
-        wq = np.concatenate([w, np.zeros(w.shape[:-1] + (1,))], axis=-1)
-        out[..., Q_] = 0.5 * quat_mul(q, wq)
-        fb = u @ self.MF_m.T  # body force / m
-        out[..., V_] = np.einsum("...ij,...j->...i", quat_to_rot(q), fb)
+        out = np.empty(x.shape)
+        out[..., R_] = x[..., V_]
+        # q * [w; 0] = L(q)[:, :3] w
+        out[..., Q_] = 0.5 * np.einsum("...ij,...j->...i", quat_left(q)[..., :, :3], w)
+        out[..., V_] = np.einsum("...ij,...j->...i", quat_to_rot(q), u @ self.MF_m.T)
         Jw = w @ self.J.T
-        out[..., W_] = (u @ self.JinvMt.T) - np.cross(w, Jw) @ self.Jinv.T
+        out[..., W_] = u @ self.JinvMt.T - _cross(w, Jw) @ self.Jinv.T
         return out
 
     def jac_continuous(self, x: np.ndarray, u: np.ndarray):
@@ -146,57 +153,57 @@ class Dynamics:
         Returns:
             ``(xn, A, B)``: ``xn = f(x, u)`` (13), ``A`` (12 x 12) and ``B`` (12 x n) with
             ``f(x (+) dx, u + du) (-) xn = A dx + B du + O(|dx|^2 + |du|^2)``.
+
+        The four RK4 stage points are computed first; the continuous Jacobians at all of them are
+        then evaluated in one batched call, and the stage sensitivities chained:
+        ``K1 = F1``, ``K2 = F2 (I + h/2 K1)``, ``K3 = F3 (I + h/2 K2)``, ``K4 = F4 (I + h K3)``,
+        ``Phi = I + h/6 (K1 + 2 K2 + 2 K3 + K4)`` (likewise for the input).
         """
         h = self.dt
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
-        batch = x.shape[:-1]
-        I = np.eye(NX)
+        single = x.ndim == 1
+        if single:
+            x, u = x[None], u[None]
+        n = len(x)
         k1 = self.xdot(x, u)
-        F1, G1 = self.jac_continuous(x, u)
         x2 = x + 0.5 * h * k1
         k2 = self.xdot(x2, u)
-        F2, G2 = self.jac_continuous(x2, u)
         x3 = x + 0.5 * h * k2
         k3 = self.xdot(x3, u)
-        F3, G3 = self.jac_continuous(x3, u)
         x4 = x + h * k3
         k4 = self.xdot(x4, u)
-        F4, G4 = self.jac_continuous(x4, u)
-        # stage sensitivities dk_i/dx (K) and dk_i/du (L)
-        K1, L1 = F1, G1
-        K2 = F2 + 0.5 * h * F2 @ K1
-        L2 = G2 + 0.5 * h * F2 @ L1
-        K3 = F3 + 0.5 * h * F3 @ K2
-        L3 = G3 + 0.5 * h * F3 @ L2
-        K4 = F4 + h * F4 @ K3
-        L4 = G4 + h * F4 @ L3
-        Phi = I + (h / 6.0) * (K1 + 2 * K2 + 2 * K3 + K4)
-        Gam = (h / 6.0) * (L1 + 2 * L2 + 2 * L3 + L4)
+        F, G = self.jac_continuous(np.concatenate([x, x2, x3, x4]), np.concatenate([u, u, u, u]))
+        F1, F2, F3, F4 = F[:n], F[n:2 * n], F[2 * n:3 * n], F[3 * n:]
+        # Fu is the same constant block for the w rows; only the v rows depend on the stage
+        G1, G2, G3, G4 = G[:n], G[n:2 * n], G[2 * n:3 * n], G[3 * n:]
+        FG = np.concatenate([F1, G1], axis=2)  # [K1 | L1]
+        KL2 = np.concatenate([F2, G2], axis=2) + (0.5 * h) * (F2 @ FG)
+        KL3 = np.concatenate([F3, G3], axis=2) + (0.5 * h) * (F3 @ KL2)
+        KL4 = np.concatenate([F4, G4], axis=2) + h * (F4 @ KL3)
+        PG = (h / 6.0) * (FG + 2.0 * KL2 + 2.0 * KL3 + KL4)
+        PG[:, np.arange(NX), np.arange(NX)] += 1.0
+        Phi, Gam = PG[:, :, :NX], PG[:, :, NX:]
         xn = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        qraw = xn[..., Q_]
-        nq = np.linalg.norm(qraw, axis=-1, keepdims=True)
-        qn = qraw / nq[..., None] if False else qraw / nq
-        xn[..., Q_] = qn
+        qraw = xn[:, Q_]
+        nq = np.sqrt(np.einsum("ni,ni->n", qraw, qraw))[:, None]
+        qn = qraw / nq
+        xn[:, Q_] = qn
         # input map: q = qbar * Exp(dth)  ->  dq/ddth = 1/2 L(qbar)[:, :3]
-        Gin = 0.5 * quat_left(x[..., Q_])[..., :, :3]  # (..., 4, 3)
+        Gin = 0.5 * quat_left(x[:, Q_])[:, :, :3]  # (n, 4, 3)
         # output map: dth+ = 2 vec(qn^* * dqn), dqn = (I - qn qn^T)/|qraw| dqraw
-        Nrm = (np.eye(4) - qn[..., :, None] * qn[..., None, :]) / nq[..., None]
-        Gout = 2.0 * quat_left(quat_conj(qn))[..., :3, :] @ Nrm  # (..., 3, 4)
-        A = np.empty(batch + (NDX, NDX))
-        B = np.empty(batch + (NDX, self.n_u))
-        # rows of Phi for (r, v, w) and the quaternion, columns through Gin
-        rows_lin = np.r_[0:3, 7:13]
-        cols_lin = np.r_[0:3, 7:13]
-        drow = np.r_[0:3, 6:12]
-        # A = Gout_full @ Phi @ Gin_full
-        PhiGin_q = Phi[..., :, Q_] @ Gin  # (..., 13, 3)
-        A[..., drow[:, None], drow[None, :]] = Phi[..., rows_lin[:, None], cols_lin[None, :]]
-        A[..., drow, DTH] = PhiGin_q[..., rows_lin, :]
-        A[..., DTH, drow] = Gout @ Phi[..., Q_, :][..., :, cols_lin]
-        A[..., DTH, DTH] = Gout @ PhiGin_q[..., Q_, :]
-        B[..., drow, :] = Gam[..., rows_lin, :]
-        B[..., DTH, :] = Gout @ Gam[..., Q_, :]
+        Nrm = (np.eye(4) - qn[:, :, None] * qn[:, None, :]) / nq[:, :, None]
+        Gout = 2.0 * quat_left(quat_conj(qn))[:, :3, :] @ Nrm  # (n, 3, 4)
+        # A = Gout_full @ Phi @ Gin_full, B = Gout_full @ Gam, with Gin/Gout acting on q only
+        PhiG = np.concatenate([Phi[:, :, 0:3], Phi[:, :, Q_] @ Gin, Phi[:, :, 7:13], Gam], axis=2)  # (n, 13, 12 + nu)
+        AB = np.empty((n, NDX, NDX + self.n_u))
+        AB[:, 0:3] = PhiG[:, 0:3]
+        AB[:, 3:6] = Gout @ PhiG[:, Q_]
+        AB[:, 6:12] = PhiG[:, 7:13]
+        A = AB[:, :, :NDX]
+        B = AB[:, :, NDX:]
+        if single:
+            return xn[0], A[0], B[0]
         return xn, A, B
 
 

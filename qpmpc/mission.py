@@ -83,14 +83,21 @@ class Mission:
                 if not pts[i].t > pts[i - 1].t:
                     raise InvalidModelError(f"inspection_points[{i}].t", f"arrival times must increase strictly in linger mode ({pts[i].t} after {pts[i - 1].t})")
         rho = self.vehicle.radius
+        # all points against each body at once (hundreds of points x bodies stay fast); the
+        # first problem in point-major order is reported, as a point-by-point loop would
+        P = np.array([p.r for p in pts])
+        levels = np.array([b.keep_out.level(P) for b in self.station.bodies])        # (bodies, points)
+        dists = np.array([b.signed_distance(P) for b in self.station.bodies])
         for i, p in enumerate(pts):
             if p.r_in <= rho:
                 raise InvalidModelError(f"inspection_points[{i}].r_in", f"must be larger than the vehicle radius {rho}, got {p.r_in}")
-            for b in self.station.bodies:
-                lvl = float(b.keep_out.level(p.r))
+            if not (np.any(levels[:, i] < 1.0) or np.any(dists[:, i] < rho)):
+                continue
+            for j, b in enumerate(self.station.bodies):
+                lvl = float(levels[j, i])
                 if lvl < 1.0:
                     raise InvalidModelError(f"inspection_points[{i}].r", f"lies inside the keep-out ellipsoid of body '{b.name}' (level {lvl:.3f} < 1)")
-                d = float(b.signed_distance(p.r))
+                d = float(dists[j, i])
                 if d < rho:
                     raise InvalidModelError(f"inspection_points[{i}].r", f"is {d:.3f} m from body '{b.name}', closer than the vehicle radius {rho}")
 

@@ -14,19 +14,21 @@ import numpy as np
 _CONJ = np.array([-1.0, -1.0, -1.0, 1.0])
 
 
+# L(q) and Rm(q) as index/sign tables: L(q)[i, j] = sign[i, j] * q[idx[i, j]]
+_L_IDX = np.array([[3, 2, 1, 0], [2, 3, 0, 1], [1, 0, 3, 2], [0, 1, 2, 3]])
+_L_SGN = np.array([[1.0, -1.0, 1.0, 1.0], [1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, 1.0], [-1.0, -1.0, -1.0, 1.0]])
+_R_IDX = _L_IDX
+_R_SGN = np.array([[1.0, 1.0, -1.0, 1.0], [-1.0, 1.0, 1.0, 1.0], [1.0, -1.0, 1.0, 1.0], [-1.0, -1.0, -1.0, 1.0]])
+# skew(v) from the padded vector [vx, vy, vz, 0]
+_S_IDX = np.array([[3, 2, 1], [2, 3, 0], [1, 0, 3]])
+_S_SGN = np.array([[0.0, -1.0, 1.0], [1.0, 0.0, -1.0], [-1.0, 1.0, 0.0]])
+
+
 def quat_mul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product ``p * q`` of scalar-last quaternions (broadcasts over leading axes)."""
-    px, py, pz, pw = np.moveaxis(np.asarray(p, dtype=float), -1, 0)
-    qx, qy, qz, qw = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack(
-        [
-            pw * qx + px * qw + py * qz - pz * qy,
-            pw * qy - px * qz + py * qw + pz * qx,
-            pw * qz + px * qy - py * qx + pz * qw,
-            pw * qw - px * qx - py * qy - pz * qz,
-        ],
-        axis=-1,
-    )
+    p = np.asarray(p, dtype=float)
+    q = np.asarray(q, dtype=float)
+    return np.einsum("...ij,...j->...i", p[..., _L_IDX] * _L_SGN, q)
 
 
 def quat_conj(q: np.ndarray) -> np.ndarray:
@@ -42,47 +44,29 @@ def quat_normalize(q: np.ndarray) -> np.ndarray:
 
 def quat_left(q: np.ndarray) -> np.ndarray:
     """Matrix ``L(q)`` with ``q * p = L(q) @ p`` (shape ``(..., 4, 4)``)."""
-    x, y, z, w = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack(
-        [
-            np.stack([w, -z, y, x], -1),
-            np.stack([z, w, -x, y], -1),
-            np.stack([-y, x, w, z], -1),
-            np.stack([-x, -y, -z, w], -1),
-        ],
-        axis=-2,
-    )
+    return np.asarray(q, dtype=float)[..., _L_IDX] * _L_SGN
 
 
 def quat_right(q: np.ndarray) -> np.ndarray:
     """Matrix ``Rm(q)`` with ``p * q = Rm(q) @ p`` (shape ``(..., 4, 4)``)."""
-    x, y, z, w = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack(
-        [
-            np.stack([w, z, -y, x], -1),
-            np.stack([-z, w, x, y], -1),
-            np.stack([y, -x, w, z], -1),
-            np.stack([-x, -y, -z, w], -1),
-        ],
-        axis=-2,
-    )
+    return np.asarray(q, dtype=float)[..., _R_IDX] * _R_SGN
 
 
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
     """Rotation matrix ``R(q)`` (B -> S) of a unit quaternion, shape ``(..., 3, 3)``.
 
-    Uses the homogeneous quadratic form, so for a non-unit ``q`` it returns ``|q|^2`` times the
-    rotation of ``q / |q|``; the dynamics rely on that (it keeps the model polynomial).
+    Uses the homogeneous quadratic form ``(w^2 - v.v) I + 2 v v^T + 2 w [v]x``, so for a non-unit
+    ``q`` it returns ``|q|^2`` times the rotation of ``q / |q|``; the dynamics rely on that (it
+    keeps the model polynomial).
     """
-    x, y, z, w = np.moveaxis(np.asarray(q, dtype=float), -1, 0)
-    return np.stack(
-        [
-            np.stack([w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y)], -1),
-            np.stack([2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x)], -1),
-            np.stack([2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z], -1),
-        ],
-        axis=-2,
-    )
+    q = np.asarray(q, dtype=float)
+    v = q[..., :3]
+    w = q[..., 3:4]
+    R = 2.0 * v[..., :, None] * v[..., None, :]
+    R += (2.0 * w[..., None]) * (q[..., _S_IDX] * _S_SGN)
+    d = (w[..., 0] ** 2 - np.sum(v * v, axis=-1))[..., None]
+    R[..., [0, 1, 2], [0, 1, 2]] += d
+    return R
 
 
 def rot_to_quat(R: np.ndarray) -> np.ndarray:
@@ -143,6 +127,6 @@ def slerp(q0: np.ndarray, q1: np.ndarray, tau: float) -> np.ndarray:
 
 def skew(v: np.ndarray) -> np.ndarray:
     """Cross-product matrix ``[v]x`` with ``[v]x @ a = v x a`` (shape ``(..., 3, 3)``)."""
-    x, y, z = np.moveaxis(np.asarray(v, dtype=float), -1, 0)
-    o = np.zeros_like(x)
-    return np.stack([np.stack([o, -z, y], -1), np.stack([z, o, -x], -1), np.stack([-y, x, o], -1)], -2)
+    v = np.asarray(v, dtype=float)
+    pad = np.concatenate([v, np.zeros(v.shape[:-1] + (1,))], axis=-1)
+    return pad[..., _S_IDX] * _S_SGN

@@ -218,7 +218,10 @@ def enclosing_ellipsoid(shape: Shape, center, q, grow: float) -> Ellipsoid:
         t = float(np.exp(res.x))
         phi_f = np.linspace(0.0, 0.5 * np.pi, 8001)
         b = scale(t, np.sin(phi_f), np.cos(phi_f), h * np.sin(phi_f) + rc * np.cos(phi_f) + off) * (1 + 1e-6)
-        return Ellipsoid(center, np.array([b, b, t * b]), q)
+        a = np.array([b, b, t * b])
+        # exact final check (sampled directions miss the worst one for slender shapes): the ball of
+        # radius `off` about a rim point (cylinder) or an axis end point (capsule) must fit
+        return Ellipsoid(center, a * _ball_fit_scale(a, (rc, 0.0, h), off), q)
     if isinstance(shape, Box):
         half = 0.5 * shape.size
 
@@ -242,5 +245,56 @@ def enclosing_ellipsoid(shape: Shape, center, q, grow: float) -> Ellipsoid:
         a = np.exp(np.array([0.0, res.x[0], res.x[1]]))
         nf = dirs(481)
         a = a * scale(a, nf, nf @ half + g) * (1 + 1e-6)
-        return Ellipsoid(center, a, q)
+        return Ellipsoid(center, a * _ball_fit_scale(a, half, g), q)  # exact check at a corner
     raise TypeError(f"unknown shape {type(shape).__name__}")
+
+
+def _inner_distance(a, p) -> float:
+    """Lower bound (tight to rounding) on the distance from ``p`` inside the axis-aligned ellipsoid with
+    semi-axes ``a`` to its surface. Eberly's method: the closest point is ``x_i = a_i^2 p_i / (a_i^2 + t)``
+    at the root of ``sum (a_i p_i / (a_i^2 + t))^2 = 1`` on ``(-min a_i^2, 0]``; ``|x(t) - p|`` falls as
+    ``t`` grows, so the bracket end above the root gives a lower bound."""
+    a2 = [ai * ai for ai in a]
+    lo, hi = -min(a2), 0.0
+    for _ in range(200):
+        t = 0.5 * (lo + hi)
+        if t <= lo or t >= hi:
+            break
+        if sum((ai * pi / (a2i + t)) ** 2 for ai, pi, a2i in zip(a, p, a2)) > 1.0:
+            lo = t
+        else:
+            hi = t
+    return float(np.sqrt(sum((pi * hi / (a2i + hi)) ** 2 for pi, a2i in zip(p, a2))))
+
+
+def _ball_fit_scale(a, p, rho: float) -> float:
+    """Smallest ``s >= 1`` (to ~1e-12) such that the ball of radius ``rho`` about ``p`` lies in the
+    ellipsoid with semi-axes ``s * a`` (both centred on the origin, axis-aligned).
+
+    The distance from a point of a convex set to its boundary is concave, so a symmetric convex
+    shape grown by ``rho`` lies in the ellipsoid exactly when the balls about its extreme points do:
+    the box corners, a cylinder's rim, a capsule's segment end points (with ``rho`` plus its radius).
+    """
+    a = [float(x) for x in a]
+    scale_ref = max(a)
+    # zero coordinates nudged off the axis planes (Eberly's root is unique for p_i > 0); the margin
+    # below covers the nudge
+    p = [max(abs(float(x)), 1e-12 * scale_ref) for x in p]
+    need = rho + 4e-12 * scale_ref
+
+    def fits(s: float) -> bool:
+        sa = [s * x for x in a]
+        if sum((pi / ai) ** 2 for pi, ai in zip(p, sa)) >= 1.0:
+            return False
+        return rho <= 0.0 or _inner_distance(sa, p) >= need
+
+    if fits(1.0):
+        return 1.0
+    lo, hi = 1.0, (float(np.linalg.norm(p)) + need) / min(a) * (1 + 1e-9) + 1e-9  # a sphere that holds the ball
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        if fits(mid):
+            hi = mid
+        else:
+            lo = mid
+    return hi * (1 + 1e-12)

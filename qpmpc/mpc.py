@@ -1,0 +1,662 @@
+r"""Sequentially linearized MPC (real-time iteration) on a fixed-sparsity QP.
+
+Each control step:
+
+1. **shift** the previous plan to the new time (interpolated, so the knot spacing may differ
+   from the control period), giving the linearization trajectory ``(xbar_k, ubar_k)``;
+2. **linearize** the RK4 dynamics along it in error-state form (analytic Jacobians, batched);
+3. **build**: write the values of the QP over deviations ``z = (dx_0..dx_N, du_0..du_{N-1},
+   slacks)``: dynamics ``dx_{k+1} = A_k dx_k + B_k du_k + d_k`` (``d_k`` the defect
+   ``f(xbar_k, ubar_k) (-) xbar_{k+1}``), hard thrust bounds, soft velocity/rate boxes, tangent
+   half-spaces of the keep-out ellipsoids and inscribed-polygon rows of the keep-in tube;
+4. **solve** with the warm-started backend, **check** what it returned (status, finiteness,
+   hard constraints re-evaluated), and read back the plan ``x_k = xbar_k (+) dx_k``,
+   ``u_k = ubar_k + du_k``. A failed step keeps the shifted previous plan and counts a failure.
+
+The pattern of ``P`` and ``A`` is fixed at construction; a row not in use this step keeps its
+entries and gets bounds ``(-inf, +inf)``. Loop invariant: ``self._xbar`` / ``self._ubar`` always
+hold the plan the next step shifts from.
+
+Soft constraints use one non-negative slack per group (``box``, ``keep_out``, ``keep_in``) and
+stage with a large linear weight (exact penalty: zero slack whenever the hard problem is
+feasible) and a small quadratic one for conditioning.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+
+from .dynamics import DR, DTH, DV, DW, NDX, Dynamics, RigidBodyModel, state_error, state_retract
+from .geometry import EllipsoidSet, Polyline, keepout_halfspaces, tube_rows
+from .mission import Mission
+from .plan import Plan, SolveResult, SolveStatus, StepInfo
+from .qp import QPData, SparseBuilder
+from .rotation import quat_error, quat_exp, quat_mul, quat_normalize
+from .solvers import make_backend
+
+INF = np.inf
+GROUPS = ("box", "keep_out", "keep_in")
+
+
+@dataclass(frozen=True)
+class MPCSettings:
+    """Tuning of the controller. Units: s, m, N, rad.
+
+    Attributes:
+        horizon: number of knots ``N``.
+        dt: knot spacing [s] (defaults to the control period when None).
+        keepout_margin: distance the plan keeps outside each keep-out ellipsoid [m]; larger
+            than the monitor's trigger margin (safety/margins.py) so nominal plans never trip it.
+        keepout_rows: reserved keep-out rows per stage (the largest number of ellipsoids in reach).
+        keepout_reach: an ellipsoid enters the QP when its distance from the horizon's span is
+            below this [m].
+        tube_sides: ``m`` of the inscribed polygon of the keep-in tube.
+        tube_guard: the polygon's radius is reduced by this [m] to cover motion between knots.
+        q_pos, q_att, q_vel, q_rate: diagonal state weights; ``terminal_factor`` scales Q_N.
+        r_u: quadratic input weight; c_u: linear input weight (rewards low impulse: u >= 0, so
+            sum(u) is the thrust magnitude); r_du: input-rate weight.
+        slack_l1, slack_l2: exact-penalty weight and conditioning weight of the slacks. The
+            strong quadratic term matters for OSQP: with a large L1 weight alone the slack-bound
+            duals make ADMM crawl (~800 iterations a step here); with it, ~25.
+        hold_speed: velocity bound at stages where the reference is at rest [m/s].
+        sqp_iterations: QP solves per step (1 = real-time iteration).
+        max_iter, time_limit: per-solve guards of the backend (time in s, 0 = none).
+        solver: "osqp" or "clarabel".
+    """
+
+    horizon: int = 20
+    dt: float | None = None
+    keepout_margin: float = 0.10
+    keepout_rows: int = 8
+    keepout_reach: float = 3.0
+    tube_sides: int = 8
+    tube_guard: float = 0.02
+    q_pos: float = 200.0
+    q_att: float = 20.0
+    q_vel: float = 40.0
+    q_rate: float = 20.0
+    terminal_factor: float = 5.0
+    r_u: float = 0.5
+    c_u: float = 0.05
+    r_du: float = 2.0
+    slack_l1: float = 1e3
+    slack_l2: float = 1e5
+    hold_speed: float = 0.005
+    sqp_iterations: int = 1
+    max_iter: int = 4000
+    time_limit: float = 0.0
+    solver: str = "osqp"
+    solver_settings: dict = field(default_factory=dict)
+
+    def __post_init__(self):
+        if int(self.horizon) < 2:
+            raise ValueError(f"horizon must be >= 2, got {self.horizon}")
+        if self.dt is not None and not self.dt > 0:
+            raise ValueError(f"dt must be > 0 [s], got {self.dt}")
+        if self.keepout_rows < 0 or self.tube_sides < 3:
+            raise ValueError("keepout_rows must be >= 0 and tube_sides >= 3")
+        if self.sqp_iterations < 1:
+            raise ValueError("sqp_iterations must be >= 1")
+
+
+@dataclass(frozen=True)
+class ControlOutput:
+    """What one step returns: the command to apply, the plan and the step record."""
+
+    u: np.ndarray
+    plan: Plan
+    info: StepInfo
+
+
+def _structural_mask(dyn: Dynamics, rng: np.random.Generator):
+    """Entries of A, B that can be non-zero for some state and input (union over random draws)."""
+    mA = np.zeros((NDX, NDX), bool)
+    mB = np.zeros((NDX, dyn.n_u), bool)
+    for _ in range(3):
+        x = np.concatenate([rng.normal(size=3), quat_normalize(rng.normal(size=4)), rng.normal(size=3), rng.normal(size=3)])
+        u = rng.uniform(0.1, 1.0, dyn.n_u)
+        _, A, B = dyn.linearize(x, u)
+        mA |= A != 0.0
+        mB |= B != 0.0
+    return mA, mB
+
+
+class SequentialMPC:
+    """Common machinery of the linger and flyby controllers (fixed-pattern QP, RTI loop).
+
+    Subclasses provide the reference-dependent pieces: :meth:`_stage_cost`, :meth:`_tube_segments`
+    and :meth:`_box_limits` (and, for flyby, extra states and inputs).
+    """
+
+    n_s = 0  # extra states (flyby progress)
+    n_vs = 0  # extra inputs (flyby progress speed)
+
+    def __init__(self, mission: Mission, control_rate_hz: float = 10.0, settings: MPCSettings | None = None,
+                 *, model_vehicle=None):
+        self.mission = mission
+        self.settings = settings or MPCSettings()
+        st = self.settings
+        self.control_dt = 1.0 / float(control_rate_hz)
+        self.dt = st.dt if st.dt is not None else self.control_dt
+        self.N = int(st.horizon)
+        veh = model_vehicle or mission.vehicle
+        self.vehicle = veh
+        self.dyn = Dynamics(RigidBodyModel.from_vehicle(veh), self.dt)
+        self.nu = veh.n_thrusters
+        self.f_max = veh.f_max.copy()
+        self.health = np.ones(self.nu, dtype=bool)
+        self.v_max = mission.limits.v_max
+        self.w_max = mission.limits.w_max
+        self.path = Polyline(mission.positions, np.array([p.r_in for p in mission.points]))
+        self.ellipsoids = EllipsoidSet.from_ellipsoids(mission.station.keep_outs)
+        self.qp_failures = 0
+        self._build_layout()
+        self.backend = make_backend(st.solver, self.qp, **st.solver_settings)
+        if st.time_limit or st.max_iter:
+            self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)
+        self._xbar: np.ndarray | None = None
+        self._ubar: np.ndarray | None = None
+        self._sbar: np.ndarray | None = None
+        self._t_plan: float | None = None
+        self._z_prev: np.ndarray | None = None
+        self._y_prev: np.ndarray | None = None
+        self._u_prev = np.zeros(self.nu)
+
+    # ------------------------------------------------------------------------------------------
+    # layout
+    # ------------------------------------------------------------------------------------------
+    def _build_layout(self):
+        st, N, nu = self.settings, self.N, self.nu
+        nd = NDX + self.n_s
+        nuu = nu + self.n_vs
+        K, m = st.keepout_rows, st.tube_sides
+        self.nd, self.nuu = nd, nuu
+        # variable offsets
+        self.ix = lambda k: k * nd
+        ou = (N + 1) * nd
+        self.iu = lambda k: ou + k * nuu
+        osl = ou + N * nuu
+        self.isl = lambda k, g: osl + 3 * (k - 1) + g  # stages 1..N, group index g
+        n = osl + 3 * N
+        # row offsets
+        rows = {}
+        r = 0
+        for name, cnt in (("init", nd), ("dyn", N * nd), ("thrust", N * nuu), ("box", N * 12),
+                          ("ko", N * K), ("tube", N * m), ("slack", 3 * N), ("prog", N * self.n_s)):
+            rows[name] = (r, r + cnt)
+            r += cnt
+        self.rows = rows
+        mrows = r
+        self.n_var, self.n_con = n, mrows
+        A = SparseBuilder((mrows, n))
+        mA, mB = _structural_mask(self.dyn, np.random.default_rng(12345))
+        self._maskA, self._maskB = mA, mB
+        ai, aj = np.nonzero(mA)
+        bi, bj = np.nonzero(mB)
+        r0 = rows["init"][0]
+        A.add("init", r0 + np.arange(nd), self.ix(0) + np.arange(nd))
+        d0 = rows["dyn"][0]
+        kk = np.arange(N)
+        A.add("dyn_next", (d0 + kk[:, None] * nd + np.arange(nd)[None]).ravel(), (self.ix(kk + 1)[:, None] + np.arange(nd)[None]).ravel())
+        A.add("dyn_A", (d0 + kk[:, None] * nd + ai[None]).ravel(), (self.ix(kk)[:, None] + aj[None]).ravel())
+        A.add("dyn_B", (d0 + kk[:, None] * nd + bi[None]).ravel(), (self.iu(kk)[:, None] + bj[None]).ravel())
+        if self.n_s:
+            A.add("dyn_s", d0 + kk * nd + NDX, self.ix(kk) + NDX)
+            A.add("dyn_vs", d0 + kk * nd + NDX, self.iu(kk) + nu)
+        t0 = rows["thrust"][0]
+        A.add("thrust", (t0 + kk[:, None] * nuu + np.arange(nuu)[None]).ravel(), (self.iu(kk)[:, None] + np.arange(nuu)[None]).ravel())
+        b0 = rows["box"][0]
+        st_idx = np.r_[DV, DV, DW, DW]
+        st_idx = np.concatenate([np.arange(6, 9), np.arange(6, 9), np.arange(9, 12), np.arange(9, 12)])
+        kk1 = np.arange(1, N + 1)
+        brow = b0 + (kk1[:, None] - 1) * 12 + np.arange(12)[None]
+        A.add("box_x", brow.ravel(), (self.ix(kk1)[:, None] + st_idx[None]).ravel())
+        A.add("box_s", brow.ravel(), np.repeat(self.isl(kk1, 0), 12))
+        if K:
+            k0 = rows["ko"][0]
+            krow = k0 + (kk1[:, None] - 1) * K + np.arange(K)[None]  # (N, K)
+            A.add("ko_x", np.repeat(krow.ravel(), 3), (np.repeat(self.ix(kk1), K * 3).reshape(N, K, 3) + np.arange(3)).ravel())
+            A.add("ko_s", krow.ravel(), np.repeat(self.isl(kk1, 1), K))
+        m0 = rows["tube"][0]
+        trow = m0 + (kk1[:, None] - 1) * m + np.arange(m)[None]
+        A.add("tube_x", np.repeat(trow.ravel(), 3), (np.repeat(self.ix(kk1), m * 3).reshape(N, m, 3) + np.arange(3)).ravel())
+        A.add("tube_s", trow.ravel(), np.repeat(self.isl(kk1, 2), m))
+        s0 = rows["slack"][0]
+        A.add("slack", s0 + np.arange(3 * N), osl + np.arange(3 * N))
+        if self.n_s:
+            p0 = rows["prog"][0]
+            A.add("prog", p0 + np.arange(N), self.ix(kk1) + NDX)
+        A.freeze()
+        # constant values
+        V = A.values
+        V[A.blocks["init"]] = 1.0
+        V[A.blocks["dyn_next"]] = 1.0
+        V[A.blocks["thrust"]] = 1.0
+        V[A.blocks["box_x"]] = 1.0
+        V[A.blocks["box_s"]] = np.tile(np.r_[-np.ones(3), np.ones(3), -np.ones(3), np.ones(3)], N)
+        V[A.blocks["tube_s"]] = -1.0
+        if K:
+            V[A.blocks["ko_s"]] = 1.0
+        V[A.blocks["slack"]] = 1.0
+        if self.n_s:
+            V[A.blocks["dyn_s"]] = -1.0
+            V[A.blocks["dyn_vs"]] = -self.dt
+            V[A.blocks["prog"]] = 1.0
+        # cost pattern
+        P = SparseBuilder((n, n), upper=True)
+        self._build_cost_pattern(P)
+        P.freeze()
+        self._fill_constant_cost(P)
+        l = np.full(mrows, -INF)
+        u = np.full(mrows, INF)
+        l[rows["slack"][0]:rows["slack"][1]] = 0.0
+        self.qp = QPData(P, np.zeros(n), A, l, u)
+        self._A_csc = A.matrix()
+        # warm-start shift maps: variable/row of stage k+1 -> stage k
+        self._z_shift = self._shift_map_vars()
+        self._slack_cols = np.arange(osl, osl + 3 * N)
+        self._y_shift = self._shift_map_rows()
+        # rows whose satisfaction is re-checked after each solve (hard constraints)
+        hard = np.zeros(mrows, bool)
+        for name in ("init", "dyn", "thrust", "slack"):
+            hard[rows[name][0]:rows[name][1]] = True
+        self._hard_rows = hard
+
+    def _build_cost_pattern(self, P: SparseBuilder):
+        N, nd, nuu, nu = self.N, self.nd, self.nuu, self.nu
+        kk1 = np.arange(1, N + 1)
+        P.add("x_diag", (self.ix(kk1)[:, None] + np.arange(NDX)[None]).ravel(), (self.ix(kk1)[:, None] + np.arange(NDX)[None]).ravel())
+        kk = np.arange(N)
+        ud = (self.iu(kk)[:, None] + np.arange(nuu)[None]).ravel()
+        P.add("u_diag", ud, ud)
+        if N > 1:
+            a = (self.iu(kk[:-1])[:, None] + np.arange(nu)[None]).ravel()
+            b = (self.iu(kk[1:])[:, None] + np.arange(nu)[None]).ravel()
+            P.add("du_off", a, b)
+        sl = self.isl(1, 0) + np.arange(3 * N)
+        P.add("slack", sl, sl)
+
+    def _fill_constant_cost(self, P: SparseBuilder):
+        st, N, nu, nuu = self.settings, self.N, self.nu, self.nuu
+        w = np.r_[np.full(3, float(st.q_pos)), np.full(3, st.q_att), np.full(3, st.q_vel), np.full(3, st.q_rate)]
+        W = np.tile(w, (N, 1))
+        W[-1] *= st.terminal_factor
+        self._W = W
+        P.values[P.blocks["x_diag"]] = W.ravel()
+        ud = np.zeros((N, nuu))
+        ud[:, :nu] = st.r_u + st.r_du * np.r_[np.full(N - 1, 2.0), 1.0][:, None]
+        P.values[P.blocks["u_diag"]] = ud.ravel()
+        if "du_off" in P.blocks:
+            P.values[P.blocks["du_off"]] = -st.r_du
+        P.values[P.blocks["slack"]] = st.slack_l2
+
+    def _shift_map_vars(self) -> np.ndarray:
+        N, nd, nuu = self.N, self.nd, self.nuu
+        src = -np.ones(self.n_var, dtype=int)
+        for k in range(N):
+            if k + 1 <= N - 1:
+                src[self.iu(k):self.iu(k) + nuu] = self.iu(k + 1) + np.arange(nuu)
+        for k in range(1, N):
+            for g in range(3):
+                src[self.isl(k, g)] = self.isl(k + 1, g)
+        return src
+
+    def _shift_map_rows(self) -> np.ndarray:
+        src = -np.ones(self.n_con, dtype=int)
+        N = self.N
+        for name, per in (("dyn", self.nd), ("thrust", self.nuu), ("box", 12), ("ko", self.settings.keepout_rows),
+                          ("tube", self.settings.tube_sides), ("slack", 3), ("prog", self.n_s)):
+            r0, r1 = self.rows[name]
+            if per == 0:
+                continue
+            idx = np.arange(r0, r1 - per)
+            src[idx] = idx + per
+        return src
+
+    # ------------------------------------------------------------------------------------------
+    # public API
+    # ------------------------------------------------------------------------------------------
+    def set_health(self, healthy: np.ndarray):
+        """Tell the controller which thrusters work (``False`` = known failed, forced to 0 N)."""
+        h = np.asarray(healthy, dtype=bool)
+        if h.shape != (self.nu,):
+            raise ValueError(f"health mask must have shape ({self.nu},), got {h.shape}")
+        self.health = h.copy()
+
+    @property
+    def knot_times(self) -> np.ndarray:
+        return np.arange(self.N + 1) * self.dt
+
+    def reset(self):
+        self._xbar = self._ubar = self._sbar = None
+        self._t_plan = None
+        self._z_prev = self._y_prev = None
+        self._u_prev = np.zeros(self.nu)
+        self.qp_failures = 0
+
+    def step(self, x: np.ndarray, t: float) -> ControlOutput:
+        """One control step from the measured 13-state ``x`` at time ``t`` [s]."""
+        t_start = time.perf_counter()
+        x = np.asarray(x, dtype=float)
+        if x.shape != (13,) or not np.all(np.isfinite(x)):
+            return self._fail_step(t, t_start, SolveResult(SolveStatus.NON_FINITE, message="measured state is not a finite 13-vector"))
+        self._shift(x, t)
+        info = None
+        for it in range(self.settings.sqp_iterations):
+            out = self._iterate(x, t, t_start, it)
+            if out is None:
+                return self._last_fail
+            info = out
+        u0 = self._ubar[0, :self.nu]
+        u0 = np.clip(u0, 0.0, self.f_max * self.health)
+        self._u_prev = u0
+        plan = self._current_plan(t)
+        return ControlOutput(u0.copy(), plan, info)
+
+    # ------------------------------------------------------------------------------------------
+    # internals
+    # ------------------------------------------------------------------------------------------
+    def _current_plan(self, t: float) -> Plan:
+        return Plan(t, self.dt, self._xbar.copy(), self._ubar[:, :self.nu].copy(),
+                    None if self._sbar is None else self._sbar.copy())
+
+    def _initial_guess(self, x: np.ndarray, t: float):
+        """Linearization trajectory for the first step: the mode's reference from ``x``."""
+        xs = np.tile(x, (self.N + 1, 1))
+        return xs, np.zeros((self.N, self.nuu)), None
+
+    def _shift(self, x: np.ndarray, t: float):
+        if self._xbar is None:
+            self._xbar, self._ubar, self._sbar = self._initial_guess(x, t)
+            self._t_plan = t
+            return
+        shift = (t - self._t_plan) / self.dt
+        n_shift = int(round(shift))
+        if abs(shift - n_shift) > 1e-6:
+            self._xbar, self._ubar, self._sbar = self._interp_shift(shift)
+        else:
+            for _ in range(max(n_shift, 0)):
+                xb, ub = self._xbar, self._ubar
+                x_end = self.dyn.step(xb[-1], ub[-1, :self.nu])
+                self._xbar = np.vstack([xb[1:], x_end])
+                self._ubar = np.vstack([ub[1:], ub[-1:]])
+                if self._sbar is not None:
+                    s_end = self._sbar[-1] + self.dt * ub[-1, self.nu]
+                    self._sbar = np.r_[self._sbar[1:], s_end]
+            if self._z_prev is not None and n_shift == 1:
+                # the previous deviations are already folded into xbar/ubar: the new QP's
+                # solution is near zero except for the slacks, which shift with the stages
+                zs = np.where(self._z_shift >= 0, self._z_prev[np.maximum(self._z_shift, 0)], 0.0)
+                self._z_warm = np.zeros(self.n_var)
+                self._z_warm[self._slack_cols] = zs[self._slack_cols]
+                self._y_warm = np.where(self._y_shift >= 0, self._y_prev[np.maximum(self._y_shift, 0)], 0.0)
+            else:
+                self._z_warm = self._y_warm = None
+        self._t_plan = t
+
+    def _interp_shift(self, shift: float):
+        """Resample the plan at ``t + k dt`` when the control period is not a knot spacing."""
+        N = self.N
+        xb, ub = self._xbar, self._ubar
+        ext = [xb]
+        u_last = ub[-1, :self.nu]
+        x_last = xb[-1]
+        n_extra = int(np.ceil(shift)) + 1
+        for _ in range(n_extra):
+            x_last = self.dyn.step(x_last, u_last)
+            ext.append(x_last[None])
+        X = np.vstack(ext)
+        U = np.vstack([ub, np.repeat(ub[-1:], n_extra, axis=0)])
+        tk = shift + np.arange(N + 1)
+        i0 = np.floor(tk).astype(int)
+        a = (tk - i0)[:, None]
+        x0, x1 = X[i0], X[i0 + 1]
+        out = x0 + a * (x1 - x0)
+        out[:, 3:7] = quat_mul(x0[:, 3:7], quat_exp(a * quat_error(x1[:, 3:7], x0[:, 3:7])))
+        uu = U[np.minimum(np.floor(shift + np.arange(N)).astype(int), len(U) - 1)]
+        s = None
+        if self._sbar is not None:
+            sb = np.r_[self._sbar, self._sbar[-1] + self.dt * ub[-1, self.nu] * np.arange(1, n_extra + 1)]
+            s = sb[i0] + a[:, 0] * (sb[i0 + 1] - sb[i0])
+        self._z_warm = self._y_warm = None
+        return out, uu, s
+
+    def _iterate(self, x: np.ndarray, t: float, t_start: float, it: int):
+        st, N, nu, nd = self.settings, self.N, self.nu, self.nd
+        qp = self.qp
+        tl0 = time.perf_counter()
+        xb, ub = self._xbar, self._ubar
+        xf, Ak, Bk = self.dyn.linearize(xb[:-1], ub[:, :nu])
+        defect = state_error(xf, xb[1:])
+        tl1 = time.perf_counter()
+        A = qp.A
+        V = A.values
+        V[A.blocks["dyn_A"]] = -Ak[:, self._maskA].ravel()
+        V[A.blocks["dyn_B"]] = -Bk[:, self._maskB].ravel()
+        l, u = qp.l, qp.u
+        # initial state
+        r0, r1 = self.rows["init"]
+        e0 = np.zeros(nd)
+        e0[:NDX] = state_error(x[None], xb[:1])[0]
+        if self.n_s:
+            e0[NDX] = self._s_measured(x) - self._sbar[0] if hasattr(self, "_s_measured") else 0.0
+        l[r0:r1] = e0
+        u[r0:r1] = e0
+        # dynamics: dx_{k+1} - A dx_k - B du_k = d_k
+        r0, r1 = self.rows["dyn"]
+        dd = np.zeros((N, nd))
+        dd[:, :NDX] = defect
+        if self.n_s:
+            dd[:, NDX] = self._sbar[:-1] + self.dt * ub[:, nu] - self._sbar[1:]
+        l[r0:r1] = dd.ravel()
+        u[r0:r1] = dd.ravel()
+        # thrust (hard) and progress speed
+        r0, r1 = self.rows["thrust"]
+        lo = np.zeros((N, self.nuu))
+        hi = np.zeros((N, self.nuu))
+        hi[:, :nu] = self.f_max * self.health
+        if self.n_vs:
+            lo[:, nu], hi[:, nu] = self._vs_bounds()
+        l[r0:r1] = (lo - ub).ravel()
+        u[r0:r1] = (hi - ub).ravel()
+        tk = t + self.knot_times[1:]
+        # velocity and rate boxes (soft)
+        vlim, wlim = self._box_limits(tk)
+        r0, r1 = self.rows["box"]
+        vb, wb = xb[1:, 7:10], xb[1:, 10:13]
+        lb = np.empty((N, 12))
+        ubx = np.empty((N, 12))
+        ubx[:, 0:3] = vlim[:, None] - vb
+        lb[:, 0:3] = -INF
+        lb[:, 3:6] = -vlim[:, None] - vb
+        ubx[:, 3:6] = INF
+        ubx[:, 6:9] = wlim[:, None] - wb
+        lb[:, 6:9] = -INF
+        lb[:, 9:12] = -wlim[:, None] - wb
+        ubx[:, 9:12] = INF
+        l[r0:r1] = lb.ravel()
+        u[r0:r1] = ubx.ravel()
+        pbar = xb[1:, 0:3]
+        # keep-out half-spaces (soft)
+        K = st.keepout_rows
+        n_inside = 0
+        ko_saturated = False
+        if K:
+            idx, ko_saturated = self._select_keepouts(pbar)
+            G, h, active, inside = keepout_halfspaces(pbar, self.ellipsoids, idx, st.keepout_margin)
+            n_inside = int(inside.sum())
+            V[A.blocks["ko_x"]] = G.ravel()
+            r0, r1 = self.rows["ko"]
+            lk = np.where(active, h - np.einsum("nki,ni->nk", G, pbar), -INF)
+            l[r0:r1] = lk.ravel()
+            u[r0:r1] = INF
+        # keep-in tube (soft)
+        m = st.tube_sides
+        seg = self._tube_segments(tk, pbar)
+        D, e = tube_rows(pbar, seg, self.path, m, shrink=st.tube_guard)
+        V[A.blocks["tube_x"]] = D.ravel()
+        r0, r1 = self.rows["tube"]
+        l[r0:r1] = -INF
+        u[r0:r1] = (e - np.einsum("nki,ni->nk", D, pbar)).ravel()
+        # progress bounds (flyby)
+        if self.n_s:
+            r0, r1 = self.rows["prog"]
+            l[r0:r1] = -INF
+            u[r0:r1] = self.path_length - self._sbar[1:]
+        # cost
+        Px = self._stage_cost(tk, xb, ub)
+        tb = time.perf_counter()
+        Ax = A.data()
+        problem = self.backend.update(Px=Px, Ax=Ax)
+        if problem is not None:
+            return self._record_fail(t, t_start, SolveResult(SolveStatus.ERROR, message=problem), tl1 - tl0, time.perf_counter() - tl1)
+        if getattr(self, "_z_warm", None) is not None:
+            self.backend.warm_start(self._z_warm, self._y_warm)
+        elif self._z_prev is not None:
+            self.backend.warm_start(np.zeros(self.n_var), self._y_prev)
+        t_build = tb - tl1 + 0.0
+        z, y, res = self.backend.solve()
+        t_after = time.perf_counter()
+        build_ms = 1e3 * (t_after - tl1) - res.solve_ms
+        res = self._check(z, res)
+        if not res.status.ok:
+            return self._record_fail(t, t_start, res, tl1 - tl0, build_ms / 1e3)
+        # read the plan back
+        dX = z[: (N + 1) * nd].reshape(N + 1, nd)
+        dU = z[(N + 1) * nd: (N + 1) * nd + N * self.nuu].reshape(N, self.nuu)
+        self._xbar = state_retract(xb, dX[:, :NDX])
+        self._ubar = ub + dU
+        self._ubar[:, :nu] = np.clip(self._ubar[:, :nu], 0.0, self.f_max * self.health)
+        if self.n_s:
+            self._sbar = self._sbar + dX[:, NDX]
+        self._z_prev, self._y_prev = z, y
+        self._z_warm = None
+        slacks = z[self.isl(1, 0): self.isl(1, 0) + 3 * N].reshape(N, 3)
+        slack = {g: float(max(slacks[:, i].max(), 0.0)) for i, g in enumerate(GROUPS)}
+        slack["keep_out_rows_saturated"] = bool(ko_saturated)
+        slack["keep_out_inside"] = n_inside
+        total = 1e3 * (time.perf_counter() - t_start)
+        return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1)
+
+    def _check(self, z: np.ndarray, res: SolveResult) -> SolveResult:
+        if res.status is not SolveStatus.SOLVED:
+            return res
+        if z is None or z.shape != (self.n_var,) or not np.all(np.isfinite(z)):
+            return SolveResult(SolveStatus.NON_FINITE, res.iterations, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "non-finite solution")
+        self._A_csc.data[:] = self.qp.A.data()
+        Az = self._A_csc @ z
+        l, u = self.qp.l, self.qp.u
+        tol = 1e-3 + 1e-3 * np.maximum(np.abs(np.where(np.isfinite(l), l, 0)), np.abs(np.where(np.isfinite(u), u, 0)))
+        viol = np.maximum(l - Az, Az - u)
+        bad = self._hard_rows & (viol > tol)
+        if np.any(bad):
+            return SolveResult(SolveStatus.CONSTRAINT_VIOLATION, res.iterations, res.primal_residual, res.dual_residual,
+                               res.objective, res.solve_ms, f"{int(bad.sum())} hard rows violated, worst {float(viol[bad].max()):.3g}")
+        return res
+
+    def _record_fail(self, t, t_start, res: SolveResult, lin_s: float, build_s: float):
+        self.qp_failures += 1
+        # keep the shifted previous plan (already in _xbar/_ubar); drop the warm start
+        self._z_prev = self._y_prev = None
+        self._z_warm = None
+        total = 1e3 * (time.perf_counter() - t_start)
+        info = StepInfo(res, True, {g: float("nan") for g in GROUPS}, 1e3 * lin_s, 1e3 * build_s, total, 1)
+        u0 = np.clip(np.nan_to_num(self._ubar[0, :self.nu], nan=0.0), 0.0, self.f_max * self.health)
+        self._u_prev = u0
+        self._last_fail = ControlOutput(u0.copy(), self._current_plan(t), info)
+        return None
+
+    def _fail_step(self, t, t_start, res):
+        self._record_fail(t, t_start, res, 0.0, 0.0)
+        return self._last_fail if self._xbar is not None else ControlOutput(
+            np.zeros(self.nu), Plan(t, self.dt, np.full((self.N + 1, 13), np.nan), np.zeros((self.N, self.nu))),
+            self._last_fail.info)
+
+    def _select_keepouts(self, pbar: np.ndarray):
+        """The same ellipsoids for every stage: those within reach of the horizon's span.
+
+        Distance lower bound ``(sqrt(level) - 1) * a_min`` (exact scaling argument: the point at
+        level L is at least that far from the boundary) measured from the centre of the ball
+        enclosing the predicted positions, less its radius.
+        """
+        K = self.settings.keepout_rows
+        ell = self.ellipsoids
+        N = len(pbar)
+        idx = -np.ones((N, K), dtype=int)
+        if len(ell) == 0:
+            return idx, False
+        c = 0.5 * (pbar.min(axis=0) + pbar.max(axis=0))
+        rad = 0.5 * float(np.linalg.norm(pbar.max(axis=0) - pbar.min(axis=0)))
+        lvl = ell.level(c[None])[0]
+        lower = (np.sqrt(lvl) - 1.0) * ell.semi_axes.min(axis=1) - rad
+        cand = np.nonzero(lower <= self.settings.keepout_reach)[0]
+        saturated = len(cand) > K
+        cand = cand[np.argsort(lower[cand])][:K]
+        idx[:, : len(cand)] = cand[None, :]
+        return idx, saturated
+
+    # ---- hooks ---------------------------------------------------------------------------------
+    def _box_limits(self, tk: np.ndarray):
+        return np.full(len(tk), self.v_max), np.full(len(tk), self.w_max)
+
+    def _tube_segments(self, tk: np.ndarray, pbar: np.ndarray) -> np.ndarray:
+        _, seg, _ = self.path.distance(pbar)
+        return seg
+
+    def _stage_cost(self, tk: np.ndarray, xb: np.ndarray, ub: np.ndarray):
+        raise NotImplementedError
+
+    def _input_gradient(self, ub: np.ndarray) -> np.ndarray:
+        """Gradient of the input cost at ``ubar`` (R u + c + rate terms with u_{-1} = last applied)."""
+        st, nu = self.settings, self.nu
+        U = ub[:, :nu]
+        prev = np.vstack([self._u_prev[None], U[:-1]])
+        g = st.r_u * U + st.c_u + st.r_du * (U - prev)
+        g[:-1] -= st.r_du * (U[1:] - U[:-1])
+        return g
+
+
+class LingerMPC(SequentialMPC):
+    """Linger mode: track the timed reference, hold ``t_l`` at each point, stop at the last one."""
+
+    def __init__(self, mission: Mission, control_rate_hz: float = 10.0, settings: MPCSettings | None = None, **kw):
+        from .reference import LingerSchedule
+
+        self.schedule = LingerSchedule(mission)
+        super().__init__(mission, control_rate_hz, settings, **kw)
+
+    def _initial_guess(self, x, t):
+        xs = self.schedule.states(t + self.knot_times)
+        xs[0] = x
+        return xs, np.zeros((self.N, self.nuu)), None
+
+    def _box_limits(self, tk):
+        hold = self.schedule.holding(tk)
+        v = np.where(hold, self.settings.hold_speed, self.v_max)
+        return v, np.full(len(tk), self.w_max)
+
+    def _tube_segments(self, tk, pbar):
+        leg = self.schedule.leg_index(tk)
+        prev = np.maximum(leg - 1, 0)
+        _, d_leg = self.path.project(pbar, leg)
+        _, d_prev = self.path.project(pbar, prev)
+        return np.where(d_prev < d_leg, prev, leg)
+
+    def _stage_cost(self, tk, xb, ub):
+        N, nu = self.N, self.nu
+        ref = self.schedule.states(tk)
+        err = state_error(xb[1:], ref)
+        q = self.qp.q
+        qx = np.zeros((N + 1, self.nd))
+        qx[1:, :NDX] = self._W * err
+        q[: (N + 1) * self.nd] = qx.ravel()
+        gu = np.zeros((N, self.nuu))
+        gu[:, :nu] = self._input_gradient(ub)
+        o = (N + 1) * self.nd
+        q[o: o + N * self.nuu] = gu.ravel()
+        q[self.isl(1, 0): self.isl(1, 0) + 3 * N] = self.settings.slack_l1
+        return None  # P is constant in linger mode

@@ -1,0 +1,150 @@
+r"""Linger mode's time-parameterized reference through the inspection points.
+
+Each leg ``i -> i+1`` departs at ``t_i + t_l_i`` and is flown along the straight segment with a
+trapezoidal speed profile (acceleration ``a_ref``, cruise speed chosen so the leg ends at
+``t_{i+1}``); the attitude is slerped with the same normalized progress. Where the operator's
+time cannot be met within the limits (speed along the leg, body rate, acceleration), the arrival
+is moved to the earliest feasible time and every later time shifts with it; the delays are
+reported in :attr:`LingerSchedule.delays`.
+
+Speeds are bounded per component (the contract's box), so the speed allowed along a unit
+direction ``d`` is ``v_max / max_i |d_i|``; the reference uses a fraction ``speed_factor`` of it
+to leave the MPC room to correct errors.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .dynamics import make_state
+from .mission import Mission
+from .rotation import quat_error, quat_exp, quat_mul
+
+
+@dataclass(frozen=True)
+class Leg:
+    t_dep: float  #: departure [s]
+    t_arr: float  #: arrival [s]
+    p0: np.ndarray
+    p1: np.ndarray
+    q0: np.ndarray
+    q1: np.ndarray
+    v_cruise: float  #: [m/s]
+    t_acc: float  #: duration of the acceleration ramp [s]
+    rotvec: np.ndarray  #: body rotation vector from q0 to q1 [rad]
+
+    @property
+    def length(self) -> float:
+        return float(np.linalg.norm(self.p1 - self.p0))
+
+    def progress(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Distance along the leg [m] and speed [m/s] at times ``t`` (clipped to the leg)."""
+        tau = np.clip(t - self.t_dep, 0.0, self.t_arr - self.t_dep)
+        T = self.t_arr - self.t_dep
+        a = self.v_cruise / self.t_acc if self.t_acc > 0 else 0.0
+        s = np.where(
+            tau < self.t_acc, 0.5 * a * tau**2,
+            np.where(tau <= T - self.t_acc, 0.5 * a * self.t_acc**2 + self.v_cruise * (tau - self.t_acc),
+                     self.length - 0.5 * a * (T - tau) ** 2))
+        v = np.where(tau < self.t_acc, a * tau, np.where(tau <= T - self.t_acc, self.v_cruise, a * (T - tau)))
+        return s, v
+
+
+class LingerSchedule:
+    """Reference states ``x_ref(t)`` for linger mode, built once from a mission.
+
+    Args:
+        mission: the checked mission.
+        a_ref: acceleration of the reference profile [m/s^2] (well below what the thrusters give).
+        speed_factor: fraction of the speed limit along each leg the reference may use.
+        rate_factor: fraction of ``w_max`` the reference body rate may use.
+    """
+
+    def __init__(self, mission: Mission, *, a_ref: float = 0.03, speed_factor: float = 0.85, rate_factor: float = 0.7):
+        pts = mission.points
+        lim = mission.limits
+        self.points = pts
+        legs: list[Leg] = []
+        delays = []
+        shift = 0.0
+        t_prev_arr = pts[0].t
+        for i in range(len(pts) - 1):
+            p0, p1 = pts[i].r, pts[i + 1].r
+            d = p1 - p0
+            L = float(np.linalg.norm(d))
+            v_lim = speed_factor * lim.v_max / float(np.max(np.abs(d / L)))
+            rot = quat_error(pts[i + 1].q, pts[i].q)
+            ang = float(np.linalg.norm(rot))
+            t_dep = t_prev_arr + pts[i].t_l
+            T_req = pts[i + 1].t + shift - t_dep
+            # the slowest admissible profile: speed and rate both within limits
+            if ang > 1e-9:
+                # peak rate = ang * v_c / L per norm; bound the largest component
+                comp = float(np.max(np.abs(rot))) / ang
+                v_lim = min(v_lim, rate_factor * lim.w_max / (comp * ang) * L)
+            T_min = L / v_lim + v_lim / a_ref
+            T = max(T_req, T_min)
+            # cruise speed for duration T: L = v (T - v / a)
+            disc = (a_ref * T) ** 2 - 4.0 * a_ref * L
+            v_c = 0.5 * (a_ref * T - np.sqrt(max(disc, 0.0)))
+            v_c = min(v_c, v_lim)
+            t_acc = v_c / a_ref
+            legs.append(Leg(t_dep, t_dep + T, p0, p1, pts[i].q, pts[i + 1].q, v_c, t_acc, rot))
+            delay = T - T_req
+            delays.append(max(delay, 0.0))
+            shift += max(delay, 0.0)
+            t_prev_arr = t_dep + T
+        self.legs = tuple(legs)
+        self.delays = tuple(delays)
+        self.arrivals = tuple([pts[0].t] + [leg.t_arr for leg in legs])
+        self.departures = tuple(leg.t_dep for leg in legs)
+        self.t_end = t_prev_arr + pts[-1].t_l
+        self._arrays = {
+            "t_dep": np.array([g.t_dep for g in legs]), "t_arr": np.array([g.t_arr for g in legs]),
+            "L": np.array([g.length for g in legs]), "v_c": np.array([g.v_cruise for g in legs]),
+            "t_acc": np.array([g.t_acc for g in legs]), "p0": np.array([g.p0 for g in legs]),
+            "dir": np.array([(g.p1 - g.p0) / g.length for g in legs]), "q0": np.array([g.q0 for g in legs]),
+            "rotvec": np.array([g.rotvec for g in legs]),
+        }
+        self._arrivals = np.array(self.arrivals[1:])
+        self._next_dep = np.r_[np.array(self.departures[1:]), np.inf]
+
+    @property
+    def total_delay(self) -> float:
+        return float(sum(self.delays))
+
+    def leg_index(self, t: np.ndarray) -> np.ndarray:
+        """Index of the leg in progress (or being waited for) at each time, shape like ``t``."""
+        deps = np.array(self.departures)
+        return np.clip(np.searchsorted(deps, t, side="right") - 1, 0, len(self.legs) - 1)
+
+    def holding(self, t: np.ndarray) -> np.ndarray:
+        """True where the reference is at rest at a point (lingering, or after the last arrival)."""
+        t = np.asarray(t, dtype=float)
+        li = self.leg_index(t)
+        return (t < self.legs[0].t_dep) | ((t >= self._arrivals[li]) & (t < self._next_dep[li]))
+
+    def states(self, t: np.ndarray) -> np.ndarray:
+        """Reference 13-states at times ``t`` (1-D array) [r, q, v, w], vectorized."""
+        t = np.atleast_1d(np.asarray(t, dtype=float))
+        A = self._arrays
+        li = self.leg_index(t)
+        tdep, tarr, L = A["t_dep"][li], A["t_arr"][li], A["L"][li]
+        vc, tacc = A["v_c"][li], A["t_acc"][li]
+        T = tarr - tdep
+        tau = np.clip(t - tdep, 0.0, T)
+        acc = np.divide(vc, tacc, out=np.zeros_like(vc), where=tacc > 0)
+        s = np.where(tau < tacc, 0.5 * acc * tau**2,
+                     np.where(tau <= T - tacc, 0.5 * acc * tacc**2 + vc * (tau - tacc), L - 0.5 * acc * (T - tau) ** 2))
+        v = np.where(tau < tacc, acc * tau, np.where(tau <= T - tacc, vc, acc * (T - tau)))
+        frac = s / L
+        d = A["dir"][li]
+        rot = A["rotvec"][li]
+        out = np.empty((len(t), 13))
+        out[:, 0:3] = A["p0"][li] + (frac * L)[:, None] * d
+        out[:, 3:7] = quat_mul(A["q0"][li], quat_exp(frac[:, None] * rot))
+        out[:, 7:10] = d * v[:, None]
+        out[:, 10:13] = rot * (v / L)[:, None]  # body rate of the slerp (constant axis in B)
+        return out

@@ -1,0 +1,190 @@
+"""QP backends behind one interface: OSQP (warm-started, fixed pattern) and Clarabel (via qpsolvers).
+
+A backend is set up once with a :class:`~qpmpc.qp.QPData` and then, each step, told the new
+values. OSQP keeps its factorization workspace and only receives ``update(q, l, u, Px, Ax)``;
+Clarabel (an interior-point method, no warm start) is rebuilt from the same data each solve and
+serves as an independent cross-check.
+
+Known OSQP trap handled here: ``OSQP.update`` ignores the C layer's error code, so an update with
+``l > u`` or non-finite data is silently dropped and the *previous* problem is solved again. The
+backend therefore checks the data itself before every update and reports ``ERROR`` instead.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+
+import numpy as np
+
+from .errors import SolverError
+from .plan import SolveResult, SolveStatus
+from .qp import QPData
+
+_OSQP_STATUS = {
+    1: SolveStatus.SOLVED,
+    2: SolveStatus.SOLVED_INACCURATE,
+    3: SolveStatus.PRIMAL_INFEASIBLE,
+    4: SolveStatus.PRIMAL_INFEASIBLE,
+    5: SolveStatus.DUAL_INFEASIBLE,
+    6: SolveStatus.DUAL_INFEASIBLE,
+    7: SolveStatus.MAX_ITER,
+    8: SolveStatus.TIME_LIMIT,
+}
+
+DEFAULT_OSQP_SETTINGS = dict(
+    eps_abs=1e-4,
+    eps_rel=1e-4,
+    eps_prim_inf=1e-5,
+    eps_dual_inf=1e-5,
+    max_iter=4000,
+    polishing=False,
+    warm_starting=True,
+    adaptive_rho=True,
+    check_termination=5,
+    verbose=False,
+    scaling=10,
+)
+
+
+def _data_problem(qp: QPData, Px: np.ndarray | None, Ax: np.ndarray | None) -> str | None:
+    if not np.all(np.isfinite(qp.q)):
+        return "q has non-finite entries"
+    if Px is not None and not np.all(np.isfinite(Px)):
+        return "P has non-finite entries"
+    if Ax is not None and not np.all(np.isfinite(Ax)):
+        return "A has non-finite entries"
+    if np.any(np.isnan(qp.l)) or np.any(np.isnan(qp.u)):
+        return "bounds have NaN entries"
+    bad = np.nonzero(qp.l > qp.u)[0]
+    if bad.size:
+        return f"lower bound above upper bound in rows {bad[:5].tolist()}"
+    return None
+
+
+class OsqpBackend:
+    """OSQP with a fixed pattern: ``setup`` once, then ``update`` + warm start every step."""
+
+    name = "osqp"
+
+    def __init__(self, qp: QPData, **settings):
+        import osqp
+
+        self.qp = qp
+        self.settings = {**DEFAULT_OSQP_SETTINGS, **settings}
+        self._solver = osqp.OSQP()
+        problem = _data_problem(qp, qp.P.data(), qp.A.data())
+        if problem:
+            raise SolverError(f"cannot set up OSQP: {problem}")
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            self._solver.setup(qp.P.matrix(), qp.q, qp.A.matrix(), qp.l, qp.u, **self.settings)
+        self.n = qp.P.shape[0]
+        self.m = qp.A.shape[0]
+
+    def update(self, *, Px: np.ndarray | None = None, Ax: np.ndarray | None = None) -> str | None:
+        """Push the current q, l, u (and P, A values if given). Returns a problem or None."""
+        problem = _data_problem(self.qp, Px, Ax)
+        if problem:
+            return problem
+        kw = {"q": self.qp.q, "l": self.qp.l, "u": self.qp.u}
+        if Px is not None:
+            kw["Px"] = Px
+        if Ax is not None:
+            kw["Ax"] = Ax
+        self._solver.update(**kw)
+        return None
+
+    def warm_start(self, x: np.ndarray | None, y: np.ndarray | None):
+        self._solver.warm_start(x=x, y=y)
+
+    def set_limits(self, *, max_iter: int | None = None, time_limit: float | None = None):
+        kw = {}
+        if max_iter is not None:
+            kw["max_iter"] = int(max_iter)
+        if time_limit is not None:
+            kw["time_limit"] = float(time_limit)
+        if kw:
+            self._solver.update_settings(**kw)
+
+    def solve(self) -> tuple[np.ndarray, np.ndarray, SolveResult]:
+        t0 = time.perf_counter()
+        try:
+            res = self._solver.solve(raise_error=False)
+        except Exception as exc:  # a backend failure is a result, not a crash
+            return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, message=str(exc),
+                                                                                  solve_ms=1e3 * (time.perf_counter() - t0))
+        ms = 1e3 * (time.perf_counter() - t0)
+        info = res.info
+        status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.ERROR)
+        return res.x, res.y, SolveResult(status, int(info.iter), float(info.prim_res), float(info.dual_res),
+                                         float(info.obj_val), ms, str(info.status))
+
+
+class ClarabelBackend:
+    """Clarabel through qpsolvers: an interior-point cross-check (no warm start, rebuilt per solve)."""
+
+    name = "clarabel"
+
+    def __init__(self, qp: QPData, **settings):
+        import qpsolvers  # noqa: F401  (fail early if missing)
+
+        self.qp = qp
+        self.settings = settings
+        self.n = qp.P.shape[0]
+        self.m = qp.A.shape[0]
+
+    def update(self, *, Px=None, Ax=None) -> str | None:
+        return _data_problem(self.qp, Px, Ax)
+
+    def warm_start(self, x, y):
+        pass
+
+    def set_limits(self, *, max_iter=None, time_limit=None):
+        if max_iter is not None:
+            self.settings["max_iter"] = int(max_iter)
+        if time_limit is not None:
+            self.settings["time_limit"] = float(time_limit)
+
+    def solve(self) -> tuple[np.ndarray, np.ndarray, SolveResult]:
+        import scipy.sparse as sp
+        from qpsolvers import Problem, solve_problem
+
+        qp = self.qp
+        A = qp.A.matrix().tocsr()
+        l, u = qp.l, qp.u
+        eq = np.isfinite(l) & np.isfinite(u) & (np.abs(u - l) <= 1e-12)
+        up = ~eq & np.isfinite(u)
+        lo = ~eq & np.isfinite(l)
+        G = sp.vstack([A[up], -A[lo]]).tocsc()
+        h = np.concatenate([u[up], -l[lo]])
+        prob = Problem(qp.full_P(), qp.q, G, h, A[eq].tocsc(), l[eq])
+        t0 = time.perf_counter()
+        try:
+            sol = solve_problem(prob, solver="clarabel", **self.settings)
+        except Exception as exc:
+            return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, message=str(exc))
+        ms = 1e3 * (time.perf_counter() - t0)
+        if not sol.found or sol.x is None:
+            return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, solve_ms=ms, message="clarabel: not found")
+        # multipliers in OSQP's convention: y > 0 on active upper bounds, < 0 on lower
+        y = np.zeros(self.m)
+        nu_, nl_ = int(up.sum()), int(lo.sum())
+        if sol.z is not None and len(sol.z) == nu_ + nl_:
+            y[up] += sol.z[:nu_]
+            y[lo] -= sol.z[nu_:]
+        if sol.y is not None and len(sol.y) == int(eq.sum()):
+            y[eq] = sol.y
+        return sol.x, y, SolveResult(SolveStatus.SOLVED, 0, float(sol.primal_residual()), float(sol.dual_residual()),
+                                     float(qp.objective(sol.x)), ms, "clarabel solved")
+
+
+BACKENDS = {"osqp": OsqpBackend, "clarabel": ClarabelBackend}
+
+
+def make_backend(name: str, qp: QPData, **settings):
+    try:
+        cls = BACKENDS[name]
+    except KeyError:
+        raise SolverError(f"unknown QP backend {name!r}; expected one of {sorted(BACKENDS)}") from None
+    return cls(qp, **settings)

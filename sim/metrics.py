@@ -1,0 +1,112 @@
+"""Figures of merit of a flight, judged against the true geometry and the mission's path.
+
+Everything here is computed from the logged states alone (never from the controller's own
+constraint code), so the figures are evidence about the flight, not about the plan.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from qpmpc.mission import Mission
+
+
+def polyline_distance(points: np.ndarray, radii: np.ndarray, p: np.ndarray):
+    """Distance of each ``p`` (``(M, 3)``) to the polyline, and the keep-in radius at the nearest point."""
+    best = np.full(len(p), np.inf)
+    rad = np.zeros(len(p))
+    for a, b, ra, rb in zip(points[:-1], points[1:], radii[:-1], radii[1:]):
+        d = b - a
+        tau = np.clip((p - a) @ d / (d @ d), 0.0, 1.0)
+        dist = np.linalg.norm(p - (a + tau[:, None] * d), axis=1)
+        better = dist < best
+        best = np.where(better, dist, best)
+        rad = np.where(better, (1 - tau) * ra + tau * rb, rad)
+    return best, rad
+
+
+def ellipsoid_depth(p: np.ndarray, center: np.ndarray, R: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Depth [m] of points inside an ellipsoid (distance to its boundary), 0 outside.
+
+    For ``y = R^T (p - c)`` inside, the nearest boundary point is ``y_i a_i^2 / (a_i^2 + lam)`` with
+    ``lam`` in ``(-a_min^2, 0]`` the root of an increasing function there; found by bisection.
+    """
+    y = (p - center) @ R
+    lvl = np.sum((y / a) ** 2, axis=1)
+    depth = np.zeros(len(p))
+    ins = np.nonzero(lvl < 1.0)[0]
+    if ins.size == 0:
+        return depth
+    a2 = a**2
+    yi = y[ins]
+    lo = np.full(ins.size, -a2.min() * (1 - 1e-12))
+    hi = np.zeros(ins.size)
+    for _ in range(100):
+        mid = 0.5 * (lo + hi)
+        g = np.sum(a2 * yi**2 / (a2 + mid[:, None]) ** 2, axis=1) - 1.0
+        hi = np.where(g > 0, mid, hi)
+        lo = np.where(g > 0, lo, mid)
+    lam = 0.5 * (lo + hi)
+    ys = yi * a2 / (a2 + lam[:, None])
+    depth[ins] = np.linalg.norm(ys - yi, axis=1)
+    return depth
+
+
+def keepout_depth(mission: Mission, p: np.ndarray) -> np.ndarray:
+    """Largest depth inside any keep-out ellipsoid, per point."""
+    out = np.zeros(len(p))
+    for b in mission.station.bodies:
+        e = b.keep_out
+        out = np.maximum(out, ellipsoid_depth(p, e.center, e.rotation, e.semi_axes))
+    return out
+
+
+def sphere_clearance(mission: Mission, p: np.ndarray) -> np.ndarray:
+    """Distance from the vehicle sphere's surface to the nearest body (negative if overlapping)."""
+    return mission.station.signed_distance(p) - mission.vehicle.radius
+
+
+def route_floor_impulse(mission: Mission, inspect_time: float) -> float:
+    """The point-mass impulse floor of the route at constant speed (issue #4).
+
+    ``m v (2 + sum_i 2 sin(theta_i / 2))`` with ``v`` = route length / inspect time and
+    ``theta_i`` the turning angle at each interior point.
+    """
+    P = mission.positions
+    d = np.diff(P, axis=0)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    cosang = np.clip(np.sum(d[:-1] * d[1:], axis=1), -1.0, 1.0)
+    theta = np.arccos(cosang)
+    v = mission.route_length / inspect_time
+    return float(mission.vehicle.mass * v * (2.0 + np.sum(2.0 * np.sin(theta / 2.0))))
+
+
+def summarize(mission: Mission, times: np.ndarray, states: np.ndarray, *, pass_radius: float = 0.25):
+    """Path-following figures of a logged flight (``states``: ``(T, 13)`` at ``times``).
+
+    A point counts as passed once the vehicle centre has come within ``min(pass_radius, r_in)``
+    of it, in order. The mission is complete at the first time every point has been passed and
+    the vehicle is at rest (speed < 0.01 m/s) within 0.1 m of the last one.
+    """
+    P = mission.positions
+    radii = np.array([pt.r_in for pt in mission.points])
+    pos = states[:, 0:3]
+    speed = np.linalg.norm(states[:, 7:10], axis=1)
+    lat, rad = polyline_distance(P, radii, pos)
+    nxt = 1  # the vehicle starts at point 0
+    passed_at = [float(times[0])]
+    completed_at = None
+    for k in range(len(times)):
+        while nxt < len(P) and np.linalg.norm(pos[k] - P[nxt]) <= min(pass_radius, radii[nxt]):
+            passed_at.append(float(times[k]))
+            nxt += 1
+        if nxt == len(P) and speed[k] < 0.01 and np.linalg.norm(pos[k] - P[-1]) <= 0.1:
+            completed_at = float(times[k])
+            break
+    return {
+        "lateral": lat,
+        "keepin_excess": np.maximum(lat - rad, 0.0),
+        "speed": speed,
+        "passed_at": passed_at,
+        "completed_at": completed_at,
+    }
