@@ -147,8 +147,11 @@ class Dynamics:
             xs[k + 1] = self.step(xs[k], u)
         return xs
 
-    def linearize(self, x: np.ndarray, u: np.ndarray):
+    def linearize(self, x: np.ndarray, u: np.ndarray, dt=None):
         """Error-state Jacobians of the discrete map at ``(x, u)``, batched.
+
+        ``dt`` [s] defaults to the model's step; an array gives each batch entry its own step
+        (non-uniform MPC knots).
 
         Returns:
             ``(xn, A, B)``: ``xn = f(x, u)`` (13), ``A`` (12 x 12) and ``B`` (12 x n) with
@@ -159,13 +162,14 @@ class Dynamics:
         ``K1 = F1``, ``K2 = F2 (I + h/2 K1)``, ``K3 = F3 (I + h/2 K2)``, ``K4 = F4 (I + h K3)``,
         ``Phi = I + h/6 (K1 + 2 K2 + 2 K3 + K4)`` (likewise for the input).
         """
-        h = self.dt
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         single = x.ndim == 1
         if single:
             x, u = x[None], u[None]
         n = len(x)
+        h = np.broadcast_to(np.asarray(self.dt if dt is None else dt, dtype=float), (n,))[:, None]
+        hm = h[:, :, None]
         k1 = self.xdot(x, u)
         x2 = x + 0.5 * h * k1
         k2 = self.xdot(x2, u)
@@ -178,10 +182,10 @@ class Dynamics:
         # Fu is the same constant block for the w rows; only the v rows depend on the stage
         G1, G2, G3, G4 = G[:n], G[n:2 * n], G[2 * n:3 * n], G[3 * n:]
         FG = np.concatenate([F1, G1], axis=2)  # [K1 | L1]
-        KL2 = np.concatenate([F2, G2], axis=2) + (0.5 * h) * (F2 @ FG)
-        KL3 = np.concatenate([F3, G3], axis=2) + (0.5 * h) * (F3 @ KL2)
-        KL4 = np.concatenate([F4, G4], axis=2) + h * (F4 @ KL3)
-        PG = (h / 6.0) * (FG + 2.0 * KL2 + 2.0 * KL3 + KL4)
+        KL2 = np.concatenate([F2, G2], axis=2) + (0.5 * hm) * (F2 @ FG)
+        KL3 = np.concatenate([F3, G3], axis=2) + (0.5 * hm) * (F3 @ KL2)
+        KL4 = np.concatenate([F4, G4], axis=2) + hm * (F4 @ KL3)
+        PG = (hm / 6.0) * (FG + 2.0 * KL2 + 2.0 * KL3 + KL4)
         PG[:, np.arange(NX), np.arange(NX)] += 1.0
         Phi, Gam = PG[:, :, :NX], PG[:, :, NX:]
         xn = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)

@@ -48,7 +48,11 @@ class MPCSettings:
 
     Attributes:
         horizon: number of knots ``N``.
-        dt: knot spacing [s] (defaults to the control period when None).
+        dt: spacing of the first knots [s] (defaults to the control period when None).
+        dt_growth, dt_max: knot ``k`` spans ``min(dt * dt_growth**k, dt_max)`` [s]; a growth above
+            1 gives fine knots where the command is decided and coarse ones far ahead, so a
+            horizon of 20 knots can see the next corner (non-uniform knots are resampled by
+            interpolation when the plan is shifted).
         keepout_margin: distance the plan keeps outside each keep-out ellipsoid [m]; larger
             than the monitor's trigger margin (safety/margins.py) so nominal plans never trip it.
         keepout_rows: reserved keep-out rows per stage (the largest number of ellipsoids in reach).
@@ -70,6 +74,8 @@ class MPCSettings:
 
     horizon: int = 20
     dt: float | None = None
+    dt_growth: float = 1.0
+    dt_max: float = 2.0
     keepout_margin: float = 0.10
     keepout_rows: int = 8
     keepout_reach: float = 3.0
@@ -97,6 +103,8 @@ class MPCSettings:
             raise ValueError(f"horizon must be >= 2, got {self.horizon}")
         if self.dt is not None and not self.dt > 0:
             raise ValueError(f"dt must be > 0 [s], got {self.dt}")
+        if not (self.dt_growth >= 1.0 and self.dt_max > 0):
+            raise ValueError(f"dt_growth must be >= 1 and dt_max > 0, got {self.dt_growth}, {self.dt_max}")
         if self.keepout_rows < 0 or self.tube_sides < 3:
             raise ValueError("keepout_rows must be >= 0 and tube_sides >= 3")
         if self.sqp_iterations < 1:
@@ -143,6 +151,9 @@ class SequentialMPC:
         self.control_dt = 1.0 / float(control_rate_hz)
         self.dt = st.dt if st.dt is not None else self.control_dt
         self.N = int(st.horizon)
+        self.knot_dt = np.minimum(self.dt * st.dt_growth ** np.arange(self.N), max(st.dt_max, self.dt))
+        self.uniform = bool(np.all(self.knot_dt == self.dt))
+        self._knot_times = np.r_[0.0, np.cumsum(self.knot_dt)]
         veh = model_vehicle or mission.vehicle
         self.vehicle = veh
         self.dyn = Dynamics(RigidBodyModel.from_vehicle(veh), self.dt)
@@ -244,7 +255,7 @@ class SequentialMPC:
         V[A.blocks["slack"]] = 1.0
         if self.n_s:
             V[A.blocks["dyn_s"]] = -1.0
-            V[A.blocks["dyn_vs"]] = -self.dt
+            V[A.blocks["dyn_vs"]] = -self.knot_dt
             V[A.blocks["prog"]] = 1.0
         # cost pattern
         P = SparseBuilder((n, n), upper=True)
@@ -329,7 +340,8 @@ class SequentialMPC:
 
     @property
     def knot_times(self) -> np.ndarray:
-        return np.arange(self.N + 1) * self.dt
+        """Offsets of the knots from the plan's start [s], shape ``(N + 1,)``."""
+        return self._knot_times
 
     def reset(self):
         self._xbar = self._ubar = self._sbar = None
@@ -362,7 +374,7 @@ class SequentialMPC:
     # ------------------------------------------------------------------------------------------
     def _current_plan(self, t: float) -> Plan:
         return Plan(t, self.dt, self._xbar.copy(), self._ubar[:, :self.nu].copy(),
-                    None if self._sbar is None else self._sbar.copy())
+                    None if self._sbar is None else self._sbar.copy(), self._knot_times.copy())
 
     def _initial_guess(self, x: np.ndarray, t: float):
         """Linearization trajectory for the first step: the mode's reference from ``x``."""
@@ -373,64 +385,71 @@ class SequentialMPC:
         if self._xbar is None:
             self._xbar, self._ubar, self._sbar = self._initial_guess(x, t)
             self._t_plan = t
+            self._z_warm = self._y_warm = None
             return
         shift = (t - self._t_plan) / self.dt
         n_shift = int(round(shift))
-        if abs(shift - n_shift) > 1e-6:
-            self._xbar, self._ubar, self._sbar = self._interp_shift(shift)
-        else:
+        if self.uniform and abs(shift - n_shift) < 1e-6:
             for _ in range(max(n_shift, 0)):
                 xb, ub = self._xbar, self._ubar
                 x_end = self.dyn.step(xb[-1], ub[-1, :self.nu])
                 self._xbar = np.vstack([xb[1:], x_end])
                 self._ubar = np.vstack([ub[1:], ub[-1:]])
                 if self._sbar is not None:
-                    s_end = self._sbar[-1] + self.dt * ub[-1, self.nu]
-                    self._sbar = np.r_[self._sbar[1:], s_end]
-            if self._z_prev is not None and n_shift == 1:
-                # the previous deviations are already folded into xbar/ubar: the new QP's
-                # solution is near zero except for the slacks, which shift with the stages
-                zs = np.where(self._z_shift >= 0, self._z_prev[np.maximum(self._z_shift, 0)], 0.0)
-                self._z_warm = np.zeros(self.n_var)
-                self._z_warm[self._slack_cols] = zs[self._slack_cols]
-                self._y_warm = np.where(self._y_shift >= 0, self._y_prev[np.maximum(self._y_shift, 0)], 0.0)
-            else:
-                self._z_warm = self._y_warm = None
+                    self._sbar = np.r_[self._sbar[1:], self._sbar[-1] + self.dt * ub[-1, self.nu]]
+        else:
+            self._xbar, self._ubar, self._sbar = self._resample(t - self._t_plan)
+        if self._z_prev is not None and n_shift == 1:
+            # the previous deviations are already folded into xbar/ubar: the new QP's
+            # solution is near zero except for the slacks, which shift with the stages
+            zs = np.where(self._z_shift >= 0, self._z_prev[np.maximum(self._z_shift, 0)], 0.0)
+            self._z_warm = np.zeros(self.n_var)
+            self._z_warm[self._slack_cols] = zs[self._slack_cols]
+            self._y_warm = np.where(self._y_shift >= 0, self._y_prev[np.maximum(self._y_shift, 0)], 0.0)
+        else:
+            self._z_warm = self._y_warm = None
         self._t_plan = t
 
-    def _interp_shift(self, shift: float):
-        """Resample the plan at ``t + k dt`` when the control period is not a knot spacing."""
-        N = self.N
+    def _resample(self, delta: float):
+        """The previous plan at the new knots ``delta + knot_times`` (interpolated, extended).
+
+        States are interpolated linearly (slerp for the attitude), inputs are piecewise
+        constant, and beyond the old plan's end it is extended with its last input.
+        """
         xb, ub = self._xbar, self._ubar
-        ext = [xb]
-        u_last = ub[-1, :self.nu]
-        x_last = xb[-1]
-        n_extra = int(np.ceil(shift)) + 1
-        for _ in range(n_extra):
-            x_last = self.dyn.step(x_last, u_last)
-            ext.append(x_last[None])
-        X = np.vstack(ext)
-        U = np.vstack([ub, np.repeat(ub[-1:], n_extra, axis=0)])
-        tk = shift + np.arange(N + 1)
-        i0 = np.floor(tk).astype(int)
-        a = (tk - i0)[:, None]
+        tau_old = self._knot_times
+        tau_new = delta + self._knot_times
+        X = [xb]
+        T = [tau_old]
+        U = [ub]
+        x_last, t_last, h = xb[-1], tau_old[-1], self.knot_dt[-1]
+        while t_last < tau_new[-1] + 1e-9:
+            x_last = self.dyn.step(x_last, ub[-1, :self.nu], h)
+            t_last = t_last + h
+            X.append(x_last[None])
+            T.append([t_last])
+            U.append(ub[-1:])
+        X = np.vstack(X)
+        T = np.concatenate(T)
+        U = np.vstack(U)
+        i0 = np.clip(np.searchsorted(T, tau_new, side="right") - 1, 0, len(T) - 2)
+        a = ((tau_new - T[i0]) / (T[i0 + 1] - T[i0]))[:, None]
         x0, x1 = X[i0], X[i0 + 1]
         out = x0 + a * (x1 - x0)
         out[:, 3:7] = quat_mul(x0[:, 3:7], quat_exp(a * quat_error(x1[:, 3:7], x0[:, 3:7])))
-        uu = U[np.minimum(np.floor(shift + np.arange(N)).astype(int), len(U) - 1)]
-        s = None
+        uu = U[i0[:-1]]
+        sb = None
         if self._sbar is not None:
-            sb = np.r_[self._sbar, self._sbar[-1] + self.dt * ub[-1, self.nu] * np.arange(1, n_extra + 1)]
-            s = sb[i0] + a[:, 0] * (sb[i0 + 1] - sb[i0])
-        self._z_warm = self._y_warm = None
-        return out, uu, s
+            sx = np.r_[self._sbar, self._sbar[-1] + np.cumsum(np.full(len(T) - len(tau_old), h)) * ub[-1, self.nu]]
+            sb = sx[i0] + a[:, 0] * (sx[i0 + 1] - sx[i0])
+        return out, uu, sb
 
     def _iterate(self, x: np.ndarray, t: float, t_start: float, it: int):
         st, N, nu, nd = self.settings, self.N, self.nu, self.nd
         qp = self.qp
         tl0 = time.perf_counter()
         xb, ub = self._xbar, self._ubar
-        xf, Ak, Bk = self.dyn.linearize(xb[:-1], ub[:, :nu])
+        xf, Ak, Bk = self.dyn.linearize(xb[:-1], ub[:, :nu], self.knot_dt)
         defect = state_error(xf, xb[1:])
         tl1 = time.perf_counter()
         A = qp.A
@@ -451,7 +470,7 @@ class SequentialMPC:
         dd = np.zeros((N, nd))
         dd[:, :NDX] = defect
         if self.n_s:
-            dd[:, NDX] = self._sbar[:-1] + self.dt * ub[:, nu] - self._sbar[1:]
+            dd[:, NDX] = self._sbar[:-1] + self.knot_dt * ub[:, nu] - self._sbar[1:]
         l[r0:r1] = dd.ravel()
         u[r0:r1] = dd.ravel()
         # thrust (hard) and progress speed

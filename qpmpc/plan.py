@@ -66,6 +66,7 @@ class Plan:
         states: ``(N + 1, 13)`` predicted states ``[r, q, v, w]`` (r, v in S; q B->S scalar last).
         inputs: ``(N, n)`` thruster forces [N].
         progress: ``(N + 1,)`` path progress [m] (flyby), else ``None``.
+        offsets: ``(N + 1,)`` knot times from ``t0`` [s] when the knots are not evenly spaced.
     """
 
     t0: float
@@ -73,6 +74,7 @@ class Plan:
     states: np.ndarray
     inputs: np.ndarray
     progress: np.ndarray | None = None
+    offsets: np.ndarray | None = None
 
     @property
     def horizon(self) -> int:
@@ -84,6 +86,9 @@ class Plan:
 
     @property
     def times(self) -> np.ndarray:
+        """Knot times [s]."""
+        if self.offsets is not None:
+            return self.t0 + self.offsets
         return self.t0 + self.dt * np.arange(len(self.states))
 
 

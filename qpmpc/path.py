@@ -1,0 +1,174 @@
+r"""Flyby mode's arc-length path: straight legs joined by small circular blends.
+
+Why blends rather than a spline: the inspection points are joined by straight legs in the
+operator's plan (and the keep-in tube is built around them), so the path stays *on* the
+polyline everywhere except within a few centimetres of each corner, where a circular arc
+tangent to both legs makes the tangent continuous (the contouring linearization needs a tangent
+that does not jump). Each blend's radius is chosen so that it cuts the corner by at most
+``max_cut`` and uses at most a quarter of either adjacent leg. A spline would wander off the
+legs between the points, costing lateral deviation everywhere.
+
+Along the path ``s`` in ``[0, L]`` [m]:
+
+* ``position(s)``, ``tangent(s)`` (unit), ``curvature(s)``;
+* ``attitude(s)``: slerp between consecutive inspection attitudes, with the corner's arc-midpoint
+  as the parameter of each interior point;
+* ``radius(s)``: the keep-in radius, linear between the points;
+* ``speed_limit(s)``: the largest progress speed the vehicle can hold there: the per-component
+  velocity box along the tangent, an optional cruise speed ``v_cruise`` (an even speed costs the
+  least impulse for a given time), the lateral acceleration on the blends, and the braking
+  distance to every slower place ahead (including rest at the end), all from ``a_brake``.
+
+Boundary effects: queries are clipped to ``[0, L]``; beyond ``L`` the path does not extend.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .rotation import quat_error, quat_exp, quat_mul
+
+
+class BlendedPath:
+    def __init__(self, points: np.ndarray, quats: np.ndarray, radii: np.ndarray, *, max_cut: float = 0.03,
+                 v_max: float = 0.3, w_max: float = 0.15, a_brake: float = 0.07, a_lat: float = 0.05,
+                 speed_factor: float = 0.95, rate_factor: float = 0.8, v_cruise: float = np.inf, ds: float = 0.01):
+        P = np.asarray(points, dtype=float)
+        self.points = P
+        self.quats = np.asarray(quats, dtype=float)
+        self.radii = np.asarray(radii, dtype=float)
+        d = np.diff(P, axis=0)
+        L = np.linalg.norm(d, axis=1)
+        u = d / L[:, None]
+        nseg = len(L)
+        # corner blends: tangent length tl_i and radius rho_i at interior point i
+        tl = np.zeros(len(P))
+        rho = np.zeros(len(P))
+        theta = np.zeros(len(P))
+        for i in range(1, nseg):
+            c = float(np.clip(u[i - 1] @ u[i], -1.0, 1.0))
+            th = np.arccos(c)
+            theta[i] = th
+            if th < 1e-6:
+                continue
+            # cut = rho (1/cos(th/2) - 1), tangent length = rho tan(th/2)
+            r_cut = max_cut / (1.0 / np.cos(th / 2) - 1.0)
+            r_len = 0.25 * min(L[i - 1], L[i]) / np.tan(th / 2)
+            rho[i] = min(r_cut, r_len)
+            tl[i] = rho[i] * np.tan(th / 2)
+        # pieces: (kind, s0, length, data)
+        pieces = []
+        s = 0.0
+        s_at_point = [0.0]
+        for i in range(nseg):
+            a = P[i] + u[i] * tl[i]
+            b = P[i + 1] - u[i] * tl[i + 1]
+            ll = float(np.linalg.norm(b - a))
+            pieces.append(("line", s, ll, (a, u[i])))
+            s += ll
+            if i + 1 < nseg and rho[i + 1] > 0:
+                t0 = u[i]
+                n0 = u[i + 1] - (u[i + 1] @ t0) * t0
+                n0 /= np.linalg.norm(n0)
+                arc = rho[i + 1] * theta[i + 1]
+                pieces.append(("arc", s, arc, (b, t0, n0, rho[i + 1])))
+                s_at_point.append(s + 0.5 * arc)
+                s += arc
+            elif i + 1 < nseg:
+                s_at_point.append(s)
+        s_at_point.append(s)
+        self.length = s
+        self.pieces = pieces
+        self.s_points = np.array(s_at_point)
+        self.blend_radius = rho
+        self.turn_angle = theta
+        self._starts = np.array([p[1] for p in pieces])
+        # rotation vectors between consecutive attitudes
+        self._rot = np.array([quat_error(self.quats[i + 1], self.quats[i]) for i in range(nseg)])
+        # speed limit on a fine grid
+        self.ds = ds
+        grid = np.linspace(0.0, s, max(int(np.ceil(s / ds)) + 1, 2))
+        t = self.tangent(grid)
+        cap = np.minimum(speed_factor * v_max / np.max(np.abs(t), axis=1), v_cruise)
+        kappa = self.curvature(grid)
+        with np.errstate(divide="ignore"):
+            cap = np.minimum(cap, np.where(kappa > 0, np.sqrt(a_lat / np.maximum(kappa, 1e-12)), np.inf))
+        # attitude rate: |d theta / ds| * v <= rate_factor * w_max (per component, approx by norm)
+        seg = self.segment(grid)
+        span = np.diff(self.s_points)[seg]
+        drate = np.max(np.abs(self._rot[seg]), axis=1) / span
+        cap = np.minimum(cap, np.where(drate > 0, rate_factor * w_max / np.maximum(drate, 1e-12), np.inf))
+        # braking: backward pass, and rest at the end
+        v = cap.copy()
+        v[-1] = 0.0
+        h = np.diff(grid)
+        for k in range(len(grid) - 2, -1, -1):
+            v[k] = min(v[k], np.sqrt(v[k + 1] ** 2 + 2 * a_brake * h[k]))
+        # (no forward pass: speeding up is limited by the dynamics in the MPC itself)
+        self._grid = grid
+        self._vlim = v
+        self.a_brake = a_brake
+
+    # ---- queries (vectorized over s) ---------------------------------------------------------
+    def _piece(self, s: np.ndarray) -> np.ndarray:
+        return np.clip(np.searchsorted(self._starts, s, side="right") - 1, 0, len(self.pieces) - 1)
+
+    def _eval(self, s: np.ndarray):
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        idx = self._piece(s)
+        pos = np.empty((len(s), 3))
+        tan = np.empty((len(s), 3))
+        kap = np.zeros(len(s))
+        for j in np.unique(idx):
+            kind, s0, ll, dat = self.pieces[j]
+            m = idx == j
+            sig = np.clip(s[m] - s0, 0.0, ll)
+            if kind == "line":
+                a, t0 = dat
+                pos[m] = a + sig[:, None] * t0
+                tan[m] = t0
+            else:
+                b, t0, n0, r = dat
+                ang = (sig / r)[:, None]
+                pos[m] = b + r * np.sin(ang) * t0 + r * (1 - np.cos(ang)) * n0
+                tan[m] = np.cos(ang) * t0 + np.sin(ang) * n0
+                kap[m] = 1.0 / r
+        return pos, tan, kap
+
+    def position(self, s) -> np.ndarray:
+        return self._eval(s)[0]
+
+    def tangent(self, s) -> np.ndarray:
+        return self._eval(s)[1]
+
+    def curvature(self, s) -> np.ndarray:
+        return self._eval(s)[2]
+
+    def segment(self, s) -> np.ndarray:
+        """Index of the leg (between inspection points ``i`` and ``i + 1``) that ``s`` belongs to."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        return np.clip(np.searchsorted(self.s_points, s, side="right") - 1, 0, len(self.points) - 2)
+
+    def _frac(self, s):
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        seg = self.segment(s)
+        span = self.s_points[seg + 1] - self.s_points[seg]
+        return seg, (s - self.s_points[seg]) / span, span
+
+    def attitude(self, s) -> np.ndarray:
+        """Reference attitude (B -> S, scalar last) at ``s``: slerp between the points."""
+        seg, f, _ = self._frac(s)
+        return quat_mul(self.quats[seg], quat_exp(f[:, None] * self._rot[seg]))
+
+    def attitude_rate(self, s, v) -> np.ndarray:
+        """Body rate [rad/s] of the reference attitude when moving at progress speed ``v``."""
+        seg, _, span = self._frac(s)
+        return self._rot[seg] * (np.asarray(v, dtype=float) / span)[:, None]
+
+    def radius(self, s) -> np.ndarray:
+        seg, f, _ = self._frac(s)
+        return (1 - f) * self.radii[seg] + f * self.radii[seg + 1]
+
+    def speed_limit(self, s) -> np.ndarray:
+        """Largest progress speed [m/s] at ``s`` (see the module docstring)."""
+        return np.interp(np.atleast_1d(np.asarray(s, dtype=float)), self._grid, self._vlim)
