@@ -185,6 +185,16 @@ class Polyline:
     def __post_init__(self):
         seg = np.diff(self.points, axis=0)
         object.__setattr__(self, "_lengths", np.linalg.norm(seg, axis=1))
+        object.__setattr__(self, "_dirs_cache", {})
+
+    def directions(self, seg: int, m: int) -> np.ndarray:
+        """The tube's ``m`` normal directions around segment ``seg`` (cached)."""
+        key = (int(seg), int(m))
+        d = self._dirs_cache.get(key)
+        if d is None:
+            d = tube_directions(self.points[seg + 1] - self.points[seg], m)
+            self._dirs_cache[key] = d
+        return d
 
     @property
     def n_segments(self) -> int:
@@ -244,7 +254,7 @@ def tube_rows(p: np.ndarray, seg: np.ndarray, path: Polyline, m: int, shrink: fl
     for s in np.unique(seg):
         rows = seg == s
         a = path.points[s]
-        dirs = tube_directions(path.points[s + 1] - a, m)
+        dirs = path.directions(s, m)
         D[rows] = dirs
         e[rows] = (dirs @ a)[None, :] + (r[rows] * cos_pm)[:, None]
     return D, e

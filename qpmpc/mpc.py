@@ -70,6 +70,8 @@ class MPCSettings:
         sqp_iterations: QP solves per step (1 = real-time iteration).
         max_iter, time_limit: per-solve guards of the backend (time in s, 0 = none).
         solver: "osqp" or "clarabel".
+        estimate_health: infer failed (stuck-off) thrusters from one-step residuals and stop
+            planning with them (qpmpc/health.py); the controller is never told of a fault.
     """
 
     horizon: int = 20
@@ -97,6 +99,7 @@ class MPCSettings:
     time_limit: float = 0.0
     solver: str = "osqp"
     solver_settings: dict = field(default_factory=dict)
+    estimate_health: bool = True
 
     def __post_init__(self):
         if int(self.horizon) < 2:
@@ -170,12 +173,20 @@ class SequentialMPC:
         if st.time_limit or st.max_iter:
             self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)
         self._xbar: np.ndarray | None = None
+        self._x_ext: np.ndarray | None = None
         self._ubar: np.ndarray | None = None
         self._sbar: np.ndarray | None = None
         self._t_plan: float | None = None
         self._z_prev: np.ndarray | None = None
         self._y_prev: np.ndarray | None = None
         self._u_prev = np.zeros(self.nu)
+        self._x_prev: np.ndarray | None = None
+        self.estimator = None
+        if self.settings.estimate_health:
+            from .health import ThrusterHealthEstimator
+
+            self.estimator = ThrusterHealthEstimator(self.dyn, self.control_dt)
+        self.inferred_failed = np.zeros(self.nu, dtype=bool)
 
     # ------------------------------------------------------------------------------------------
     # layout
@@ -345,10 +356,15 @@ class SequentialMPC:
 
     def reset(self):
         self._xbar = self._ubar = self._sbar = None
+        self._x_ext = None
         self._t_plan = None
         self._z_prev = self._y_prev = None
         self._u_prev = np.zeros(self.nu)
+        self._x_prev = None
         self.qp_failures = 0
+        if self.estimator is not None:
+            self.estimator.reset()
+        self.inferred_failed[:] = False
 
     def step(self, x: np.ndarray, t: float) -> ControlOutput:
         """One control step from the measured 13-state ``x`` at time ``t`` [s]."""
@@ -366,6 +382,7 @@ class SequentialMPC:
         u0 = self._ubar[0, :self.nu]
         u0 = np.clip(u0, 0.0, self.f_max * self.health)
         self._u_prev = u0
+        self._x_prev = x.copy()
         plan = self._current_plan(t)
         return ControlOutput(u0.copy(), plan, info)
 
@@ -384,6 +401,7 @@ class SequentialMPC:
     def _shift(self, x: np.ndarray, t: float):
         if self._xbar is None:
             self._xbar, self._ubar, self._sbar = self._initial_guess(x, t)
+            self._x_ext = None
             self._t_plan = t
             self._z_warm = self._y_warm = None
             return
@@ -392,7 +410,7 @@ class SequentialMPC:
         if self.uniform and abs(shift - n_shift) < 1e-6:
             for _ in range(max(n_shift, 0)):
                 xb, ub = self._xbar, self._ubar
-                x_end = self.dyn.step(xb[-1], ub[-1, :self.nu])
+                x_end = self._x_ext if (self._x_ext is not None and n_shift == 1) else self.dyn.step(xb[-1], ub[-1, :self.nu])
                 self._xbar = np.vstack([xb[1:], x_end])
                 self._ubar = np.vstack([ub[1:], ub[-1:]])
                 if self._sbar is not None:
@@ -423,8 +441,10 @@ class SequentialMPC:
         T = [tau_old]
         U = [ub]
         x_last, t_last, h = xb[-1], tau_old[-1], self.knot_dt[-1]
+        first = True
         while t_last < tau_new[-1] + 1e-9:
-            x_last = self.dyn.step(x_last, ub[-1, :self.nu], h)
+            x_last = self._x_ext if (first and self._x_ext is not None) else self.dyn.step(x_last, ub[-1, :self.nu], h)
+            first = False
             t_last = t_last + h
             X.append(x_last[None])
             T.append([t_last])
@@ -449,7 +469,22 @@ class SequentialMPC:
         qp = self.qp
         tl0 = time.perf_counter()
         xb, ub = self._xbar, self._ubar
-        xf, Ak, Bk = self.dyn.linearize(xb[:-1], ub[:, :nu], self.knot_dt)
+        # one batched linearization: the N stages, the plan's extension past its end (reused by the
+        # next shift), and on the first iteration the one-step prediction of the measured state
+        # from the previous measurement and command (for the thruster health estimate)
+        predict = it == 0 and self.estimator is not None and self._x_prev is not None
+        xs = [xb, self._x_prev[None]] if predict else [xb]
+        us = [ub[:, :nu], ub[-1:, :nu], self._u_prev[None]] if predict else [ub[:, :nu], ub[-1:, :nu]]
+        hs = np.r_[self.knot_dt, self.knot_dt[-1], self.control_dt] if predict else np.r_[self.knot_dt, self.knot_dt[-1]]
+        xf_all, A_all, B_all = self.dyn.linearize(np.concatenate(xs), np.concatenate(us), hs)
+        xf, Ak, Bk = xf_all[:N], A_all[:N], B_all[:N]
+        self._ext_lin = (xf_all[N], A_all[N], B_all[N])
+        self._x_ext = xf_all[N]
+        if predict:
+            failed = self.estimator.update(self._x_prev, self._u_prev, x, pred=xf_all[N + 1])
+            if np.any(failed & ~self.inferred_failed):
+                self.inferred_failed = failed.copy()
+                self.health = self.health & ~failed
         defect = state_error(xf, xb[1:])
         tl1 = time.perf_counter()
         A = qp.A
@@ -549,6 +584,9 @@ class SequentialMPC:
         dU = z[(N + 1) * nd: (N + 1) * nd + N * self.nuu].reshape(N, self.nuu)
         self._xbar = state_retract(xb, dX[:, :NDX])
         self._ubar = ub + dU
+        # the extension past the end, corrected to first order for the new last knot and input
+        xe, Ae, Be = self._ext_lin
+        self._x_ext = state_retract(xe, Ae @ dX[N, :NDX] + Be @ dU[N - 1, :nu])
         self._ubar[:, :nu] = np.clip(self._ubar[:, :nu], 0.0, self.f_max * self.health)
         if self.n_s:
             self._sbar = self._sbar + dX[:, NDX]

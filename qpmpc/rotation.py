@@ -52,21 +52,35 @@ def quat_right(q: np.ndarray) -> np.ndarray:
     return np.asarray(q, dtype=float)[..., _R_IDX] * _R_SGN
 
 
+def _rot_map() -> np.ndarray:
+    """Constant 16 x 9 map from the flattened outer product ``q q^T`` to the flattened ``R(q)``."""
+    x, y, z, w = 0, 1, 2, 3
+    terms = {
+        0: [(w, w, 1), (x, x, 1), (y, y, -1), (z, z, -1)], 1: [(x, y, 2), (w, z, -2)], 2: [(x, z, 2), (w, y, 2)],
+        3: [(x, y, 2), (w, z, 2)], 4: [(w, w, 1), (x, x, -1), (y, y, 1), (z, z, -1)], 5: [(y, z, 2), (w, x, -2)],
+        6: [(x, z, 2), (w, y, -2)], 7: [(y, z, 2), (w, x, 2)], 8: [(w, w, 1), (x, x, -1), (y, y, -1), (z, z, 1)],
+    }
+    M = np.zeros((16, 9))
+    for k, ts in terms.items():
+        for a, b, c in ts:
+            M[4 * a + b, k] += c
+    return M
+
+
+_ROT_MAP = _rot_map()
+
+
 def quat_to_rot(q: np.ndarray) -> np.ndarray:
     """Rotation matrix ``R(q)`` (B -> S) of a unit quaternion, shape ``(..., 3, 3)``.
 
-    Uses the homogeneous quadratic form ``(w^2 - v.v) I + 2 v v^T + 2 w [v]x``, so for a non-unit
-    ``q`` it returns ``|q|^2`` times the rotation of ``q / |q|``; the dynamics rely on that (it
-    keeps the model polynomial).
+    Uses the homogeneous quadratic form (each entry a quadratic in ``q``, computed as one
+    outer product times a constant map), so for a non-unit ``q`` it returns ``|q|^2`` times the
+    rotation of ``q / |q|``; the dynamics rely on that (it keeps the model polynomial).
     """
     q = np.asarray(q, dtype=float)
-    v = q[..., :3]
-    w = q[..., 3:4]
-    R = 2.0 * v[..., :, None] * v[..., None, :]
-    R += (2.0 * w[..., None]) * (q[..., _S_IDX] * _S_SGN)
-    d = (w[..., 0] ** 2 - np.sum(v * v, axis=-1))[..., None]
-    R[..., [0, 1, 2], [0, 1, 2]] += d
-    return R
+    lead = q.shape[:-1]
+    qq = (q[..., :, None] * q[..., None, :]).reshape(lead + (16,))
+    return (qq @ _ROT_MAP).reshape(lead + (3, 3))
 
 
 def rot_to_quat(R: np.ndarray) -> np.ndarray:

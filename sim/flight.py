@@ -225,6 +225,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
             "reason": None if trig is None else trig[1].reason,
         },
         "failed_thrusters": list(cfg.fail),
+        "controller_inferred_failed": [int(i) for i in np.nonzero(getattr(controller, "inferred_failed", np.zeros(0, bool)))[0]],
         "fail_at_s": float(cfg.fail_at) if cfg.fail else None,
         "fail_kind": cfg.fail_kind if cfg.fail else None,
         "points_passed": len(s["passed_at"]),
