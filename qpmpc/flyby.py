@@ -39,25 +39,27 @@ class FlybySettings(MPCSettings):
     Attributes:
         q_contour, q_lag: weights of the contouring and lag errors [1/m^2].
         q_prog: reward per metre of progress.
-        r_vs: quadratic weight on the progress speed.
+        r_vs: weight pulling the progress speed toward the speed-limit profile.
         max_cut: how far a corner blend may cut a corner [m].
         a_brake: deceleration the speed-limit profile plans with [m/s^2].
         a_lat: lateral acceleration allowed on the corner blends [m/s^2].
         v_cruise: largest progress speed [m/s] (the velocity box may allow more along diagonals).
+        a_accel: if set, the speed-limit profile also ramps up at this rate [m/s^2] from rest.
         end_zone: stages within this of the path's end hold the velocity at rest [m].
     """
 
     dt: float | None = 0.3
     q_contour: float = 400.0
     q_lag: float = 100.0
-    q_prog: float = 20.0
-    r_vs: float = 1.0
+    q_prog: float = 1.0
+    r_vs: float = 50.0
     q_pos: float = 0.0
     q_vel: float = 20.0
     max_cut: float = 0.10
     a_brake: float = 0.07
     a_lat: float = 0.10
     v_cruise: float = 0.27
+    a_accel: float | None = None
     end_zone: float = 0.02
 
 
@@ -72,7 +74,7 @@ class FlybyMPC(SequentialMPC):
         self.bpath = BlendedPath(mission.positions, np.array([p.q for p in mission.points]),
                                  np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,
                                  v_max=mission.limits.v_max, w_max=mission.limits.w_max, a_brake=settings.a_brake,
-                                 a_lat=settings.a_lat, v_cruise=settings.v_cruise)
+                                 a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel)
         self.path_length = self.bpath.length
         self._s_anchor = 0.0
         super().__init__(mission, control_rate_hz, settings, **kw)
@@ -166,7 +168,10 @@ class FlybyMPC(SequentialMPC):
         q[: (N + 1) * nd] = qx.ravel()
         gu = np.zeros((N, self.nuu))
         gu[:, :nu] = self._input_gradient(ub)
-        gu[:, nu] = st.r_vs * vs - st.q_prog * self.knot_dt
+        # progress reward, shaped: -q_prog dt v_s plus r_vs/2 (v_s - vlim(sbar))^2, whose
+        # unconstrained optimum sits at the speed limit, so the limit's bound row is rarely
+        # active (a linear reward pressing on an active bound makes ADMM crawl, as with slacks)
+        gu[:, nu] = st.r_vs * (vs - self.bpath.speed_limit(self._sbar[:-1])) - st.q_prog * self.knot_dt
         o = (N + 1) * nd
         q[o: o + N * self.nuu] = gu.ravel()
         q[self.isl(1, 0): self.isl(1, 0) + 3 * N] = st.slack_l1

@@ -576,7 +576,7 @@ class SequentialMPC:
         z, y, res = self.backend.solve()
         t_after = time.perf_counter()
         build_ms = 1e3 * (t_after - tl1) - res.solve_ms
-        res = self._check(z, res)
+        res = self._check(z, res, Ax)
         if not res.status.ok:
             return self._record_fail(t, t_start, res, tl1 - tl0, build_ms / 1e3)
         # read the plan back
@@ -599,12 +599,12 @@ class SequentialMPC:
         total = 1e3 * (time.perf_counter() - t_start)
         return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1)
 
-    def _check(self, z: np.ndarray, res: SolveResult) -> SolveResult:
+    def _check(self, z: np.ndarray, res: SolveResult, Ax: np.ndarray) -> SolveResult:
         if res.status is not SolveStatus.SOLVED:
             return res
         if z is None or z.shape != (self.n_var,) or not np.all(np.isfinite(z)):
             return SolveResult(SolveStatus.NON_FINITE, res.iterations, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "non-finite solution")
-        self._A_csc.data[:] = self.qp.A.data()
+        self._A_csc.data[:] = Ax
         Az = self._A_csc @ z
         l, u = self.qp.l, self.qp.u
         tol = 1e-3 + 1e-3 * np.maximum(np.abs(np.where(np.isfinite(l), l, 0)), np.abs(np.where(np.isfinite(u), u, 0)))

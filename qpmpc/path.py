@@ -32,7 +32,8 @@ from .rotation import quat_error, quat_exp, quat_mul
 class BlendedPath:
     def __init__(self, points: np.ndarray, quats: np.ndarray, radii: np.ndarray, *, max_cut: float = 0.03,
                  v_max: float = 0.3, w_max: float = 0.15, a_brake: float = 0.07, a_lat: float = 0.05,
-                 speed_factor: float = 0.95, rate_factor: float = 0.8, v_cruise: float = np.inf, ds: float = 0.01):
+                 speed_factor: float = 0.95, rate_factor: float = 0.8, v_cruise: float = np.inf,
+                 a_accel: float | None = None, v_start: float = 0.03, ds: float = 0.01):
         P = np.asarray(points, dtype=float)
         self.points = P
         self.quats = np.asarray(quats, dtype=float)
@@ -104,7 +105,12 @@ class BlendedPath:
         h = np.diff(grid)
         for k in range(len(grid) - 2, -1, -1):
             v[k] = min(v[k], np.sqrt(v[k + 1] ** 2 + 2 * a_brake * h[k]))
-        # (no forward pass: speeding up is limited by the dynamics in the MPC itself)
+        # forward pass from a small start speed: speeding up gently keeps the thrusters off
+        # their limits (saturated phases are where OSQP needs the most iterations)
+        if a_accel is not None:
+            v[0] = min(v[0], v_start)
+            for k in range(1, len(grid)):
+                v[k] = min(v[k], np.sqrt(v[k - 1] ** 2 + 2 * a_accel * h[k - 1]))
         self._grid = grid
         self._vlim = v
         self.a_brake = a_brake

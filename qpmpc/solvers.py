@@ -12,6 +12,7 @@ backend therefore checks the data itself before every update and reports ``ERROR
 
 from __future__ import annotations
 
+import math
 import time
 import warnings
 
@@ -48,16 +49,17 @@ DEFAULT_OSQP_SETTINGS = dict(
 
 
 def _data_problem(qp: QPData, Px: np.ndarray | None, Ax: np.ndarray | None) -> str | None:
-    if not np.all(np.isfinite(qp.q)):
+    # one reduction per array: a sum is finite iff every entry is (inf - inf and NaN propagate)
+    if not math.isfinite(float(qp.q.sum())):
         return "q has non-finite entries"
-    if Px is not None and not np.all(np.isfinite(Px)):
+    if Px is not None and not math.isfinite(float(Px.sum())):
         return "P has non-finite entries"
-    if Ax is not None and not np.all(np.isfinite(Ax)):
+    if Ax is not None and not math.isfinite(float(Ax.sum())):
         return "A has non-finite entries"
-    if np.any(np.isnan(qp.l)) or np.any(np.isnan(qp.u)):
+    if np.isnan(qp.l).any() or np.isnan(qp.u).any():
         return "bounds have NaN entries"
-    bad = np.nonzero(qp.l > qp.u)[0]
-    if bad.size:
+    if not (qp.l <= qp.u).all():
+        bad = np.nonzero(~(qp.l <= qp.u))[0]
         return f"lower bound above upper bound in rows {bad[:5].tolist()}"
     return None
 
@@ -81,18 +83,33 @@ class OsqpBackend:
             self._solver.setup(qp.P.matrix(), qp.q, qp.A.matrix(), qp.l, qp.u, **self.settings)
         self.n = qp.P.shape[0]
         self.m = qp.A.shape[0]
+        self._inf = float(self._solver.constant("OSQP_INFTY"))
 
     def update(self, *, Px: np.ndarray | None = None, Ax: np.ndarray | None = None) -> str | None:
         """Push the current q, l, u (and P, A values if given). Returns a problem or None."""
         problem = _data_problem(self.qp, Px, Ax)
         if problem:
             return problem
-        kw = {"q": self.qp.q, "l": self.qp.l, "u": self.qp.u}
-        if Px is not None:
-            kw["Px"] = Px
-        if Ax is not None:
-            kw["Ax"] = Ax
-        self._solver.update(**kw)
+        raw = getattr(self._solver, "_solver", None)
+        if raw is None:  # not the osqp>=1.0 Python interface we know: use the public call
+            kw = {"q": self.qp.q, "l": self.qp.l, "u": self.qp.u}
+            if Px is not None:
+                kw["Px"] = Px
+            if Ax is not None:
+                kw["Ax"] = Ax
+            self._solver.update(**kw)
+            return None
+        # the extension object directly: it returns the C layer's exit flag, which the public
+        # OSQP.update() discards; infinities are clipped to OSQP_INFTY as update() would
+        l = np.maximum(self.qp.l, -self._inf)
+        u = np.minimum(self.qp.u, self._inf)
+        flag = raw.update_data_vec(q=self.qp.q, l=l, u=u)
+        if flag:
+            return f"OSQP rejected the vector update (exit flag {flag})"
+        if Px is not None or Ax is not None:
+            flag = raw.update_data_mat(P_x=Px, P_i=None, A_x=Ax, A_i=None)
+            if flag:
+                return f"OSQP rejected the matrix update (exit flag {flag})"
         return None
 
     def warm_start(self, x: np.ndarray | None, y: np.ndarray | None):
