@@ -51,7 +51,7 @@ def _build_parser() -> argparse.ArgumentParser:
     m.add_argument("--seed", type=int, default=0)
     m.add_argument("--workers", type=int, default=1)
     m.add_argument("--out", default=None)
-    m.add_argument("--max-time", type=float, default=None)
+    m.add_argument("--mode", choices=["flyby", "linger"], default=None, help="overrides the mission file's mode")
     return p
 
 

@@ -164,19 +164,20 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
                 if not latched:
                     trig = (t, verdict)
                 u = monitor.command(x)
-                state_label = "hold"
+                state_label = monitor.state
         u = np.asarray(u, dtype=float)
         # the log row: state at t, the thrust applied over [t, t + dt)
         plant.apply(u)
         plant.advance()
         applied = plant.mean_forces
+        sent = plant.command  # what the vehicle's computer sent (after sanitizing), not what a faulty thruster gave
         pos = x[None, 0:3]
         clr = float(metrics.sphere_clearance(mission, pos)[0])
         lat = float(metrics.polyline_distance(P, radii, pos)[0][0])
         rows.append([t, *x.tolist(), *applied.tolist(), clr, lat, state_label, qp_status, ms])
         times.append(t)
         states.append(x)
-        u_prev = applied
+        u_prev = sent
         progress.update(t, state_label)
         # completion and end conditions
         while summ_pass < len(P) and np.linalg.norm(x[0:3] - P[summ_pass]) <= min(0.25, radii[summ_pass]):
@@ -186,7 +187,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
             completed_at = t
             break
         if monitor is not None and monitor.latched:
-            if speed < 0.01:
+            if speed < 0.01 and monitor.state == "hold":
                 held_since = t if held_since is None else held_since
                 if t - held_since >= HOLD_END_S:
                     break
@@ -236,6 +237,9 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     }
     if trig is not None:
         summary["monitor"]["figures"] = _jsonable(trig[1].figures)
+    if monitor is not None:
+        summary["monitor"]["check_ms"] = monitor.cost()
+        summary["monitor"]["suspected"] = {str(k): v for k, v in monitor.suspected.items()}
     if mission.mode is Mode.LINGER:
         summary["holds"] = _holds(mission, controller, times, states)
         summary["schedule_delay_s"] = float(controller.schedule.total_delay)
