@@ -1,0 +1,266 @@
+r"""Stop-and-hold: the fallback controller the monitor hands over to. No MPC, no OSQP.
+
+Each step computes a desired body wrench and allocates it over the healthy thrusters.
+
+Phases (from :meth:`StopAndHold.reset` on):
+
+``turn``  when braking in the current attitude is weak and a turn is shorter
+          (:func:`safety.reach.braking` with ``axis_turns``; turns are planned only about axes
+          with *clean* torque, i.e. of both signs at zero net force): attitude PD to the turned
+          attitude, zero force, torque prioritised.
+``brake`` force :math:`F = -m \min(a, |v|/\Delta t)\, \hat v` with ``a`` the larger of the LP
+          deceleration along the current body direction and the best one (saturating; the
+          ``|v|/dt`` cap makes the last step dead-beat instead of chattering).
+``hold``  entered at ``|v| < HOLD_SPEED_MPS``: the position is latched; if it is closer to a body
+          than ``FALLBACK_STANDOFF_M`` (needs a world) it is first moved out along the outward
+          normal of the nearest body. Then
+          :math:`F = m k_d (\mathrm{sat}_{v_a}(-\tfrac{k_p}{k_d} e_r) - v)` (a PD law in S whose
+          approach speed is capped at ``FALLBACK_APPROACH_SPEED_MPS``).
+
+Attitude, in every phase: :math:`\tau = J(-k_q\, \delta\theta - k_\omega \omega) + \omega \times
+J\omega` (``delta theta`` the body-frame rotation vector from the latched or turned attitude)
+when clean torque exists about every axis; otherwise rate damping only,
+:math:`\tau = -k_\omega J \omega`, and only when the allocated torque removes rotational energy
+(a PD law with one-sided torques pumps a rotation up).
+
+Allocation in two stages. (1) The force demand alone is fitted with the torque rows weighted 100
+times (``_PRIORITY``): the closest force the thrusters give *without* torque. (2) That force and
+the attitude torque are fitted with the force rows weighted 100 times (force prioritised over
+torque when both cannot be met). Only when less than half of a demand above ``FORCED_MIN_N`` can
+be given torque-free (coupled thrusters after failures) and no clean turn helps is the raw
+demand fitted with force priority, accepting the rotation it causes: stopping the translation
+comes first. Each fit is non-negative least squares (``scipy.optimize.nnls``) over the healthy
+columns with a small regularization toward low thrust, and bounded least squares
+(``scipy.optimize.lsq_linear``) when the NNLS solution exceeds ``f_max``; the stuck-on
+thrusters' wrench is subtracted from the demand first. The command is clipped to
+``[0, f_max]``, non-healthy thrusters are set to 0, and a malformed or non-finite state (or
+any internal error) gives the zero command.
+
+Cost: one LP per braking step (~1 ms); the first step, and a re-planned turn (at most
+``MAX_REPLANS``), search turns about the clean axes: up to ~50 LPs (~70 ms) after failures.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.optimize import lsq_linear, nnls
+
+from qpmpc.rotation import quat_error, quat_exp, quat_mul, quat_to_rot
+from qpmpc.vehicle import Vehicle
+
+from . import margins
+from .reach import braking, capability, health_masks, max_deceleration
+
+HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
+TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
+TURN_DONE_RATE_RADPS = 0.02  #: [rad/s] body rate that ends the turn phase
+FORCED_MIN_N = 0.02  #: [N] smallest unmet force demand for which a rotation is accepted to give it
+MAX_REPLANS = 5  #: turns re-planned at most while braking (when nothing pushes against v any more)
+_PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
+_REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
+_F_SCALE = 1.0  # [N] normalizer of force rows
+_TAU_SCALE = 0.12  # [N m] normalizer of torque rows
+
+
+class StopAndHold:
+    """Brake to rest, then hold position and attitude, over the healthy thrusters only.
+
+    Args:
+        vehicle: the vehicle (allocation matrix, mass, inertia, ``f_max``).
+        dt: control period [s].
+        healthy_mask: ``(n,)`` booleans, False for thrusters known or suspected failed
+            (``None``: all healthy).
+        stuck_on_mask: ``(n,)`` booleans, True for thrusters stuck at full thrust (their wrench
+            is compensated); ``None``: none.
+        world: an object with ``clearance(p, radius)`` and ``normal(p, radius)`` (a
+            :class:`safety.world.FclWorld`) to back away from close bodies; ``None``: no back-away.
+        standoff: hold no closer than this sphere clearance [m].
+        translation_bandwidth: [rad/s] natural frequency of the hold PD (critically damped).
+        attitude_bandwidth: [rad/s] natural frequency of the attitude PD (critically damped).
+    """
+
+    def __init__(self, vehicle: Vehicle, dt: float, healthy_mask=None, *, stuck_on_mask=None, world=None,
+                 standoff: float = margins.FALLBACK_STANDOFF_M, translation_bandwidth: float = 0.3,
+                 attitude_bandwidth: float = 0.8):
+        if not isinstance(vehicle, Vehicle):
+            raise TypeError(f"vehicle: expected a qpmpc Vehicle, got {type(vehicle).__name__}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: must be a finite number > 0 [s], got {dt!r}")
+        for name, val in (("standoff", standoff), ("translation_bandwidth", translation_bandwidth),
+                          ("attitude_bandwidth", attitude_bandwidth)):
+            if not (math.isfinite(val) and val >= 0 and (val > 0 or name == "standoff")):
+                raise ValueError(f"{name}: must be a finite number > 0, got {val!r}")
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        self.world = world
+        self.standoff = float(standoff)
+        w_t, w_a = float(translation_bandwidth), float(attitude_bandwidth)
+        self.kp, self.kd = w_t * w_t, 2.0 * w_t
+        self.kq, self.kw = w_a * w_a, 2.0 * w_a
+        self.J = np.array(vehicle.inertia, dtype=float)
+        self.M = np.array(vehicle.allocation, dtype=float)
+        self.f_max = vehicle.f_max
+        self.errors = 0  #: steps that raised inside (their command was zero)
+        self.set_health(healthy_mask, stuck_on_mask)
+        self.reset()
+
+    # ---- configuration --------------------------------------------------------------------------
+    def set_health(self, healthy_mask=None, stuck_on_mask=None) -> None:
+        """Change which thrusters may be used (e.g. when the monitor isolates a new failure).
+
+        Raises:
+            ValueError: a mask of the wrong length.
+        """
+        h, s = health_masks(self.vehicle, healthy_mask, stuck_on_mask)
+        self.healthy, self.stuck_on = h, s
+        self._cols = np.flatnonzero(h)
+        self._stuck_wrench = self.M[:, s] @ self.f_max[s]
+
+    def reset(self) -> None:
+        """Forget the latched references: the next :meth:`step` starts braking anew."""
+        self.phase = "idle"
+        self.q_ref: np.ndarray | None = None
+        self.r_hold: np.ndarray | None = None
+        self.backed_away_m = 0.0
+        self.steps = 0
+        self.forced_steps = 0  #: steps whose force needed torque (a rotation was accepted)
+        self._replans = 0
+
+    # ---- control ----------------------------------------------------------------------------------
+    def step(self, x) -> np.ndarray:
+        """The thruster command ``(n,)`` [N] for state ``x`` (13: r, q B->S scalar last, v in S,
+        w in B). Always finite, in ``[0, f_max]``, 0 on non-healthy thrusters; the zero command
+        when ``x`` is malformed or non-finite."""
+        n = self.vehicle.n_thrusters
+        try:
+            x = np.asarray(x, dtype=float)
+        except (TypeError, ValueError):
+            return np.zeros(n)
+        if x.shape != (13,) or not np.all(np.isfinite(x)):
+            return np.zeros(n)
+        qn = float(np.linalg.norm(x[3:7]))
+        if not qn > 1e-6:
+            return np.zeros(n)
+        try:
+            u = self._step(x, x[3:7] / qn)
+        except Exception:  # noqa: BLE001 - the last line of defence returns a command, always
+            self.errors += 1
+            u = np.zeros(n)
+        u = np.where(np.isfinite(u), u, 0.0)
+        u = np.clip(u, 0.0, self.f_max)
+        u[~self.healthy] = 0.0
+        return u
+
+    def _step(self, x: np.ndarray, q: np.ndarray) -> np.ndarray:
+        self.steps += 1
+        r, v, w = x[0:3], x[7:10], x[10:13]
+        m = self.vehicle.mass
+        R = quat_to_rot(q)
+        speed = float(np.linalg.norm(v))
+        if self.phase == "idle":
+            self._start(x, q, speed)
+        if self.phase == "turn":
+            err = quat_error(q, self.q_ref)
+            if np.linalg.norm(err) < TURN_DONE_RAD and np.linalg.norm(w) < TURN_DONE_RATE_RADPS:
+                self.phase = "brake"
+        if self.phase == "brake" and speed < HOLD_SPEED_MPS:
+            self._latch_hold(r)
+
+        cap = capability(self.vehicle, self.healthy, self.stuck_on)
+        if cap.alpha > 0 or self.phase == "turn":  # a turn is only planned about clean axes
+            dth = quat_error(q, self.q_ref)
+            tau = self.J @ (-self.kq * dth - self.kw * w) + np.cross(w, self.J @ w)
+        else:
+            # Without torque of both signs at zero force about every axis, an attitude PD pumps
+            # energy into a rotation (it only acts on the half-cycles it can); damp the rate only,
+            # and keep only torque that removes rotational energy (checked after allocation).
+            tau = -self.kw * (self.J @ w)
+        if self.phase == "turn":  # about a clean axis: torque without force
+            return self.allocate(np.concatenate([np.zeros(3), tau]), force_first=False)
+        if self.phase == "brake":
+            vhat = v / speed
+            a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
+            # ask at least the best the vehicle has; the zero-torque projection keeps what it can
+            F_S = -m * min(max(a, cap.best[1]), speed / self.dt) * vhat
+        else:  # hold
+            e = r - self.r_hold
+            v_des = -(self.kp / self.kd) * e
+            vn = float(np.linalg.norm(v_des))
+            if vn > margins.FALLBACK_APPROACH_SPEED_MPS:
+                v_des *= margins.FALLBACK_APPROACH_SPEED_MPS / vn
+            F_S = m * self.kd * (v_des - v)
+        F_B = R.T @ F_S
+        # Stage 1: the force closest to the demand that needs no torque (torque rows dominate).
+        # Stage 2: that force first, then what is left for the attitude torque. A force that
+        # would need torque (coupled thruster pairs after failures) is so not bought with a spin
+        # that the remaining thrusters might be unable to stop.
+        u0 = self.allocate(np.concatenate([F_B, np.zeros(3)]), force_first=False)
+        F_ok = self.M[:3] @ u0 + self._stuck_wrench[:3]
+        need = float(np.linalg.norm(F_B))
+        if need > FORCED_MIN_N and float(F_ok @ F_B) < 0.5 * need * need:
+            # Less than half of the demand can be given without torque.
+            if self.phase == "brake" and cap.clean_torque_axes and self._replans < MAX_REPLANS:
+                self._replans += 1  # a clean turn may point a better direction against v
+                self._start(x, q, speed)
+                if self.phase == "turn":
+                    dth = quat_error(q, self.q_ref)
+                    tau = self.J @ (-self.kq * dth - self.kw * w) + np.cross(w, self.J @ w)
+                    return self.allocate(np.concatenate([np.zeros(3), tau]), force_first=False)
+            # Otherwise stopping (or holding) the translation comes first, even at the price of
+            # a rotation: a spinning vehicle at rest is safer than one drifting into a module.
+            self.forced_steps += 1
+            return self.allocate(np.concatenate([F_B, tau]), force_first=True)
+        u = self.allocate(np.concatenate([F_ok, tau]), force_first=True)
+        if cap.alpha <= 0 and float((self.M[3:] @ u + self._stuck_wrench[3:]) @ w) > 0:
+            u = u0  # the attitude part would add rotational energy: give the force alone
+        return u
+
+    def _start(self, x: np.ndarray, q: np.ndarray, speed: float) -> None:
+        self.q_ref = q.copy()
+        if speed < HOLD_SPEED_MPS:
+            self._latch_hold(x[0:3])
+            return
+        b = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0, axis_turns=True)
+        if b.strategy == "turn_first":
+            self.q_ref = quat_mul(q, quat_exp(b.turn_angle * b.turn_axis))
+            self.phase = "turn"
+        else:
+            self.phase = "brake"
+
+    def _latch_hold(self, r: np.ndarray) -> None:
+        self.phase = "hold"
+        p = np.array(r, dtype=float)
+        rho = self.vehicle.radius
+        if self.world is not None and self.standoff > 0:
+            start = p.copy()
+            for _ in range(4):  # a few passes: moving out from one body may approach another
+                c = float(self.world.clearance(p, rho).distance)
+                if c >= self.standoff - 1e-6:
+                    break
+                p = p + self.world.normal(p, rho) * (self.standoff - c)
+            self.backed_away_m = float(np.linalg.norm(p - start))
+        self.r_hold = p
+
+    # ---- allocation --------------------------------------------------------------------------------
+    def allocate(self, wrench, *, force_first: bool = True) -> np.ndarray:
+        """Thrust ``(n,)`` [N] over the healthy thrusters that best gives the body wrench
+        ``[F_B; tau_B]`` (stuck-on contribution compensated), the prioritised part weighted
+        ``_PRIORITY`` times. Non-healthy entries are 0."""
+        n = self.vehicle.n_thrusters
+        u = np.zeros(n)
+        cols = self._cols
+        if cols.size == 0:
+            return u
+        W = np.asarray(wrench, dtype=float) - self._stuck_wrench
+        wf, wt = (_PRIORITY, 1.0) if force_first else (1.0, _PRIORITY)
+        D = np.array([wf / _F_SCALE] * 3 + [wt / _TAU_SCALE] * 3)
+        A = np.vstack([D[:, None] * self.M[:, cols], math.sqrt(_REG) * np.eye(cols.size)])
+        b = np.concatenate([D * W, np.zeros(cols.size)])
+        fmax = self.f_max[cols]
+        sol, _ = nnls(A, b)
+        if np.any(sol > fmax * (1 + 1e-9)):
+            sol = lsq_linear(A, b, bounds=(np.zeros(cols.size), fmax), method="bvls").x
+        u[cols] = sol
+        return u

@@ -1,0 +1,529 @@
+r"""The runtime safety monitor: independent checks of every control step, a latch, and the fallback.
+
+Independent of the MPC: the monitor reads only value objects (Station, Vehicle, Plan, StepInfo),
+judges clearance against the *true* shapes through FCL (never the planner's ellipsoids or
+half-spaces), computes the keep-in tube distance itself from the inspection points, and predicts
+one step with ``qpmpc.dynamics.Dynamics`` only to form the model residual. No OSQP.
+
+Each :meth:`Monitor.check` runs, in order of severity (the first failing one is the reason):
+
+=====================  ===================================================================
+``non_finite_state``   the measured state has NaN/inf entries (or a wrong shape)
+``invalid_attitude``   ``| |q| - 1 | > QUAT_NORM_TOL``
+``non_finite_input``   the previous command has NaN/inf entries (or a wrong shape)
+``input_out_of_bounds`` the previous command is outside ``[0, f_max]`` by more than ``INPUT_BOUND_TOL_N``
+``non_finite_plan``    the plan's states or inputs have NaN/inf entries
+``clearance``          measured sphere clearance < ``MONITOR_CLEARANCE_M``
+``reachability``       the braking path (stop from here with the healthy thrusters) comes
+                       closer than ``MONITOR_CLEARANCE_M``
+``plan_clearance``     the plan's predicted sweep comes closer than ``PLAN_CLEARANCE_M``
+``slack_keep_out``,    the QP used more than ``SLACK_TOL`` of slack on a safety group
+``slack_keep_in``
+``keep_in``            the vehicle centre is more than ``TUBE_TOLERANCE_M`` outside the tube
+``plan_keep_in``       a predicted centre is more than ``TUBE_TOLERANCE_M`` outside the tube
+``residual``           the model residual exceeded its threshold ``RESIDUAL_CONSECUTIVE``
+                       steps in a row
+``qp_failures``        ``MAX_CONSECUTIVE_QP_FAILURES`` consecutive unsolved QPs
+``deadline``           ``MAX_CONSECUTIVE_DEADLINE_MISSES`` consecutive steps over
+                       ``DEADLINE_FACTOR`` periods
+``monitor_error: ..``  a check raised: counted as a trigger, never propagated
+=====================  ===================================================================
+
+The first trigger latches the monitor (an :class:`Event` with time, reason and figures); from
+then on :meth:`Monitor.command` gives the stop-and-hold command, until :meth:`Monitor.reset`.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from qpmpc.dynamics import Dynamics, RigidBodyModel, state_error
+from qpmpc.plan import Plan, StepInfo
+from qpmpc.rotation import quat_to_rot
+from qpmpc.station import Station
+from qpmpc.vehicle import Vehicle
+
+from . import margins as mg
+from .fallback import StopAndHold
+from .reach import braking, capability, health_masks
+from .world import FclWorld
+
+
+@dataclass(frozen=True)
+class Verdict:
+    """Outcome of one check: ``ok``, the reason when not (a short key, see module table), and
+    the figures measured (floats, strings; for logs)."""
+
+    ok: bool
+    reason: str | None
+    figures: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Event:
+    """A trigger: time [s], reason and the figures at that step."""
+
+    t: float
+    reason: str
+    figures: dict
+
+
+# ---- keep-in tube ---------------------------------------------------------------------------------
+
+class KeepIn:
+    """The keep-in tube around the polyline through the inspection points, radius linearly
+    interpolated along each segment.
+
+    Args:
+        points: a sequence of ``(position, r_in)`` pairs, or of objects with attributes ``r``
+            and ``r_in`` (e.g. ``qpmpc.InspectionPoint``), at least one.
+
+    Raises:
+        ValueError: malformed, non-finite or non-positive entries.
+    """
+
+    def __init__(self, points):
+        pos, rad = [], []
+        for i, p in enumerate(points):
+            if hasattr(p, "r") and hasattr(p, "r_in"):
+                r, ri = p.r, p.r_in
+            else:
+                try:
+                    r, ri = p
+                except (TypeError, ValueError):
+                    raise ValueError(f"keep_in[{i}]: expected (position, r_in) or an object with .r and .r_in, got {p!r}") from None
+            r = np.asarray(r, dtype=float)
+            ri = float(ri)
+            if r.shape != (3,) or not np.all(np.isfinite(r)):
+                raise ValueError(f"keep_in[{i}].r: expected a finite 3-vector [m], got {np.asarray(r).tolist()}")
+            if not (math.isfinite(ri) and ri > 0):
+                raise ValueError(f"keep_in[{i}].r_in: must be a finite number > 0 [m], got {ri}")
+            pos.append(r)
+            rad.append(ri)
+        if not pos:
+            raise ValueError("keep_in: at least one point is needed")
+        self.positions = np.array(pos)
+        self.radii = np.array(rad)
+
+    def violation(self, p) -> np.ndarray:
+        """Distance [m] of each point ``p`` (``(..., 3)``) outside the tube (< 0 inside): the
+        smallest over segments of the distance to the segment minus the radius interpolated at
+        the projection."""
+        p = np.asarray(p, dtype=float)
+        flat = p.reshape(-1, 3)
+        a = self.positions[:-1]
+        b = self.positions[1:]
+        if len(a) == 0:  # a single point: a sphere
+            out = np.linalg.norm(flat - self.positions[0], axis=1) - self.radii[0]
+            return out.reshape(p.shape[:-1])
+        ab = b - a
+        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+        tau = np.clip(np.einsum("pij,ij->pi", flat[:, None, :] - a[None], ab) / L2, 0.0, 1.0)
+        proj = a[None] + tau[..., None] * ab[None]
+        d = np.linalg.norm(flat[:, None, :] - proj, axis=2)
+        r = (1 - tau) * self.radii[:-1][None] + tau * self.radii[1:][None]
+        return np.min(d - r, axis=1).reshape(p.shape[:-1])
+
+
+# ---- model residual and fault isolation ------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Residual:
+    """One residual evaluation.
+
+    Attributes:
+        error: ``(12,)`` error state ``x_meas (-) f(x_prev, u_prev)``.
+        ratio: largest component ratio to its threshold (> 1: exceeded).
+        exceeded: ``ratio > 1``.
+        run: consecutive exceeding steps so far.
+        suspects: ``{thruster: "off" | "on"}`` best explanation of the current run (may be empty).
+    """
+
+    error: np.ndarray
+    ratio: float
+    exceeded: bool
+    run: int
+    suspects: dict
+
+
+class FaultIsolator:
+    r"""Residual test and identification of failed thrusters from it.
+
+    Over one step the velocity residual of a thruster deviation ``du`` is, to first order,
+    :math:`\Delta v = \Delta t\, R M_F du / m`, :math:`\Delta\omega = \Delta t\, J^{-1} M_\tau du`.
+    A stuck-off thruster has ``du_i = -u_i`` (its command), a stuck-on one ``du_i = f_max - u_i``.
+    For the current run of exceeding steps (at most ``RESIDUAL_WINDOW``), the residuals and these
+    per-thruster signatures are stacked (normalized by the thresholds) and explained greedily:
+    the single hypothesis (thruster, off/on) that removes most of the remaining residual is
+    accepted while it removes a significant share, up to ``RESIDUAL_MAX_FAULTS``. Because a
+    hypothesis fixes the *amount* of the deviation from the command, an off thruster and an
+    opposite thruster stuck on are told apart as soon as the commands vary over the run.
+    """
+
+    def __init__(self, vehicle: Vehicle, dt: float):
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        self.dyn = Dynamics(RigidBodyModel.from_vehicle(vehicle), dt)
+        self.MF_m = vehicle.allocation[:3] / vehicle.mass
+        self.Ja = np.linalg.inv(vehicle.inertia) @ vehicle.allocation[3:]
+        self.f_max = vehicle.f_max
+        self.reset()
+
+    def reset(self) -> None:
+        self._run: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+
+    def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x: np.ndarray, dt: float) -> Residual:
+        x_pred = self.dyn.step(np.asarray(x_prev, float), np.asarray(u_prev, float), dt)
+        e = state_error(np.asarray(x, float), x_pred)
+        a_cmd = float(np.linalg.norm(self.MF_m @ u_prev))
+        al_cmd = float(np.linalg.norm(self.Ja @ u_prev))
+        thr_v = dt * (mg.RESIDUAL_ACCEL_MPS2 + mg.RESIDUAL_MODEL_REL_ERR * a_cmd)
+        thr_w = dt * (mg.RESIDUAL_ANG_ACCEL_RADPS2 + mg.RESIDUAL_MODEL_REL_ERR * al_cmd)
+        ratio = max(float(np.linalg.norm(e[0:3])) / mg.RESIDUAL_POS_M, float(np.linalg.norm(e[3:6])) / mg.RESIDUAL_ATT_RAD,
+                    float(np.linalg.norm(e[6:9])) / thr_v, float(np.linalg.norm(e[9:12])) / thr_w)
+        exceeded = ratio > 1.0
+        suspects: dict = {}
+        if exceeded:
+            q = x_prev[3:7] / np.linalg.norm(x_prev[3:7])
+            R = quat_to_rot(q)
+            G = np.vstack([dt * (R @ self.MF_m) / thr_v, dt * self.Ja / thr_w])  # (6, n)
+            y = np.concatenate([e[6:9] / thr_v, e[9:12] / thr_w])
+            self._run.append((y, G * (-u_prev), G * (self.f_max - u_prev)))
+            if len(self._run) > mg.RESIDUAL_WINDOW:
+                self._run.pop(0)
+            suspects = self._isolate()
+        else:
+            self._run.clear()
+        return Residual(e, ratio, exceeded, len(self._run), suspects)
+
+    def _isolate(self) -> dict:
+        Y = np.concatenate([r[0] for r in self._run])
+        n = self.vehicle.n_thrusters
+        # hypothesis a < n: thruster a stuck off; a >= n: thruster a - n stuck on
+        E = np.hstack([np.vstack([r[1] for r in self._run]), np.vstack([r[2] for r in self._run])])
+        G = E.T @ E
+        d = np.diag(G)
+        k = len(self._run)
+        valid = d > 1e-12  # a thruster never commanded gives no evidence of being off (etc.)
+        pair_ok = valid[:, None] & valid[None, :] & ~np.eye(2 * n, dtype=bool)
+        idx = np.arange(2 * n) % n
+        pair_ok &= idx[:, None] != idx[None, :]  # not off and on at once
+        res = Y.copy()
+        chosen: set[int] = set()
+        while len({h % n for h in chosen}) < mg.RESIDUAL_MAX_FAULTS:
+            base = float(res @ res)
+            if base < 0.25 * k:  # explained down to the noise floor
+                break
+            c = E.T @ res
+            free = valid & ~np.isin(idx, [h % n for h in chosen])
+            # single moves: gain = 2 c_a - G_aa; pair moves (two faults that partly cancel, as
+            # an opposite pair on one axis): gain = 2 c_a + 2 c_b - G_aa - G_bb - 2 G_ab
+            g1 = np.where(free, 2 * c - d, -np.inf)
+            g2 = 2 * c[:, None] + 2 * c[None, :] - d[:, None] - d[None, :] - 2 * G
+            g2 = np.where(pair_ok & free[:, None] & free[None, :], g2, -np.inf)
+            e1 = d  # energy of each move's own signature
+            e2 = d[:, None] + d[None, :] + 2 * G
+            # score: the gain less one noise unit per step and per hypothesis, and a hair more
+            # for "stuck on" (an opposite pair off or both on give the very same signature;
+            # off is the likelier fault, and the fallback treats both alike: not used)
+            prior = np.where(np.arange(2 * n) >= n, 1e-3 * k, 0.0)
+            s1 = g1 - k - prior
+            s2 = g2 - 2 * k - prior[:, None] - prior[None, :]
+            a = int(np.argmax(s1))
+            ab = np.unravel_index(int(np.argmax(s2)), s2.shape)
+            if len(chosen) + 2 > mg.RESIDUAL_MAX_FAULTS:
+                s2 = np.full_like(s2, -np.inf)
+            use_pair = s2[ab] > s1[a]
+            gain, energy, move = (g2[ab], e2[ab], [int(ab[0]), int(ab[1])]) if use_pair else (g1[a], e1[a], [a])
+            # accept a move that removes most of its own signature's energy and beats the noise
+            if not (max(s1[a], s2[ab]) > 0 and gain >= 0.5 * energy):
+                break
+            chosen.update(move)
+            res = res - E[:, move].sum(axis=1)
+        return {h % n: ("off" if h < n else "on") for h in sorted(chosen)}
+
+
+# ---- the monitor -----------------------------------------------------------------------------------
+
+class Monitor:
+    """Checks every control step, latches on the first trigger and then commands stop-and-hold.
+
+    Args:
+        station: the station (true shapes).
+        vehicle: the vehicle.
+        dt: control period [s].
+        keep_in: the tube, as accepted by :class:`KeepIn` (the inspection points with their
+            ``r_in``); ``None``: no tube checks.
+        healthy_mask: thrusters known failed before the flight (``None``: all healthy).
+        world: an :class:`FclWorld` of ``station`` to share (built here when ``None``).
+    """
+
+    def __init__(self, station: Station, vehicle: Vehicle, dt: float, *, keep_in=None, healthy_mask=None,
+                 world: FclWorld | None = None):
+        if not isinstance(vehicle, Vehicle):
+            raise TypeError(f"vehicle: expected a qpmpc Vehicle, got {type(vehicle).__name__}")
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt: must be a finite number > 0 [s], got {dt!r}")
+        self.station = station
+        self.vehicle = vehicle
+        self.dt = float(dt)
+        self.world = world if world is not None else FclWorld(station)
+        self.keep_in = None if keep_in is None else (keep_in if isinstance(keep_in, KeepIn) else KeepIn(keep_in))
+        self._base_healthy, _ = health_masks(vehicle, healthy_mask, None)
+        self.isolator = FaultIsolator(vehicle, dt)
+        self.fallback = StopAndHold(vehicle, dt, self._base_healthy, world=self.world)
+        capability(vehicle, self._base_healthy)  # ~0.1 s of LPs, here rather than in the first check
+        self.events: list[Event] = []
+        self.check_ms: list[float] = []
+        self.errors = 0
+        self.reset()
+
+    # ---- state ------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Unlatch and forget the run counters, suspected faults and the fallback's references.
+        The event list and the timing record are kept (they are the flight's log)."""
+        self.latched = False
+        self.trigger: Event | None = None
+        self.suspected: dict[int, str] = {}
+        self._x_prev: np.ndarray | None = None
+        self._t_prev: float | None = None
+        self._qp_fail = 0
+        self._late = 0
+        self._latched_reasons: set[str] = set()
+        self.isolator.reset()
+        self.fallback.set_health(self._base_healthy)
+        self.fallback.reset()
+
+    @property
+    def healthy_mask(self) -> np.ndarray:
+        """Thrusters assumed usable: not known failed and not suspected (off or on)."""
+        h = self._base_healthy.copy()
+        for i in self.suspected:
+            h[i] = False
+        return h
+
+    @property
+    def stuck_on_mask(self) -> np.ndarray:
+        s = np.zeros(self.vehicle.n_thrusters, dtype=bool)
+        for i, kind in self.suspected.items():
+            s[i] = kind == "on"
+        return s
+
+    @property
+    def state(self) -> str:
+        """``"nominal"``, or while latched the fallback phase (``"brake"``, ``"turn"``, ``"hold"``)."""
+        if not self.latched:
+            return "nominal"
+        return "brake" if self.fallback.phase == "idle" else self.fallback.phase
+
+    def cost(self) -> dict:
+        """Wall time of :meth:`check` so far [ms]: ``{"n", "p50", "p99", "max"}``."""
+        if not self.check_ms:
+            return {"n": 0, "p50": float("nan"), "p99": float("nan"), "max": float("nan")}
+        a = np.array(self.check_ms)
+        return {"n": int(a.size), "p50": float(np.median(a)), "p99": float(np.percentile(a, 99)), "max": float(a.max())}
+
+    # ---- the check -------------------------------------------------------------------------------
+    def check(self, t: float, x, plan: Plan | None = None, info: StepInfo | None = None,
+              u_applied_prev=None) -> Verdict:
+        """Run every check for the step at time ``t`` [s] with measured state ``x``, the plan and
+        step record the controller produced (or ``None``), and the command applied over the
+        previous period (what was *sent*, not the faulty plant's actual forces; ``None`` at the
+        first step). Never raises.
+
+        Returns:
+            the verdict of this step; while latched always ``ok=False`` with the latched reason
+            (``figures["now"]`` holds this step's own reason, if any).
+        """
+        t0 = time.perf_counter()
+        try:
+            reasons, figures = self._check(t, x, plan, info, u_applied_prev)
+        except Exception as exc:  # noqa: BLE001 - the monitor must never take the loop down
+            self.errors += 1
+            reasons, figures = [f"monitor_error: {type(exc).__name__}: {exc}"], {}
+            self._x_prev, self._t_prev = None, None  # do not build a residual on a broken step
+        ms = (time.perf_counter() - t0) * 1e3
+        self.check_ms.append(ms)
+        figures["check_ms"] = ms
+        figures["reasons"] = list(reasons)
+        reason = reasons[0] if reasons else None
+        tt = float(t) if isinstance(t, (int, float)) and math.isfinite(t) else float("nan")
+        if reason is not None and not self.latched:
+            self._latch(tt, reason, figures)
+        elif reason is not None and reason not in self._latched_reasons:
+            self._latched_reasons.add(reason)
+            self.events.append(Event(tt, reason, dict(figures, latched=True)))
+        if self.latched:
+            figures["now"] = reason
+            return Verdict(False, self.trigger.reason, figures)
+        return Verdict(True, None, figures)
+
+    def _latch(self, t: float, reason: str, figures: dict) -> None:
+        self.latched = True
+        self.trigger = Event(t, reason, dict(figures))
+        self.events.append(self.trigger)
+        self._latched_reasons.add(reason)
+        self.fallback.set_health(self.healthy_mask, self.stuck_on_mask)
+        self.fallback.reset()
+
+    def _check(self, t, x, plan, info, u_prev) -> tuple[list[str], dict]:
+        reasons: list[str] = []
+        fig: dict = {}
+        n = self.vehicle.n_thrusters
+        rho = self.vehicle.radius
+
+        # -- inputs --------------------------------------------------------------------------------
+        xa = _as_array(x)
+        if xa is None or xa.shape != (13,) or not np.all(np.isfinite(xa)):
+            self._x_prev = None
+            return ["non_finite_state"], fig
+        qn = float(np.linalg.norm(xa[3:7]))
+        fig["quat_norm"] = qn
+        if abs(qn - 1.0) > mg.QUAT_NORM_TOL:
+            reasons.append("invalid_attitude")
+        ua = None
+        if u_prev is not None:
+            ua = _as_array(u_prev)
+            if ua is None or ua.shape != (n,) or not np.all(np.isfinite(ua)):
+                reasons.append("non_finite_input")
+                ua = None
+            elif np.any(ua < -mg.INPUT_BOUND_TOL_N) or np.any(ua > self.vehicle.f_max + mg.INPUT_BOUND_TOL_N):
+                reasons.append("input_out_of_bounds")
+        plan_ok = plan is not None
+        if plan is not None:
+            st, ip = _as_array(getattr(plan, "states", None)), _as_array(getattr(plan, "inputs", None))
+            if st is None or st.ndim != 2 or st.shape[1] != 13 or not np.all(np.isfinite(st)) or ip is None or not np.all(np.isfinite(ip)):
+                reasons.append("non_finite_plan")
+                plan_ok = False
+
+        # -- geometry now and on the way to a stop ------------------------------------------------
+        r = xa[0:3]
+        c = self.world.clearance(r, rho)
+        fig["clearance_m"], fig["clearance_body"] = c.distance, c.body
+        if c.distance < mg.MONITOR_CLEARANCE_M:
+            reasons.append("clearance")
+        if "invalid_attitude" in reasons:  # nothing that needs the attitude can be judged
+            self._x_prev = None
+            return _ordered(reasons), fig
+        xs = xa.copy()
+        xs[3:7] /= qn
+        # the per-axis turn search (tens of LPs) only runs with weak straight braking, i.e. after
+        # failures are known; skipped once latched, when the verdict no longer matters
+        b = braking(self.vehicle, xs, self.dt + mg.REACH_EXTRA_LATENCY_S, self.healthy_mask, self.stuck_on_mask,
+                    axis_turns=not self.latched)
+        fig["stop_strategy"], fig["stop_distance_m"] = b.strategy, b.distance
+        if b.strategy != "at_rest":
+            sw = self.world.swept_clearance(b.path(r), rho)
+            fig["brake_clearance_m"], fig["brake_clearance_body"] = sw.distance, sw.body
+            if sw.distance < mg.MONITOR_CLEARANCE_M:
+                reasons.append("reachability")
+        else:
+            fig["brake_clearance_m"] = c.distance
+
+        if plan_ok:
+            pos = np.asarray(plan.states, float)[:, 0:3]
+            sw = self.world.swept_clearance(pos, rho)
+            fig["plan_clearance_m"], fig["plan_clearance_body"] = sw.distance, sw.body
+            if sw.distance < mg.PLAN_CLEARANCE_M:
+                reasons.append("plan_clearance")
+
+        # -- solver health --------------------------------------------------------------------------
+        if info is not None:
+            status = getattr(getattr(info, "result", None), "status", None)
+            solved = bool(getattr(status, "ok", False))
+            self._qp_fail = 0 if solved else self._qp_fail + 1
+            fig["qp_failures_run"] = self._qp_fail
+            if solved:
+                for group in ("keep_out", "keep_in"):
+                    s = float((getattr(info, "slack", None) or {}).get(group, 0.0))
+                    fig[f"slack_{group}"] = s
+                    if not (s <= mg.SLACK_TOL):  # NaN counts as used
+                        reasons.append(f"slack_{group}")
+            total_ms = float(getattr(info, "total_ms", 0.0))
+            late = not (total_ms <= self.dt * 1e3 * mg.DEADLINE_FACTOR)
+            self._late = self._late + 1 if late else 0
+            fig["step_ms"], fig["deadline_misses_run"] = total_ms, self._late
+
+        # -- keep-in tube ---------------------------------------------------------------------------
+        if self.keep_in is not None:
+            tv = float(self.keep_in.violation(r))
+            fig["tube_violation_m"] = tv
+            if tv > mg.TUBE_TOLERANCE_M:
+                reasons.append("keep_in")
+            if plan_ok:
+                pts = _resample(np.asarray(plan.states, float)[:, 0:3], 0.05)
+                ptv = float(np.max(self.keep_in.violation(pts)))
+                fig["plan_tube_violation_m"] = ptv
+                if ptv > mg.TUBE_TOLERANCE_M:
+                    reasons.append("plan_keep_in")
+
+        # -- model residual and fault isolation -------------------------------------------------
+        tf = float(t)
+        if self._x_prev is not None and ua is not None and self._t_prev is not None:
+            h = tf - self._t_prev
+            if 0 < h <= 10 * self.dt:
+                res = self.isolator.update(self._x_prev, ua, xs, h)
+                fig["residual_ratio"], fig["residual_run"] = res.ratio, res.run
+                if res.run >= mg.RESIDUAL_CONSECUTIVE:
+                    new = {i: k for i, k in res.suspects.items() if i not in self.suspected}
+                    if new:
+                        self.suspected.update(new)
+                        if self.latched:  # tell the fallback what it may no longer use
+                            self.fallback.set_health(self.healthy_mask, self.stuck_on_mask)
+                    reasons.append("residual")
+        fig["suspected"] = dict(self.suspected)
+        self._x_prev, self._t_prev = xs, tf
+
+        if self._qp_fail >= mg.MAX_CONSECUTIVE_QP_FAILURES:
+            reasons.append("qp_failures")
+        if self._late >= mg.MAX_CONSECUTIVE_DEADLINE_MISSES:
+            reasons.append("deadline")
+        return _ordered(reasons), fig
+
+    # ---- the fallback ---------------------------------------------------------------------------
+    def command(self, x) -> np.ndarray:
+        """The stop-and-hold command ``(n,)`` [N] for state ``x`` while latched (finite, within
+        bounds, zero on thrusters assumed failed; zero for a non-finite state).
+
+        Raises:
+            RuntimeError: the monitor is not latched (the controller is in charge).
+        """
+        if not self.latched:
+            raise RuntimeError("Monitor.command: the monitor has not triggered; the controller is in charge")
+        try:
+            return self.fallback.step(x)
+        except Exception:  # noqa: BLE001 - StopAndHold.step already guards; belt and braces
+            self.errors += 1
+            return np.zeros(self.vehicle.n_thrusters)
+
+
+_ORDER = ["non_finite_state", "invalid_attitude", "non_finite_input", "input_out_of_bounds", "non_finite_plan",
+          "clearance", "reachability", "plan_clearance", "slack_keep_out", "slack_keep_in", "keep_in",
+          "plan_keep_in", "residual", "qp_failures", "deadline"]
+
+
+def _ordered(reasons: list[str]) -> list[str]:
+    return sorted(dict.fromkeys(reasons), key=lambda r: _ORDER.index(r) if r in _ORDER else len(_ORDER))
+
+
+def _as_array(a) -> np.ndarray | None:
+    if a is None:
+        return None
+    try:
+        return np.asarray(a, dtype=float)
+    except (TypeError, ValueError):
+        return None
+
+
+def _resample(pts: np.ndarray, h: float) -> np.ndarray:
+    """Points along the polyline ``pts`` at arc-length spacing <= ``h``, both ends included."""
+    seg = np.linalg.norm(np.diff(pts, axis=0), axis=1)
+    cum = np.concatenate([[0.0], np.cumsum(seg)])
+    if cum[-1] <= 0:
+        return pts[:1]
+    s = np.linspace(0.0, cum[-1], int(math.ceil(cum[-1] / h)) + 1)
+    return np.stack([np.interp(s, cum, pts[:, i]) for i in range(3)], axis=1)

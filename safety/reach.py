@@ -1,0 +1,420 @@
+r"""Reachability: can the vehicle still stop, how far does it go before it does, and is that clear?
+
+Thrusters have three health states: healthy (any force in ``[0, f_max]``), failed off (0 N) and
+stuck on (``f_max``, a forced contribution that the healthy ones must cancel). Capabilities are
+linear programs over the healthy thrusters (``scipy.optimize.linprog``, HiGHS):
+
+.. math::
+    a(d) = \frac{1}{m} \max \{\alpha : M_F u = \alpha d,\ M_\tau u = 0,\ u \in U\}
+
+is the deceleration the vehicle can give along the body direction ``d`` without any torque
+(``U`` the per-thruster bounds, stuck-on ones fixed at ``f_max``). A straight stop against the
+velocity takes
+
+.. math:: s = |v| (t_{lat} + t_{turn}) + \frac{|v|^2}{2 \kappa a}
+
+with ``t_lat`` one control period, ``kappa = REACH_DECEL_FACTOR``, and either no turn
+(``d = -v_B/|v_B|``) or a turn first (bang-bang rest-to-rest rotation at a conservative angular
+acceleration, coasting meanwhile), whichever is shorter. Turns are only planned with *clean*
+torque (both signs at zero net force, so the turn leaves the velocity alone): to the best of a
+table of body directions when all three axes are clean, and on request (``axis_turns``) about
+each clean principal axis. The braking path is the segment of that length along the current
+velocity; the monitor sweeps the vehicle sphere along it through the FCL world.
+
+This module uses no MPC code and no OSQP.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+from scipy.optimize import linprog
+
+from qpmpc.rotation import quat_to_rot
+from qpmpc.vehicle import Vehicle
+
+from . import margins
+
+_EPS_FORCE = 1e-7  # [N] below this an LP optimum counts as zero
+
+
+# ---- health masks -----------------------------------------------------------------------------
+
+def health_masks(vehicle: Vehicle, healthy=None, stuck_on=None) -> tuple[np.ndarray, np.ndarray]:
+    """Checked boolean masks ``(healthy, stuck_on)`` of length ``n``.
+
+    ``healthy=None`` means all healthy; ``stuck_on=None`` none stuck on. A stuck-on thruster is
+    never healthy (its mask entry is cleared).
+
+    Raises:
+        ValueError: a mask has the wrong length or non-boolean-like entries.
+    """
+    n = vehicle.n_thrusters
+    h = _mask("healthy_mask", healthy, n, default=True)
+    s = _mask("stuck_on_mask", stuck_on, n, default=False)
+    return h & ~s, s
+
+
+def _mask(name: str, m, n: int, *, default: bool) -> np.ndarray:
+    if m is None:
+        return np.full(n, default, dtype=bool)
+    a = np.asarray(m)
+    if a.shape != (n,):
+        raise ValueError(f"{name}: expected {n} entries (one per thruster), got shape {a.shape}")
+    if a.dtype != bool:
+        if not np.all(np.isin(a, (0, 1))):
+            raise ValueError(f"{name}: entries must be booleans (or 0/1), got {a.tolist()}")
+        a = a.astype(bool)
+    return a.copy()
+
+
+def thrust_bounds(vehicle: Vehicle, healthy=None, stuck_on=None) -> tuple[np.ndarray, np.ndarray]:
+    """Per-thruster force bounds ``(lo, hi)`` [N]: healthy ``[0, f_max]``, off ``[0, 0]``,
+    stuck on ``[f_max, f_max]``."""
+    h, s = health_masks(vehicle, healthy, stuck_on)
+    f = vehicle.f_max
+    lo = np.where(s, f, 0.0)
+    hi = np.where(h | s, f, 0.0)
+    return lo, hi
+
+
+# ---- linear programs ---------------------------------------------------------------------------
+
+def _lp_max(c_obj: np.ndarray, A_eq: np.ndarray, b_eq: np.ndarray, bounds) -> float | None:
+    """``max c^T z`` subject to ``A_eq z = b_eq`` and bounds, or ``None`` when infeasible."""
+    res = linprog(-c_obj, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
+    if res.status != 0:
+        return None
+    return float(-res.fun)
+
+
+def _decel_lp(M: np.ndarray, lo, hi, d: np.ndarray) -> float | None:
+    """Largest ``alpha`` with ``M_F u = alpha d, M_tau u = 0``; ``None`` if no equilibrium."""
+    n = M.shape[1]
+    A = np.zeros((6, n + 1))
+    A[:, :n] = M
+    A[:3, n] = -d
+    c = np.zeros(n + 1)
+    c[n] = 1.0
+    return _lp_max(c, A, np.zeros(6), list(zip(lo, hi)) + [(None, None)])
+
+
+def max_deceleration(vehicle: Vehicle, direction_B, healthy=None, stuck_on=None) -> float:
+    """Largest acceleration [m/s^2] along the body direction ``direction_B`` with zero torque
+    (stuck-on force and torque cancelled); 0 when none (or when stuck-on thrust cannot be
+    cancelled at all).
+
+    Raises:
+        ValueError: ``direction_B`` is not a finite non-zero 3-vector, or a mask is malformed.
+    """
+    d = _unit(direction_B, "direction_B")
+    lo, hi = thrust_bounds(vehicle, healthy, stuck_on)
+    a = _decel_lp(vehicle.allocation, lo, hi, d)
+    return 0.0 if a is None or a < _EPS_FORCE else a / vehicle.mass
+
+
+def _unit(v, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.shape != (3,) or not np.all(np.isfinite(a)):
+        raise ValueError(f"{name}: expected a finite 3-vector, got {np.asarray(v).tolist()}")
+    n = float(np.linalg.norm(a))
+    if n < 1e-12:
+        raise ValueError(f"{name}: must be non-zero")
+    return a / n
+
+
+def _table_directions() -> np.ndarray:
+    """Body directions of the turn-first table: the 26 cube directions and a Fibonacci sphere."""
+    g = np.array([[i, j, k] for i in (-1, 0, 1) for j in (-1, 0, 1) for k in (-1, 0, 1) if (i, j, k) != (0, 0, 0)], float)
+    g /= np.linalg.norm(g, axis=1, keepdims=True)
+    m = 48
+    k = np.arange(m) + 0.5
+    z = 1.0 - 2.0 * k / m
+    phi = math.pi * (1.0 + math.sqrt(5.0)) * k
+    r = np.sqrt(1.0 - z * z)
+    fib = np.stack([r * np.cos(phi), r * np.sin(phi), z], axis=1)
+    return np.vstack([g, fib])
+
+
+_DIRS = _table_directions()
+_AXES = np.vstack([np.eye(3), -np.eye(3)])
+
+
+@dataclass(frozen=True)
+class Capability:
+    """What a vehicle with a given thruster health can still do (independent of its state).
+
+    Attributes:
+        healthy, stuck_on: the masks it was computed for.
+        equilibrium: the stuck-on wrench can be cancelled (otherwise nothing else holds).
+        directions: ``(K, 3)`` unit body directions of the table.
+        accel: ``(K,)`` zero-torque acceleration along each [m/s^2] (LP values).
+        torque_axes: principal body axes about which torque of both signs is available (force
+            allowed), e.g. ``(0, 1, 2)``: what physics allows for turning (:func:`can_stop`).
+        clean_torque_axes: the same with zero net force: turns that leave the velocity alone.
+        alpha: angular acceleration [rad/s^2] assumed for a clean rest-to-rest turn about any
+            axis; 0 unless all three axes are clean. Conservative: the zero-force torque polytope
+            contains the octahedron of its six principal support points, whose radius along any
+            axis is at least ``min_i tau_i / sqrt(3)``; divided by the largest principal inertia.
+        force_support: ``(6,)`` largest zero-torque force along ``+x, +y, +z, -x, -y, -z`` [N].
+        clean_torque: ``(6,)`` largest zero-force torque about ``+x, .., -z`` [N m].
+    """
+
+    healthy: tuple[bool, ...]
+    stuck_on: tuple[bool, ...]
+    equilibrium: bool
+    directions: np.ndarray
+    accel: np.ndarray
+    torque_axes: tuple[int, ...]
+    clean_torque_axes: tuple[int, ...]
+    alpha: float
+    force_support: np.ndarray
+    clean_torque: np.ndarray
+
+    @property
+    def best(self) -> tuple[np.ndarray, float]:
+        """The table direction with the largest zero-torque acceleration, and that value."""
+        k = int(np.argmax(self.accel))
+        return self.directions[k], float(self.accel[k])
+
+    @property
+    def can_push(self) -> bool:
+        """Some non-zero force is available at zero torque (in some body direction)."""
+        return bool(self.equilibrium and np.max(self.force_support) > _EPS_FORCE)
+
+
+def capability(vehicle: Vehicle, healthy=None, stuck_on=None) -> Capability:
+    """The :class:`Capability` of ``vehicle`` with these masks (cached: ~80 LPs the first time)."""
+    h, s = health_masks(vehicle, healthy, stuck_on)
+    return _capability(_VehicleKey(vehicle), tuple(bool(b) for b in h), tuple(bool(b) for b in s))
+
+
+class _VehicleKey:
+    """Hashable by identity wrapper (Vehicle holds arrays and is not hashable by value)."""
+
+    __slots__ = ("vehicle",)
+
+    def __init__(self, vehicle):
+        self.vehicle = vehicle
+
+    def __hash__(self):
+        return id(self.vehicle)
+
+    def __eq__(self, other):
+        return isinstance(other, _VehicleKey) and other.vehicle is self.vehicle
+
+
+@lru_cache(maxsize=256)
+def _capability(key: _VehicleKey, healthy: tuple, stuck_on: tuple) -> Capability:
+    vehicle = key.vehicle
+    M = vehicle.allocation
+    n = M.shape[1]
+    lo, hi = thrust_bounds(vehicle, np.array(healthy), np.array(stuck_on))
+    bounds = list(zip(lo, hi))
+    eq = _lp_max(np.zeros(n), M, np.zeros(6), bounds) is not None
+    dirs = _DIRS
+    if eq:
+        acc = np.array([_decel_lp(M, lo, hi, d) or 0.0 for d in dirs]) / vehicle.mass
+        acc[acc < _EPS_FORCE / vehicle.mass] = 0.0
+        # support of the zero-torque force set along the six principal directions
+        fsup = np.array([max(_lp_max(e @ M[:3], M[3:], np.zeros(3), bounds) or 0.0, 0.0) for e in _AXES])
+        # support of the torque set along the six principal directions, forces allowed, and
+        # with zero net force (a "clean" turn that leaves the velocity alone); the sets contain
+        # the origin (an equilibrium exists), so the supports are >= 0
+        tsup = np.array([_lp_max(e @ M[3:], None, None, bounds) for e in _AXES], dtype=float)
+        csup = np.array([max(_lp_max(e @ M[3:], M[:3], np.zeros(3), bounds) or 0.0, 0.0) for e in _AXES])
+        axes = tuple(i for i in range(3) if tsup[i] > _EPS_FORCE and tsup[i + 3] > _EPS_FORCE)
+        clean = tuple(i for i in range(3) if csup[i] > _EPS_FORCE and csup[i + 3] > _EPS_FORCE)
+        J = np.asarray(vehicle.inertia)
+        alpha = float(np.min(csup) / math.sqrt(3.0) / np.max(np.linalg.eigvalsh(J))) if len(clean) == 3 else 0.0
+    else:
+        acc = np.zeros(len(dirs))
+        fsup = np.zeros(6)
+        csup = np.zeros(6)
+        axes, clean, alpha = (), (), 0.0
+    for a in (acc, fsup, csup):
+        a.setflags(write=False)
+    return Capability(healthy, stuck_on, eq, dirs, acc, axes, clean, alpha, fsup, csup)
+
+
+# ---- braking -----------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Braking:
+    """How the vehicle would stop from its current state.
+
+    Attributes:
+        speed: |v| [m/s].
+        direction: unit velocity direction in S (zeros at rest).
+        strategy: ``"at_rest"``, ``"straight"`` (brake in the current attitude), ``"turn_first"``
+            or ``"none"`` (no deceleration available: it cannot stop).
+        decel: deceleration used [m/s^2] (after ``REACH_DECEL_FACTOR``).
+        brake_distance: ``|v|^2 / (2 decel)`` [m].
+        latency_distance: ``|v| t_lat`` [m].
+        turn_angle: rotation before braking [rad]; turn_time [s]; turn_distance = ``|v| turn_time``.
+        distance: total stopping distance [m] (``inf`` when it cannot stop).
+        body_direction: the body direction that will push against the velocity.
+        turn_axis: unit body axis of the turn (zeros without one): the new attitude is
+            ``q * Exp(turn_angle * turn_axis)``, which brings ``body_direction`` onto the
+            direction the current attitude has for ``-v``.
+    """
+
+    speed: float
+    direction: np.ndarray
+    strategy: str
+    decel: float
+    brake_distance: float
+    latency_distance: float
+    turn_angle: float
+    turn_time: float
+    turn_distance: float
+    distance: float
+    body_direction: np.ndarray
+    turn_axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+    def path(self, r, *, horizon: float = margins.UNSTOPPABLE_HORIZON_S) -> np.ndarray:
+        """Centre positions ``(2, 3)`` of the straight braking path from ``r`` (S) [m]; when it
+        cannot stop, the coasting path over ``horizon`` seconds."""
+        r = np.asarray(r, dtype=float)
+        length = self.distance if math.isfinite(self.distance) else self.speed * horizon
+        return np.stack([r, r + self.direction * length])
+
+
+def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
+            decel_factor: float = margins.REACH_DECEL_FACTOR, allow_turn: bool = True,
+            axis_turns: bool = False) -> Braking:
+    """The shortest of the straight and turn-first stops from state ``x`` (see module notes).
+
+    Args:
+        x: 13-state ``[r, q, v, w]`` (v in S, w in B).
+        latency: time before braking starts [s] (one control period, plus any extra).
+        decel_factor: fraction of the LP deceleration assumed achievable.
+        allow_turn: consider turning first to a table direction (only when clean torque of both
+            signs exists about all three axes: ``Capability.alpha > 0``; ~1 LP per call).
+        axis_turns: when not all axes are clean and braking straight is weak (< half the best),
+            also search turns about each clean principal axis (24 LPs per axis; for the
+            fallback's one-time plan, not for every monitor step).
+
+    Raises:
+        ValueError: non-finite state, or ``latency < 0``, or ``decel_factor`` not in (0, 1].
+    """
+    x = np.asarray(x, dtype=float)
+    if x.shape != (13,) or not np.all(np.isfinite(x)):
+        raise ValueError("x: expected a finite 13-state [r, q, v, w]")
+    if not (latency >= 0 and math.isfinite(latency)):
+        raise ValueError(f"latency: must be finite and >= 0 [s], got {latency}")
+    if not (0 < decel_factor <= 1):
+        raise ValueError(f"decel_factor: must be in (0, 1], got {decel_factor}")
+    v = x[7:10]
+    speed = float(np.linalg.norm(v))
+    zero = np.zeros(3)
+    if speed < margins.REST_SPEED_MPS:
+        return Braking(speed, zero, "at_rest", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, zero)
+    vhat = v / speed
+    R = quat_to_rot(x[3:7] / np.linalg.norm(x[3:7]))
+    d_B = -(R.T @ vhat)  # the body direction that has to push
+    lat = speed * latency
+    w = float(np.linalg.norm(x[10:13]))
+    cap = capability(vehicle, healthy, stuck_on)
+
+    def option(strategy, a, angle, t_turn, D, axis):
+        bd = float(speed * speed / (2 * a))
+        return Braking(speed, vhat, strategy, float(a), bd, lat, float(angle), float(t_turn),
+                       float(speed * t_turn), float(lat + speed * t_turn + bd), np.array(D, float), np.array(axis, float))
+
+    a0 = max_deceleration(vehicle, d_B, cap.healthy, cap.stuck_on) * decel_factor
+    best = option("straight", a0, 0.0, 0.0, d_B, zero) if a0 > 0 else None
+    if allow_turn and cap.alpha > 0:
+        ang = np.arccos(np.clip(cap.directions @ d_B, -1.0, 1.0))
+        t_turn = w / cap.alpha + 2.0 * np.sqrt(ang / cap.alpha)
+        acc = cap.accel * decel_factor
+        total = lat + speed * t_turn + speed * speed / (2 * np.where(acc > 0, acc, np.nan))
+        total = np.where(acc > 0, total, np.inf)
+        k = int(np.argmin(total))
+        if math.isfinite(total[k]) and (best is None or total[k] < best.distance):
+            D = cap.directions[k]
+            axis = np.cross(D, d_B)
+            axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-12 else _any_normal(D)
+            best = option("turn_first", acc[k], ang[k], t_turn[k], D, axis)
+    if axis_turns and cap.alpha == 0 and cap.clean_torque_axes and (a0 < 0.5 * cap.best[1] * decel_factor):
+        J_max = float(np.max(np.linalg.eigvalsh(np.asarray(vehicle.inertia))))
+        for i in cap.clean_torque_axes:
+            e = np.eye(3)[i]
+            if np.linalg.norm(np.cross(e, d_B)) < 1e-9:
+                continue  # a rotation about e does not move d_B
+            alpha_e = min(cap.clean_torque[i], cap.clean_torque[i + 3]) / J_max
+            for phi in np.deg2rad(np.arange(-165.0, 181.0, 15.0)):
+                D = _rotate(d_B, e, -phi)  # rotating D by phi about e gives d_B
+                a = max_deceleration(vehicle, D, cap.healthy, cap.stuck_on) * decel_factor
+                if a <= 0:
+                    continue
+                t_turn = w / alpha_e + 2.0 * math.sqrt(abs(phi) / alpha_e)
+                cand = option("turn_first", a, abs(phi), t_turn, D, e * math.copysign(1.0, phi))
+                if best is None or cand.distance < best.distance:
+                    best = cand
+    if best is None:
+        return Braking(speed, vhat, "none", 0.0, math.inf, lat, 0.0, 0.0, 0.0, math.inf, d_B, zero)
+    return best
+
+
+def _rotate(v: np.ndarray, e: np.ndarray, phi: float) -> np.ndarray:
+    """``v`` rotated by ``phi`` about the unit axis ``e`` (Rodrigues)."""
+    c, s = math.cos(phi), math.sin(phi)
+    return v * c + np.cross(e, v) * s + e * float(e @ v) * (1 - c)
+
+
+def _any_normal(d: np.ndarray) -> np.ndarray:
+    n = np.cross(d, [1.0, 0.0, 0.0]) if abs(d[0]) < 0.9 else np.cross(d, [0.0, 1.0, 0.0])
+    return n / np.linalg.norm(n)
+
+
+# ---- can it stop at all? --------------------------------------------------------------------------
+
+def can_stop(vehicle: Vehicle, healthy_mask, stuck_on_mask, v_body) -> bool:
+    """Whether physics still allows the vehicle to stop from body-frame velocity ``v_body``.
+
+    True when the healthy thrusters can cancel the stuck-on force and torque (an equilibrium
+    exists) and produce a net force against the velocity with zero torque, either in the current
+    attitude or after a turn. Turning is possible about a principal axis when torque of both
+    signs is available about it (forces allowed: rest-to-rest turns use opposite couples whose
+    impulses cancel); two such axes reach every attitude, one reaches the attitudes about that
+    axis only (the body direction must keep its angle to the axis), none only the current one.
+    Tumbling strategies (thrusting while spinning) are not considered, so ``False`` means: not
+    with a turn-then-brake manoeuvre.
+
+    Raises:
+        ValueError: malformed masks or a non-finite ``v_body``.
+    """
+    v = np.asarray(v_body, dtype=float)
+    if v.shape != (3,) or not np.all(np.isfinite(v)):
+        raise ValueError(f"v_body: expected a finite 3-vector, got {np.asarray(v_body).tolist()}")
+    cap = capability(vehicle, healthy_mask, stuck_on_mask)
+    if not cap.equilibrium:
+        return False
+    speed = float(np.linalg.norm(v))
+    if speed < margins.REST_SPEED_MPS:
+        return True
+    d = -v / speed
+    if max_deceleration(vehicle, d, cap.healthy, cap.stuck_on) > 0:
+        return True
+    if len(cap.torque_axes) >= 2:
+        return cap.can_push
+    if len(cap.torque_axes) == 1:
+        e = np.eye(3)[cap.torque_axes[0]]
+        c = float(d @ e)
+        # the directions a rotation about e can bring onto d: the circle at angle acos(c) from e
+        t1 = np.cross(e, d)
+        if np.linalg.norm(t1) < 1e-9:  # d along the axis: rotations about it do not move it
+            return False
+        t1 /= np.linalg.norm(t1)
+        t2 = np.cross(e, t1)
+        s = math.sqrt(max(0.0, 1.0 - c * c))
+        for phi in np.linspace(0.0, 2 * math.pi, 181)[:-1]:
+            dd = c * e + s * (math.cos(phi) * t1 + math.sin(phi) * t2)
+            if max_deceleration(vehicle, dd, cap.healthy, cap.stuck_on) > 0:
+                return True
+        return False
+    return False

@@ -1,0 +1,264 @@
+"""The station's true shapes as FCL objects, and sphere clearance queries against them.
+
+The monitor judges collisions against the *true* geometry (``qpmpc.station`` shapes), never the
+planner's keep-out ellipsoids. This module owns the only translation of those shapes into FCL.
+
+What was checked about python-fcl 0.7 (and is pinned by ``tests/test_world.py``):
+
+* ``fcl.Box(lx, ly, lz)`` takes full edge lengths; ``fcl.Cylinder(radius, lz)`` has its axis on
+  local z and ``lz`` end to end (as :class:`qpmpc.station.Cylinder`); ``fcl.Capsule(radius, lz)``
+  has ``lz`` = the straight part (as :class:`qpmpc.station.Capsule`).
+* ``fcl.Transform`` built from a 4-vector reads it **scalar first** (Eigen ``Quaterniond(w, x, y,
+  z)``); we always pass a rotation matrix instead, so no quaternion order crosses into FCL.
+* ``fcl.distance`` only overwrites a ``DistanceResult`` whose ``min_distance`` is larger than the
+  new one (results are sticky), so every query builds a fresh request and result.
+* For a sphere against a box, cylinder, capsule or sphere, unsigned ``fcl.distance`` of separated
+  objects is exact (FCL's analytic sphere-primitive routines; ~1e-15 m). With
+  ``enable_signed_distance`` it goes through GJK/EPA and is off by ~1e-6 m even when separated,
+  and penetration distances through EPA are known to be unreliable (fcl issues #244, #570). The
+  penetration depth is therefore taken from ``fcl.collide`` with contacts, whose sphere-primitive
+  routines report the exact depth (the smallest translation that separates the two).
+* The AABB-tree broad phase prunes a node when its AABB distance is *not smaller* than the
+  distance the callback returned (``d < min_dist``, strict), and the AABB distance of
+  overlapping boxes is 0 (fcl issue #403). The callback therefore never returns less than a
+  small positive number, so every body whose AABB touches the query's AABB is visited and the
+  deepest penetration is found, not just the first one.
+* Capsule-versus-box/cylinder distance (a swept sphere as a capsule) goes through GJK and was
+  found up to 1.4e-3 m too *large*; the sweep therefore samples spheres instead.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import NamedTuple
+
+import fcl
+import numpy as np
+
+from qpmpc.errors import ShapeError
+from qpmpc.station import Box, Capsule, Cylinder, Sphere, Station
+
+#: The smallest distance the broad-phase callback reports back to FCL [m] (see module notes).
+_PRUNE_FLOOR = 1e-9
+
+
+class Clearance(NamedTuple):
+    """One clearance query: distance from the sphere surface to the nearest body [m] (< 0 when
+    overlapping: minus the penetration depth) and that body's name."""
+
+    distance: float
+    body: str
+
+
+class SweptClearance(NamedTuple):
+    """The smallest clearance of a sphere moved along a polyline.
+
+    Attributes:
+        distance: smallest clearance [m] (< 0: the sweep overlaps a body by that depth).
+        body: the body nearest at that place.
+        point: sphere centre in S where it occurs [m].
+        s: arc length along the polyline at ``point`` [m].
+        samples: sphere queries spent (cost figure).
+    """
+
+    distance: float
+    body: str
+    point: np.ndarray
+    s: float
+    samples: int
+
+
+def fcl_geometry(shape):
+    """The FCL geometry of a ``qpmpc.station`` shape, in the same local frame."""
+    if isinstance(shape, Sphere):
+        return fcl.Sphere(float(shape.radius))
+    if isinstance(shape, Box):
+        lx, ly, lz = (float(v) for v in shape.size)
+        return fcl.Box(lx, ly, lz)
+    if isinstance(shape, Cylinder):
+        return fcl.Cylinder(float(shape.radius), float(shape.length))
+    if isinstance(shape, Capsule):
+        return fcl.Capsule(float(shape.radius), float(shape.length))
+    raise TypeError(f"no FCL geometry for shape {type(shape).__name__}")
+
+
+def _point(p, field: str = "p") -> np.ndarray:
+    a = np.asarray(p, dtype=float)
+    if a.shape != (3,):
+        raise ShapeError(f"{field}: expected a position of shape (3,), got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ShapeError(f"{field}: must be finite, got {a.tolist()}")
+    return a
+
+
+def _radius(radius) -> float:
+    r = float(radius)
+    if not (math.isfinite(r) and r > 0):
+        raise ShapeError(f"radius: must be a finite number > 0 [m], got {radius!r}")
+    return r
+
+
+class FclWorld:
+    """FCL collision objects for the true shapes of a station, in an AABB-tree broad phase.
+
+    The station is static: objects are built and the tree balanced once. Every query is a
+    broad-phase traversal that runs the narrow phase only for bodies whose AABB is nearer than
+    the best distance found so far, so its cost grows with the number of *nearby* bodies, not
+    with the size of the station.
+    """
+
+    def __init__(self, station: Station):
+        if not isinstance(station, Station):
+            raise TypeError(f"station: expected a qpmpc Station, got {type(station).__name__}")
+        self.station = station
+        self._names = tuple(b.name for b in station.bodies)
+        self._geoms = []
+        self._objects = []
+        for body in station.bodies:
+            g = fcl_geometry(body.shape)
+            o = fcl.CollisionObject(g, fcl.Transform(np.array(body.rotation), np.array(body.center)))
+            self._geoms.append(g)
+            self._objects.append(o)
+        # The callback gets fresh Python wrappers of the objects; the geometry reported in a
+        # distance result is the original Python object, so it identifies the body.
+        self._index = {id(g): i for i, g in enumerate(self._geoms)}
+        self._manager = fcl.DynamicAABBTreeCollisionManager()
+        self._manager.registerObjects(self._objects)
+        self._manager.setup()
+        self.narrow_calls = 0  #: narrow-phase (body, sphere) pairs evaluated so far
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self._names
+
+    # ---- one sphere ---------------------------------------------------------------------------
+    def clearance(self, p, radius: float) -> Clearance:
+        """Distance [m] from the surface of the sphere (centre ``p`` in S, ``radius``) to the
+        nearest body, negative by the penetration depth when they overlap, and its name.
+
+        Raises:
+            ShapeError: ``p`` is not a finite 3-vector or ``radius`` is not finite and > 0.
+        """
+        return self._clearance(_point(p), _radius(radius))
+
+    def _clearance(self, p: np.ndarray, r: float) -> Clearance:
+        query = fcl.CollisionObject(fcl.Sphere(r), fcl.Transform(p))
+        best = [math.inf, -1]
+
+        def callback(body_obj, query_obj, _data):
+            d, i = self._pair(body_obj, query_obj)
+            if d < best[0]:
+                best[0], best[1] = d, i
+            return False, max(best[0], _PRUNE_FLOOR)
+
+        self._manager.distance(query, None, callback)
+        if best[1] < 0:  # cannot happen with a non-empty station; never hide it
+            raise RuntimeError("FCL broad phase visited no body")
+        return Clearance(float(best[0]), self._names[best[1]])
+
+    def _pair(self, body_obj, query_obj) -> tuple[float, int]:
+        """Narrow phase for one body: exact separation, or minus the exact penetration depth."""
+        self.narrow_calls += 1
+        res = fcl.DistanceResult()  # fresh: FCL results keep the smallest value ever seen
+        d = fcl.distance(body_obj, query_obj, fcl.DistanceRequest(), res)
+        i = self._index.get(id(res.o1), self._index.get(id(res.o2), -1))
+        if d > 0:
+            return float(d), i
+        cres = fcl.CollisionResult()
+        fcl.collide(body_obj, query_obj, fcl.CollisionRequest(num_max_contacts=4, enable_contact=True), cres)
+        depth = max((c.penetration_depth for c in cres.contacts), default=0.0)
+        if i < 0 and cres.contacts:
+            c = cres.contacts[0]
+            i = self._index.get(id(c.o1), self._index.get(id(c.o2), -1))
+        return -float(depth), i
+
+    def normal(self, p, radius: float, *, step: float = 1e-4) -> np.ndarray:
+        """Outward unit normal at ``p``: the gradient of :meth:`clearance` (central differences of
+        the exact distances, ``step`` [m]), pointing away from the nearest body. On a ridge of the
+        distance field (equidistant from two faces) it is one of the valid directions."""
+        p = _point(p)
+        r = _radius(radius)
+        g = np.empty(3)
+        for k in range(3):
+            e = np.zeros(3)
+            e[k] = step
+            g[k] = self._clearance(p + e, r).distance - self._clearance(p - e, r).distance
+        n = float(np.linalg.norm(g))
+        if not n > 0:  # flat spot of the field (centre of a symmetric body): any way out
+            return np.array([0.0, 0.0, 1.0])
+        return g / n
+
+    # ---- a sphere moved along a polyline --------------------------------------------------------
+    def swept_clearance(self, points, radius: float, *, spacing: float | None = None,
+                        exact_below: float = 1.0) -> SweptClearance:
+        r"""Smallest clearance of the sphere moved along the polyline ``points`` (``(K, 3)``, S).
+
+        Sphere centres are sampled by arc length at a spacing ``h <= spacing`` (default
+        ``radius / 4``), both ends included. Between two samples the true sweep can come closer
+        than the samples by at most :math:`\sqrt{(\rho + c)^2 + h^2/4} - (\rho + c)` at
+        clearance ``c >= 0`` (a corner or an edge between the two samples; 0 beside a flat
+        face): 2.3 mm at ``c = 0`` for the default spacing and the 0.3 m vehicle. Once the sweep
+        overlaps a body (``c < 0``) only the Lipschitz bound ``h / 2`` holds for the depth.
+
+        Far from everything the sampling skips ahead: clearance is 1-Lipschitz in the centre
+        position, so after a sample of clearance ``d > exact_below + h`` the next sample is taken
+        ``d - exact_below`` further on and the skipped stretch between samples ``d_a`` and
+        ``d_b`` is credited with the lower bound :math:`(d_a + d_b - L)/2` only. Reported
+        values below ``exact_below`` are therefore as accurate as the dense sampling; larger
+        ones are lower bounds.
+
+        Raises:
+            ShapeError: ``points`` is not a finite ``(K, 3)`` array with K >= 1, or the radius,
+                spacing or ``exact_below`` is not a finite positive number.
+        """
+        pts = _points(points)
+        r = _radius(radius)
+        h = r / 4.0 if spacing is None else float(spacing)
+        if not (math.isfinite(h) and h > 0):
+            raise ShapeError(f"spacing: must be a finite number > 0 [m], got {spacing!r}")
+        eb = float(exact_below)
+        if not (math.isfinite(eb) and eb > 0):
+            raise ShapeError(f"exact_below: must be a finite number > 0 [m], got {exact_below!r}")
+
+        seg = np.diff(pts, axis=0)
+        seg_len = np.linalg.norm(seg, axis=1)
+        cum = np.concatenate([[0.0], np.cumsum(seg_len)])
+        total = float(cum[-1])
+
+        def at(s: float) -> np.ndarray:
+            k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg_len) - 1)) if len(seg_len) else 0
+            if not len(seg_len) or seg_len[k] == 0.0:
+                return pts[min(k, len(pts) - 1)]
+            return pts[k] + seg[k] * ((s - cum[k]) / seg_len[k])
+
+        # Samples go by arc length, not by vertex: a plan's knots are often much closer than h,
+        # and the clearance is 1-Lipschitz along the path whatever its corners.
+        best = (math.inf, "", pts[0], 0.0)
+        s, n = 0.0, 0
+        prev = None  # (s, d) of the previous sample
+        while True:
+            p = at(s)
+            c = self._clearance(p, r)
+            n += 1
+            if c.distance < best[0]:
+                best = (c.distance, c.body, p, s)
+            if prev is not None and s - prev[0] > h * (1 + 1e-9):
+                bound = 0.5 * (prev[1] + c.distance - (s - prev[0]))
+                if bound < best[0]:
+                    best = (bound, c.body, p, s)
+            prev = (s, c.distance)
+            if s >= total:
+                break
+            s = min(s + (h if c.distance < eb + h else c.distance - eb), total)
+        return SweptClearance(float(best[0]), best[1], np.array(best[2], dtype=float), float(best[3]), n)
+
+
+def _points(points) -> np.ndarray:
+    a = np.asarray(points, dtype=float)
+    if a.ndim == 1 and a.shape == (3,):
+        a = a[None, :]
+    if a.ndim != 2 or a.shape[1] != 3 or a.shape[0] < 1:
+        raise ShapeError(f"points: expected an array of shape (K, 3) with K >= 1, got {a.shape}")
+    if not np.all(np.isfinite(a)):
+        raise ShapeError("points: must be finite")
+    return a

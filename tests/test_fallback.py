@@ -1,0 +1,158 @@
+"""Stop-and-hold against the rigid-body model (RK4, no MuJoCo): brake, hold, back away, faults."""
+
+import numpy as np
+import pytest
+
+from qpmpc.dynamics import Dynamics, RigidBodyModel
+from qpmpc.rotation import quat_error, quat_exp
+from qpmpc.station import Body, Box, Ellipsoid, Station
+from qpmpc.vehicle import Thruster, Vehicle
+from safety import margins
+from safety.fallback import StopAndHold
+from safety.world import FclWorld
+
+# /work/shared/reference/freeflyer.yaml: T0..T11 positions [m] and force directions, 0.5 N each
+_POS = [(-0.17, 0, 0.12), (-0.17, 0, -0.12), (0.17, 0, 0.12), (0.17, 0, -0.12), (0.12, -0.17, 0), (-0.12, -0.17, 0),
+        (0.12, 0.17, 0), (-0.12, 0.17, 0), (0, 0.12, -0.17), (0, -0.12, -0.17), (0, 0.12, 0.17), (0, -0.12, 0.17)]
+_DIR = [(1, 0, 0)] * 2 + [(-1, 0, 0)] * 2 + [(0, 1, 0)] * 2 + [(0, -1, 0)] * 2 + [(0, 0, 1)] * 2 + [(0, 0, -1)] * 2
+DT = 0.1
+SUB = 5  # plant substeps per control period
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    thr = tuple(Thruster(np.array(p, float), np.array(d, float), 0.5) for p, d in zip(_POS, _DIR))
+    return Vehicle("ref_inspector_10kg", 10.0, np.diag([0.1989, 0.1850, 0.2104]), 0.3, 40.0, thr, 0.3, 0.15)
+
+
+def _fly(vehicle, fb, x0, seconds, *, plant_failed=(), plant_stuck=()):
+    """Closed loop: fallback at DT, plant = RK4 of the same rigid body at DT/SUB with faults."""
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x = np.array(x0, float)
+    xs, us = [x.copy()], []
+    for _ in range(int(round(seconds / DT))):
+        u = fb.step(x)
+        assert u.shape == (12,) and np.all(np.isfinite(u))
+        assert np.all(u >= 0) and np.all(u <= vehicle.f_max)
+        assert np.all(u[~fb.healthy] == 0)
+        ua = u.copy()
+        ua[list(plant_failed)] = 0.0
+        ua[list(plant_stuck)] = vehicle.f_max[list(plant_stuck)]
+        for _ in range(SUB):
+            x = plant.step(x, ua)
+        xs.append(x.copy())
+        us.append(u)
+    return np.array(xs), np.array(us)
+
+
+def _mask(*failed):
+    m = np.ones(12, bool)
+    m[list(failed)] = False
+    return m
+
+
+def test_brakes_and_holds_nominal(vehicle):
+    q0 = quat_exp(np.array([0.2, -0.4, 0.7]))
+    v0 = np.array([0.25, 0.0, 0.0])
+    fb = StopAndHold(vehicle, DT, None)
+    X, _ = _fly(vehicle, fb, np.r_[1.0, 2.0, 3.0, q0, v0, 0, 0, 0], 40.0)
+    assert fb.phase == "hold"
+    # brakes at the full 0.1 m/s^2 against v (the velocity is not along a body axis here, so the
+    # force polytope gives more): rest no further than the single-axis stop
+    assert np.linalg.norm(fb.r_hold - [1.0, 2.0, 3.0]) <= 0.25**2 / 0.2 + 0.25 * DT + 1e-6
+    last = X[-200:]  # the last 20 s
+    assert np.max(np.linalg.norm(last[:, 0:3] - fb.r_hold, axis=1)) < 0.01
+    assert np.max(np.linalg.norm(last[:, 7:10], axis=1)) < 1e-3
+    assert np.max(np.linalg.norm(quat_error(last[:, 3:7], q0), axis=1)) < 0.01
+    assert np.max(np.linalg.norm(last[:, 10:13], axis=1)) < 1e-3
+
+
+def test_brakes_and_holds_with_four_failures(vehicle):
+    """0, 2, 7, 9 stuck off. With 0 and 2 gone, every body-x force comes with a y torque
+    (tau_y = -0.12 F_x), so braking along x spins the vehicle up: position is held to a few cm,
+    the attitude is not (the rate is only damped with the torque that is left)."""
+    failed = (0, 2, 7, 9)
+    rng = np.random.default_rng(2)
+    for v0 in (np.array([1.0, 0.0, 0.0]), rng.normal(size=3)):
+        v0 = 0.25 * v0 / np.linalg.norm(v0)
+        fb = StopAndHold(vehicle, DT, _mask(*failed))
+        X, U = _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, v0, 0, 0, 0], 50.0, plant_failed=failed)
+        assert fb.phase == "hold"
+        assert np.linalg.norm(fb.r_hold) < 1.0  # it did stop, well within a metre
+        last = X[-200:]
+        assert np.max(np.linalg.norm(last[:, 0:3] - fb.r_hold, axis=1)) < 0.05
+        assert np.max(np.linalg.norm(last[:, 7:10], axis=1)) < 0.01
+        assert np.all(U[:, list(failed)] == 0)
+
+
+def test_turns_first_when_the_needed_force_is_gone(vehicle):
+    """T2 failed: no -x force without torque. Moving along +x it turns about a clean axis first."""
+    fb = StopAndHold(vehicle, DT, _mask(2))
+    X, _ = _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0.25, 0, 0, 0, 0, 0], 60.0, plant_failed=(2,))
+    assert fb.phase == "hold"
+    last = X[-200:]
+    assert np.max(np.linalg.norm(last[:, 0:3] - fb.r_hold, axis=1)) < 0.05
+    assert np.max(np.linalg.norm(last[:, 7:10], axis=1)) < 0.01
+    assert np.max(np.linalg.norm(last[:, 10:13], axis=1)) < 0.02
+    assert fb.r_hold[0] < 3.0
+
+
+def test_compensates_a_stuck_on_thruster(vehicle):
+    stuck = np.zeros(12, bool)
+    stuck[4] = True  # +y, 0.5 N forced
+    fb = StopAndHold(vehicle, DT, None, stuck_on_mask=stuck)
+    X, U = _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0, 0, 0.1, 0, 0, 0], 40.0, plant_stuck=(4,))
+    assert fb.phase == "hold"
+    last = X[-200:]
+    assert np.max(np.linalg.norm(last[:, 0:3] - fb.r_hold, axis=1)) < 0.02
+    assert np.all(U[:, 4] == 0)  # it is not healthy: never commanded
+
+
+def test_backs_away_from_a_close_body(vehicle):
+    wall = Body("wall", Box(np.array([4.0, 4.0, 0.2])), np.array([0.0, 0.0, -0.1]), np.array([0, 0, 0, 1.0]),
+                Ellipsoid(np.zeros(3), np.ones(3), np.array([0, 0, 0, 1.0])))
+    world = FclWorld(Station("s", (wall,)))
+    fb = StopAndHold(vehicle, DT, None, world=world)
+    x0 = np.r_[0.5, 0.2, 0.35, 0, 0, 0, 1, 0.02, 0, -0.02, 0, 0, 0]  # 0.05 m clearance, drifting in
+    X, _ = _fly(vehicle, fb, x0, 40.0)
+    assert fb.phase == "hold" and fb.backed_away_m > 0.2
+    assert world.clearance(fb.r_hold, vehicle.radius).distance == pytest.approx(margins.FALLBACK_STANDOFF_M, abs=1e-3)
+    clear = np.array([world.clearance(p, vehicle.radius).distance for p in X[:, 0:3]])
+    assert clear.min() > 0.0
+    assert clear[-1] == pytest.approx(margins.FALLBACK_STANDOFF_M, abs=0.01)
+    # the approach speed cap
+    assert np.max(np.linalg.norm(X[50:, 7:10], axis=1)) <= margins.FALLBACK_APPROACH_SPEED_MPS * 1.2
+
+
+@pytest.mark.parametrize("bad", [
+    np.full(13, np.nan),
+    np.r_[0, 0, 0, 0, 0, 0, 1, np.nan, 0, 0, 0, 0, 0],
+    np.r_[0, 0, 0, 0, 0, 0, 0, 0.1, 0, 0, 0, 0, 0],  # zero quaternion
+    np.r_[np.inf, 0, 0, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0],
+    np.zeros(12),
+    "not a state",
+])
+def test_bad_state_gives_zero_command(vehicle, bad):
+    fb = StopAndHold(vehicle, DT, None)
+    u = fb.step(bad)
+    assert u.shape == (12,) and np.all(u == 0)
+
+
+def test_commands_finite_and_bounded_for_wild_states(vehicle):
+    rng = np.random.default_rng(99)
+    for failed in ((), (0, 2, 7, 9), (1, 5, 11)):
+        fb = StopAndHold(vehicle, DT, _mask(*failed))
+        for _ in range(60):
+            x = np.r_[rng.normal(size=3) * 100, rng.normal(size=4), rng.normal(size=3) * 5, rng.normal(size=3) * 10]
+            u = fb.step(x)
+            assert np.all(np.isfinite(u)) and np.all(u >= 0) and np.all(u <= vehicle.f_max)
+            assert np.all(u[list(failed)] == 0)
+            if rng.random() < 0.2:
+                fb.reset()
+
+
+def test_rejects_bad_construction(vehicle):
+    with pytest.raises(ValueError):
+        StopAndHold(vehicle, 0.0, None)
+    with pytest.raises(ValueError):
+        StopAndHold(vehicle, DT, np.ones(3, bool))

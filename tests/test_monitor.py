@@ -1,0 +1,334 @@
+"""The runtime monitor: its triggers, the latch, the residual fault isolation, and its own cost."""
+
+import math
+
+import numpy as np
+import pytest
+
+from qpmpc.dynamics import Dynamics, RigidBodyModel
+from qpmpc.plan import Plan, SolveResult, SolveStatus, StepInfo
+from qpmpc.rotation import rot_to_quat
+from qpmpc.station import Body, Box, Cylinder, Ellipsoid, Station, enclosing_ellipsoid
+from qpmpc.vehicle import Thruster, Vehicle
+from safety import margins
+from safety.monitor import KeepIn, Monitor
+
+# /work/shared/reference/freeflyer.yaml: T0..T11 positions [m] and force directions, 0.5 N each
+_POS = [(-0.17, 0, 0.12), (-0.17, 0, -0.12), (0.17, 0, 0.12), (0.17, 0, -0.12), (0.12, -0.17, 0), (-0.12, -0.17, 0),
+        (0.12, 0.17, 0), (-0.12, 0.17, 0), (0, 0.12, -0.17), (0, -0.12, -0.17), (0, 0.12, 0.17), (0, -0.12, 0.17)]
+_DIR = [(1, 0, 0)] * 2 + [(-1, 0, 0)] * 2 + [(0, 1, 0)] * 2 + [(0, -1, 0)] * 2 + [(0, 0, 1)] * 2 + [(0, 0, -1)] * 2
+DT = 0.1
+SUB = 5
+ID = np.array([0, 0, 0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    thr = tuple(Thruster(np.array(p, float), np.array(d, float), 0.5) for p, d in zip(_POS, _DIR))
+    return Vehicle("ref_inspector_10kg", 10.0, np.diag([0.1989, 0.1850, 0.2104]), 0.3, 40.0, thr, 0.3, 0.15)
+
+
+def _body(name, shape, center, q=ID):
+    c = np.asarray(center, float)
+    return Body(name, shape, c, np.asarray(q, float), enclosing_ellipsoid(shape, c, np.asarray(q, float), 0.3))
+
+
+@pytest.fixture(scope="module")
+def station():
+    """A wall (box, face at x = 4.9) and a module (cylinder along x) 6 m off the route."""
+    return Station("test", (_body("wall", Box(np.array([0.2, 6.0, 6.0])), [5.0, 0.0, 0.0]),
+                            _body("module", Cylinder(1.5, 6.0), [0.0, 6.0, 0.0], rot_to_quat(np.array([[0, 0, 1], [0, 1, 0], [-1, 0, 0.0]])))))
+
+
+def _solved(total_ms=5.0, **slack):
+    return StepInfo(SolveResult(SolveStatus.SOLVED, solve_ms=1.0), slack={"keep_out": 0.0, "keep_in": 0.0, **slack}, total_ms=total_ms)
+
+
+def _plan(dyn, x, t, us):
+    return Plan(t, DT, dyn.rollout(x, us), us)
+
+
+def _state(r, v=(0, 0, 0), q=ID, w=(0, 0, 0)):
+    return np.r_[r, q, v, w].astype(float)
+
+
+# ---- nominal: no trigger --------------------------------------------------------------------------
+
+def test_nominal_straight_plan_far_from_the_station_does_not_trigger(vehicle, station):
+    dyn = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT)
+    keep = [([-4.0, -2.0, 0.0], 1.0), ([3.0, -2.0, 0.0], 1.0)]
+    mon = Monitor(station, vehicle, DT, keep_in=keep)
+    x = _state([-4.0, -2.0, 0.0])
+    u_prev = None
+    for k in range(120):
+        t = k * DT
+        # accelerate gently along +x for 2 s, then coast: a plan like the MPC's, 30 knots
+        us = np.zeros((30, 12))
+        us[: max(0, 20 - k), [0, 1]] = 0.05
+        plan = _plan(dyn, x, t, us)
+        v = mon.check(t, x, plan, _solved(), u_prev)
+        assert v.ok, (k, v.reason, v.figures)
+        u_prev = us[0]
+        x = dyn.step(x, u_prev)
+    assert not mon.latched and mon.events == []
+    assert v.figures["clearance_m"] > 1.0 and v.figures["plan_clearance_m"] > 1.0
+    assert v.figures["tube_violation_m"] < 0
+    c = mon.cost()
+    assert c["n"] == 120 and c["p50"] > 0
+
+
+# ---- geometry triggers ---------------------------------------------------------------------------
+
+def test_plan_through_a_body_triggers_plan_clearance(vehicle, station):
+    mon = Monitor(station, vehicle, DT)
+    x = _state([0.0, 0.0, 0.0], v=[0.05, 0, 0])
+    states = np.tile(x, (31, 1))
+    states[:, 0] = np.linspace(0.0, 6.0, 31)  # straight through the wall at x = 4.9 .. 5.1
+    plan = Plan(0.0, DT, states, np.zeros((30, 12)))
+    v = mon.check(0.0, x, plan, _solved(), None)
+    assert not v.ok and v.reason == "plan_clearance"
+    assert v.figures["plan_clearance_m"] < 0 and v.figures["plan_clearance_body"] == "wall"
+    assert v.figures["clearance_m"] > 4.0  # the vehicle itself is far from it
+
+
+def test_heading_at_a_wall_fast_triggers_reachability_in_time(vehicle, station):
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    mon = Monitor(station, vehicle, DT)
+    x = _state([1.0, 0.0, 0.0], v=[0.3, 0.0, 0.0])
+    u = np.zeros(12)
+    trig = None
+    for k in range(200):
+        v = mon.check(k * DT, x, None, None, u if k else None)
+        if not v.ok:
+            trig = v
+            break
+        for _ in range(SUB):
+            x = plant.step(x, u)
+    assert trig is not None and trig.reason == "reachability"
+    assert trig.figures["clearance_m"] > margins.MONITOR_CLEARANCE_M
+    # the fallback, handed over at the trigger, stops outside the margin
+    clear = []
+    for k in range(150):
+        u = mon.command(x)
+        for _ in range(SUB):
+            x = plant.step(x, u)
+        clear.append(mon.world.clearance(x[0:3], vehicle.radius).distance)
+    assert min(clear) > margins.MONITOR_CLEARANCE_M
+    assert np.linalg.norm(x[7:10]) < 0.01
+    assert mon.state == "hold"
+
+
+def test_measured_clearance_triggers(vehicle, station):
+    mon = Monitor(station, vehicle, DT)
+    v = mon.check(0.0, _state([4.9 - 0.3 - 0.02, 0, 0]), None, None, None)
+    assert v.reason == "clearance" and v.figures["clearance_m"] == pytest.approx(0.02)
+
+
+def test_keep_in_tube(vehicle, station):
+    keep = KeepIn([([-4.0, -2.0, 0.0], 1.0), ([0.0, -2.0, 0.0], 0.5)])
+    assert keep.violation([-2.0, -2.0, 0.75]) == pytest.approx(0.0, abs=1e-12)  # radius 0.75 midway
+    mon = Monitor(station, vehicle, DT, keep_in=keep)
+    assert mon.check(0.0, _state([-2.0, -2.0, 0.8]), None, None, None).ok  # 5 cm out: tolerated
+    mon.reset()
+    v = mon.check(0.1, _state([-2.0, -2.0, 0.9]), None, None, None)
+    assert v.reason == "keep_in" and v.figures["tube_violation_m"] == pytest.approx(0.15)
+
+
+# ---- solver health --------------------------------------------------------------------------------
+
+def test_consecutive_qp_failures_slack_and_deadline(vehicle, station):
+    far = _state([-4.0, -2.0, 0.0])
+    failed = StepInfo(SolveResult(SolveStatus.MAX_ITER), used_previous_plan=True, total_ms=5.0)
+    mon = Monitor(station, vehicle, DT)
+    for k in range(margins.MAX_CONSECUTIVE_QP_FAILURES - 1):
+        assert mon.check(k * DT, far, None, failed, None).ok
+    assert mon.check(1.0, far, None, _solved(), None).ok  # a solved step resets the run
+    for k in range(margins.MAX_CONSECUTIVE_QP_FAILURES - 1):
+        assert mon.check(2.0 + k * DT, far, None, failed, None).ok
+    assert mon.check(3.0, far, None, failed, None).reason == "qp_failures"
+
+    mon = Monitor(station, vehicle, DT)
+    assert mon.check(0.0, far, None, _solved(keep_out=0.5 * margins.SLACK_TOL), None).ok
+    assert mon.check(0.1, far, None, _solved(keep_out=2 * margins.SLACK_TOL), None).reason == "slack_keep_out"
+    mon = Monitor(station, vehicle, DT)
+    assert mon.check(0.0, far, None, _solved(keep_in=float("nan")), None).reason == "slack_keep_in"
+
+    mon = Monitor(station, vehicle, DT)
+    late = DT * 1e3 * margins.DEADLINE_FACTOR * 1.5
+    for k in range(margins.MAX_CONSECUTIVE_DEADLINE_MISSES - 1):
+        assert mon.check(k * DT, far, None, _solved(total_ms=late), None).ok
+    assert mon.check(1.0, far, None, _solved(total_ms=late), None).reason == "deadline"
+
+
+# ---- robustness: never raises, triggers at once ------------------------------------------------------
+
+@pytest.mark.parametrize("case", ["nan_state", "short_state", "nan_input", "big_input", "nan_plan", "raises"])
+def test_bad_inputs_and_internal_errors_trigger_within_one_call(vehicle, station, monkeypatch, case):
+    mon = Monitor(station, vehicle, DT)
+    x = _state([-4.0, -2.0, 0.0])
+    u = np.zeros(12)
+    plan = None
+    expected = {"nan_state": "non_finite_state", "short_state": "non_finite_state", "nan_input": "non_finite_input",
+                "big_input": "input_out_of_bounds", "nan_plan": "non_finite_plan"}.get(case)
+    if case == "nan_state":
+        x[8] = np.nan
+    elif case == "short_state":
+        x = x[:10]
+    elif case == "nan_input":
+        u[3] = np.nan
+    elif case == "big_input":
+        u[3] = 2.0
+    elif case == "nan_plan":
+        states = np.tile(x, (5, 1))
+        states[2, 0] = np.inf
+        plan = Plan(0.0, DT, states, np.zeros((4, 12)))
+    elif case == "raises":
+        def boom(*a, **k):
+            raise RuntimeError("fcl exploded")
+        monkeypatch.setattr(mon.world, "clearance", boom)
+    v = mon.check(0.0, x, plan, None, u)
+    assert not v.ok and mon.latched
+    if case == "raises":
+        assert v.reason.startswith("monitor_error:") and "fcl exploded" in v.reason
+        assert mon.errors == 1
+    else:
+        assert v.reason == expected
+    assert mon.trigger.t == 0.0 and mon.events[0].reason == v.reason
+    cmd = mon.command(x if case != "short_state" else np.full(13, np.nan))
+    assert np.all(np.isfinite(cmd)) and np.all(cmd >= 0) and np.all(cmd <= vehicle.f_max)
+
+
+def test_latch_holds_until_reset(vehicle, station):
+    mon = Monitor(station, vehicle, DT)
+    far = _state([-4.0, -2.0, 0.0])
+    with pytest.raises(RuntimeError):
+        mon.command(far)
+    assert mon.check(0.0, far, None, None, None).ok
+    bad = mon.check(0.1, _state([4.9 - 0.3 - 0.01, 0, 0]), None, None, None)
+    assert bad.reason == "clearance"
+    for k in range(5):
+        v = mon.check(0.2 + k * DT, far, None, _solved(), np.zeros(12))
+        assert not v.ok and v.reason == "clearance" and v.figures["now"] is None
+    assert len(mon.events) == 1 and mon.trigger.t == pytest.approx(0.1)
+    assert mon.state in ("brake", "hold")
+    mon.reset()
+    assert not mon.latched and mon.check(1.0, far, None, None, None).ok
+    assert len(mon.events) == 1  # the log is kept
+
+
+# ---- residual: detection and isolation -----------------------------------------------------------
+
+def _fly_with_fault(vehicle, station, failed, steps=40, onset=10, seed=0, kind="off"):
+    """Commands like an MPC's: a slow push along +x on T0/T1 plus small seeded corrections on
+    every thruster; the plant loses (or sticks on) ``failed`` at step ``onset``."""
+    rng = np.random.default_rng(seed)
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    mon = Monitor(station, vehicle, DT)
+    x = _state([-4.0, -2.0, 0.0])
+    u_prev = None
+    for k in range(steps):
+        v = mon.check(k * DT, x, None, None, u_prev)
+        if not v.ok:
+            return mon, k, v
+        u = rng.uniform(0.0, 0.12, 12)
+        u[[0, 1]] += 0.2
+        u[list(failed)] = np.maximum(u[list(failed)], 0.15)  # the failed ones are in use
+        ua = u.copy()
+        if k >= onset:
+            ua[list(failed)] = 0.0 if kind == "off" else vehicle.f_max[list(failed)]
+        for _ in range(SUB):
+            x = plant.step(x, ua)
+        u_prev = u
+    return mon, None, None
+
+
+@pytest.mark.parametrize("thruster", [1, 4, 9, 11])
+def test_residual_flags_and_identifies_a_stuck_off_thruster(vehicle, station, thruster):
+    mon, k, v = _fly_with_fault(vehicle, station, (thruster,))
+    assert v is not None and v.reason == "residual"
+    # the onset is felt in the check of step 11; RESIDUAL_CONSECUTIVE exceedances later it fires
+    assert k <= 11 + margins.RESIDUAL_CONSECUTIVE
+    assert mon.suspected == {thruster: "off"}
+    assert not mon.healthy_mask[thruster] and mon.healthy_mask.sum() == 11
+    assert not mon.fallback.healthy[thruster]
+
+
+def test_residual_identifies_a_stuck_on_thruster(vehicle, station):
+    mon, k, v = _fly_with_fault(vehicle, station, (6,), kind="on")
+    assert v is not None and v.reason == "residual"
+    assert mon.suspected == {6: "on"}
+    assert mon.stuck_on_mask[6] and mon.fallback.stuck_on[6]
+
+
+def test_residual_identifies_four_failures(vehicle, station):
+    mon, k, v = _fly_with_fault(vehicle, station, (0, 2, 7, 9))
+    assert v is not None and v.reason == "residual"
+    assert mon.suspected == {0: "off", 2: "off", 7: "off", 9: "off"}
+
+
+def test_no_residual_trigger_without_fault(vehicle, station):
+    mon, k, v = _fly_with_fault(vehicle, station, (), steps=60)
+    assert v is None and not mon.latched
+
+
+# ---- cost on a 26-body station ----------------------------------------------------------------------
+
+def _gateway26():
+    """The approximate Gateway of the reference geometry: 6 modules, 16 ROSA panels, 4 ESM wings."""
+
+    def along(axis):
+        z = np.asarray(axis, float)
+        x = np.cross([0, 1, 0], z) if abs(z[1]) < 0.9 else np.cross(z, [1, 0, 0])
+        x /= np.linalg.norm(x)
+        return rot_to_quat(np.column_stack([x, np.cross(z, x), z]))
+
+    mods = [("PPE", (-6.05, 0, 0), (1, 0, 0), 1.5, 4.5), ("HALO", (0, 0, 0), (1, 0, 0), 1.5, 7.0),
+            ("LUNAR_I_HAB", (7.25, 0, 0), (1, 0, 0), 2.2, 6.5), ("ESPRIT", (0.5, 0, 5.2), (0, 0, 1), 2.3, 6.4),
+            ("AIRLOCK", (7.25, 5.2, 0), (0, 1, 0), 1.5, 5.0), ("ORION", (14.65, 0, 0), (1, 0, 0), 2.5, 7.3)]
+    bodies = [_body(n, Cylinder(r, L), c, along(a)) for n, c, a, r, L in mods]
+    panel = Box(np.array([3.5, 5.5, 0.1]))
+    for side, sgn in (("PORT", -1), ("STBD", 1)):
+        for k, y in enumerate((5.75, 11.25, 16.75, 22.25)):
+            for tag, x in (("A", -7.8), ("F", -4.3)):
+                bodies.append(_body(f"ROSA_{side}_{k}{tag}", panel, [x, sgn * y, 0.0]))
+    wing = Box(np.array([2.0, 7.0, 0.05]))
+    for k, (c, wxyz) in enumerate([((16.3, 4.243, 4.243), (0.92388, 0.382683, 0, 0)), ((16.3, -4.243, 4.243), (0.382683, 0.92388, 0, 0)),
+                                   ((16.3, -4.243, -4.243), (-0.382683, 0.92388, 0, 0)), ((16.3, 4.243, -4.243), (-0.92388, 0.382683, 0, 0))]):
+        q = np.array([wxyz[1], wxyz[2], wxyz[3], wxyz[0]])
+        bodies.append(_body(f"ESM_WING_{k}", wing, c, q / np.linalg.norm(q)))
+    return Station("gateway26", tuple(bodies))
+
+
+def test_cost_per_check_on_a_26_body_station(vehicle):
+    st = _gateway26()
+    assert len(st.bodies) == 26
+    dyn = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT)
+    # 1.7 m under HALO and PPE, along the stack
+    keep = [([-6.0, 0.0, -3.5], 1.0), ([6.0, 0.0, -3.5], 1.0)]
+    mon = Monitor(st, vehicle, DT, keep_in=keep)
+    x = _state([-6.0, 0.0, -3.5], v=[0.2, 0, 0])
+    u_prev = None
+    for k in range(150):
+        us = np.zeros((30, 12))
+        plan = _plan(dyn, x, k * DT, us)
+        v = mon.check(k * DT, x, plan, _solved(), u_prev)
+        assert v.ok, (k, v.reason)
+        u_prev = us[0]
+        x = dyn.step(x, u_prev)
+    c = mon.cost()
+    print(f"\nmonitor check on 26 bodies: p50 {c['p50']:.2f} ms, p99 {c['p99']:.2f} ms, max {c['max']:.2f} ms")
+    assert c["p50"] < 20.0  # generous: a sanity bound, the figure itself is reported
+    assert math.isfinite(c["p99"])
+
+
+def test_independent_of_the_mpc_and_the_simulator():
+    """The safety package imports neither the MPC's constraint/QP code, OSQP, sim nor MuJoCo."""
+    import subprocess
+    import sys
+
+    code = ("import sys, safety.monitor, safety.fallback, safety.reach, safety.world, safety.margins; "
+            "bad = [m for m in sys.modules if m.split('.')[0] in ('sim', 'mujoco', 'osqp') "
+            "or m in ('qpmpc.mpc', 'qpmpc.qp', 'qpmpc.geometry', 'qpmpc.solvers', 'qpmpc.flyby')]; "
+            "print(bad); sys.exit(1 if bad else 0)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stdout + out.stderr
