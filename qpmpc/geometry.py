@@ -148,19 +148,27 @@ def keepout_halfspaces(p: np.ndarray, ell: EllipsoidSet, idx: np.ndarray, margin
 def select_keepouts(p: np.ndarray, ell: EllipsoidSet, k_max: int, reach: float) -> np.ndarray:
     """For each stage position, the indices of the ``k_max`` nearest ellipsoids within ``reach``.
 
-    Distance is estimated cheaply and conservatively (the centre distance minus the largest
-    semi-axis never exceeds the true distance), so no ellipsoid within ``reach`` is missed when
-    there are at most ``k_max`` of them. Returns ``(N, k_max)`` with ``-1`` for unused rows.
+    A cheap conservative bound (the centre distance minus the largest semi-axis never exceeds
+    the true distance) discards the far ones; the survivors are ranked by their exact distance,
+    so no ellipsoid within ``reach`` is missed when there are at most ``k_max`` of them. Returns
+    ``(N, k_max)`` with ``-1`` for unused rows.
     """
     N = len(p)
     out = -np.ones((N, k_max), dtype=int)
-    if len(ell) == 0:
+    if len(ell) == 0 or k_max == 0:
         return out
+    # cheap conservative bound first; the exact distance only ranks the survivors
     d = np.linalg.norm(p[:, None, :] - ell.centers[None], axis=-1) - ell.bounding_radius[None]
-    order = np.argsort(d, axis=1)[:, :k_max]
-    dd = np.take_along_axis(d, order, axis=1)
-    m = min(k_max, len(ell))
-    out[:, :m] = np.where(dd[:, :m] <= reach, order[:, :m], -1)
+    for k in range(N):
+        cand = np.nonzero(d[k] <= reach)[0]
+        if cand.size == 0:
+            continue
+        ps, _, inside = nearest_boundary_points(np.repeat(p[k][None], cand.size, 0), ell.centers[cand],
+                                                ell.rotations[cand], ell.semi_axes[cand])
+        true = np.where(inside, 0.0, np.linalg.norm(ps - p[k], axis=1))
+        keep = cand[np.argsort(true)][: k_max]
+        keep = keep[np.sort(true)[: k_max] <= reach]
+        out[k, : keep.size] = keep
     return out
 
 

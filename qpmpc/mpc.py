@@ -31,7 +31,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from .dynamics import DR, DTH, DV, DW, NDX, Dynamics, RigidBodyModel, state_error, state_retract
-from .geometry import EllipsoidSet, Polyline, keepout_halfspaces, tube_rows
+from .geometry import EllipsoidSet, Polyline, keepout_halfspaces, nearest_boundary_points, tube_rows
 from .mission import Mission
 from .plan import Plan, SolveResult, SolveStatus, StepInfo
 from .qp import QPData, SparseBuilder
@@ -169,6 +169,8 @@ class SequentialMPC:
         self.ellipsoids = EllipsoidSet.from_ellipsoids(mission.station.keep_outs)
         self.qp_failures = 0
         self._build_layout()
+        # the QP data the backend was set up with (OSQP's scaling depends on it): reset() restores it
+        self._qp0 = (self.qp.P.values.copy(), self.qp.A.values.copy(), self.qp.q.copy(), self.qp.l.copy(), self.qp.u.copy())
         self.backend = make_backend(st.solver, self.qp, **st.solver_settings)
         if st.time_limit or st.max_iter:
             self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)
@@ -355,6 +357,20 @@ class SequentialMPC:
         return self._knot_times
 
     def reset(self):
+        """Forget the plan, the warm start, the solver's internal state and the health estimate.
+
+        The backend is set up afresh (its last iterate and adapted rho would otherwise make the
+        first solves differ from a new controller's); this is the only ``setup()`` after
+        construction and never happens inside ``step``.
+        """
+        st = self.settings
+        qp = self.qp
+        qp.P.values[:], qp.A.values[:] = self._qp0[0], self._qp0[1]
+        qp.q[:], qp.l[:], qp.u[:] = self._qp0[2], self._qp0[3], self._qp0[4]
+        self.backend = make_backend(st.solver, self.qp, **st.solver_settings)
+        if st.time_limit or st.max_iter:
+            self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)
+        self.health = np.ones(self.nu, dtype=bool)
         self._xbar = self._ubar = self._sbar = None
         self._x_ext = None
         self._t_plan = None
@@ -371,6 +387,8 @@ class SequentialMPC:
         t_start = time.perf_counter()
         x = np.asarray(x, dtype=float)
         if x.shape != (13,) or not np.all(np.isfinite(x)):
+            if self._xbar is not None:
+                self._shift_blind(t)
             return self._fail_step(t, t_start, SolveResult(SolveStatus.NON_FINITE, message="measured state is not a finite 13-vector"))
         self._shift(x, t)
         info = None
@@ -573,7 +591,11 @@ class SequentialMPC:
         elif self._z_prev is not None:
             self.backend.warm_start(np.zeros(self.n_var), self._y_prev)
         t_build = tb - tl1 + 0.0
-        z, y, res = self.backend.solve()
+        try:
+            z, y, res = self.backend.solve()
+        except Exception as exc:  # a backend must not take the controller down
+            z, y = None, None
+            res = SolveResult(SolveStatus.ERROR, message=f"{type(exc).__name__}: {exc}")
         t_after = time.perf_counter()
         build_ms = 1e3 * (t_after - tl1) - res.solve_ms
         res = self._check(z, res, Ax)
@@ -628,10 +650,28 @@ class SequentialMPC:
         return None
 
     def _fail_step(self, t, t_start, res):
+        if self._xbar is None:  # nothing to fall back on yet: no thrust
+            self.qp_failures += 1
+            info = StepInfo(res, True, {g: float("nan") for g in GROUPS}, 0.0, 0.0, 1e3 * (time.perf_counter() - t_start), 1)
+            return ControlOutput(np.zeros(self.nu), Plan(t, self.dt, np.full((self.N + 1, 13), np.nan),
+                                                         np.zeros((self.N, self.nu)), offsets=self._knot_times.copy()), info)
         self._record_fail(t, t_start, res, 0.0, 0.0)
-        return self._last_fail if self._xbar is not None else ControlOutput(
-            np.zeros(self.nu), Plan(t, self.dt, np.full((self.N + 1, 13), np.nan), np.zeros((self.N, self.nu))),
-            self._last_fail.info)
+        return self._last_fail
+
+    def _shift_blind(self, t: float):
+        """Shift the previous plan to ``t`` without a measurement (a bad state was given)."""
+        if self.uniform and abs((t - self._t_plan) / self.dt - round((t - self._t_plan) / self.dt)) < 1e-6:
+            n_shift = int(round((t - self._t_plan) / self.dt))
+            for _ in range(max(n_shift, 0)):
+                x_end = self._x_ext if (self._x_ext is not None and n_shift == 1) else self.dyn.step(self._xbar[-1], self._ubar[-1, :self.nu])
+                self._xbar = np.vstack([self._xbar[1:], x_end])
+                self._ubar = np.vstack([self._ubar[1:], self._ubar[-1:]])
+                if self._sbar is not None:
+                    self._sbar = np.r_[self._sbar[1:], self._sbar[-1] + self.dt * self._ubar[-1, self.nu]]
+        else:
+            self._xbar, self._ubar, self._sbar = self._resample(t - self._t_plan)
+        self._x_ext = None
+        self._t_plan = t
 
     def _select_keepouts(self, pbar: np.ndarray):
         """The same ellipsoids for every stage: those within reach of the horizon's span.
@@ -651,8 +691,18 @@ class SequentialMPC:
         lvl = ell.level(c[None])[0]
         lower = (np.sqrt(lvl) - 1.0) * ell.semi_axes.min(axis=1) - rad
         cand = np.nonzero(lower <= self.settings.keepout_reach)[0]
-        saturated = len(cand) > K
-        cand = cand[np.argsort(lower[cand])][:K]
+        if len(cand) > K:
+            # too many by the cheap bound: rank the candidates by their true distance from the
+            # span's centre (exact nearest boundary points), so none truly within reach is lost
+            # while at most K are
+            ps, _, inside = nearest_boundary_points(np.repeat(c[None], len(cand), 0), ell.centers[cand],
+                                                    ell.rotations[cand], ell.semi_axes[cand])
+            dist = np.where(inside, 0.0, np.linalg.norm(ps - c, axis=1)) - rad
+            order = np.argsort(dist)
+            saturated = bool(np.sum(dist <= self.settings.keepout_reach) > K)
+            cand = cand[order][:K]
+        else:
+            saturated = False
         idx[:, : len(cand)] = cand[None, :]
         return idx, saturated
 

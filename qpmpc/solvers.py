@@ -192,8 +192,13 @@ class ClarabelBackend:
             y[lo] -= sol.z[nu_:]
         if sol.y is not None and len(sol.y) == int(eq.sum()):
             y[eq] = sol.y
-        return sol.x, y, SolveResult(SolveStatus.SOLVED, 0, float(sol.primal_residual()), float(sol.dual_residual()),
-                                     float(qp.objective(sol.x)), ms, "clarabel solved")
+        try:
+            pr, dr = float(sol.primal_residual()), float(sol.dual_residual())
+        except ValueError:  # qpsolvers cannot form a residual of an empty block
+            Az = qp.A.matrix() @ sol.x
+            pr = float(np.max(np.maximum(np.maximum(l - Az, Az - u), 0.0))) if self.m else 0.0
+            dr = float("nan")
+        return sol.x, y, SolveResult(SolveStatus.SOLVED, 0, pr, dr, float(qp.objective(sol.x)), ms, "clarabel solved")
 
 
 BACKENDS = {"osqp": OsqpBackend, "clarabel": ClarabelBackend}
