@@ -68,7 +68,9 @@ class MPCSettings:
             duals make ADMM crawl (~800 iterations a step here); with it, ~25.
         hold_speed: velocity bound at stages where the reference is at rest [m/s].
         sqp_iterations: QP solves per step (1 = real-time iteration).
-        max_iter, time_limit: per-solve guards of the backend (time in s, 0 = none).
+        max_iter, time_limit: per-solve guards of the backend (time in s, 0 = none). The
+            iteration budget is the deterministic stand-in for the step's deadline (about 25 ms
+            of OSQP at N = 20 here); a solve that exhausts it is a failed step.
         solver: "osqp" or "clarabel".
         estimate_health: infer failed (stuck-off) thrusters from one-step residuals and stop
             planning with them (qpmpc/health.py); the controller is never told of a fault.
@@ -95,7 +97,7 @@ class MPCSettings:
     slack_l2: float = 1e5
     hold_speed: float = 0.005
     sqp_iterations: int = 1
-    max_iter: int = 4000
+    max_iter: int = 1000
     time_limit: float = 0.0
     solver: str = "osqp"
     solver_settings: dict = field(default_factory=dict)
