@@ -1,0 +1,348 @@
+"""qpmpc/geometry.py: the keep-out half-spaces and keep-in polygon rows are conservative (a
+restriction, never a relaxation), the nearest boundary point is the nearest, and the keep-out
+selection does not drop an ellipsoid within reach."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.optimize import minimize
+
+from qpmpc.geometry import (EllipsoidSet, Polyline, keepout_halfspaces, nearest_boundary_points, select_keepouts,
+                            tube_directions, tube_rows)
+from qpmpc.rotation import quat_normalize, quat_to_rot
+
+N_SAMPLES = 10_000
+
+
+def random_ellipsoid(rng, lo=0.3, hi=3.0):
+    """Random pose, clearly anisotropic axes (ratio >= 3 between largest and smallest)."""
+    a = np.sort(rng.uniform(lo, hi, 3))
+    a[0] = min(a[0], a[2] / 3.0)
+    rng.shuffle(a)
+    R = quat_to_rot(quat_normalize(rng.normal(size=4)))
+    c = rng.uniform(-5, 5, 3)
+    return EllipsoidSet(c[None], R[None], a[None])
+
+
+def level(ell: EllipsoidSet, p):
+    return ell.level(np.atleast_2d(p))[:, 0]
+
+
+def distance_to(ell: EllipsoidSet, p):
+    """Exact distance of points to ellipsoid 0 (0 inside), via nearest_boundary_points."""
+    M = len(p)
+    ps, _, inside = nearest_boundary_points(p, np.repeat(ell.centers, M, 0), np.repeat(ell.rotations, M, 0),
+                                            np.repeat(ell.semi_axes, M, 0))
+    return np.where(inside, 0.0, np.linalg.norm(p - ps, axis=1))
+
+
+def points_at_levels(rng, ell: EllipsoidSet, levels):
+    """Points at the given levels along random directions (in the ellipsoid's own coordinates)."""
+    d = rng.normal(size=(len(levels), 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    y = d * ell.semi_axes[0] * np.sqrt(np.asarray(levels))[:, None]
+    return ell.centers[0] + y @ ell.rotations[0].T
+
+
+def samples_near(rng, ell: EllipsoidSet, n=N_SAMPLES, pad=1.0):
+    """Uniform points in the ellipsoid's bounding box grown by ``pad`` (its local frame)."""
+    a = ell.semi_axes[0]
+    y = rng.uniform(-(a + pad), a + pad, size=(n, 3))
+    return ell.centers[0] + y @ ell.rotations[0].T
+
+
+# ---------------------------------------------------------------------------------------------
+# keep-out half-spaces
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("margin", [0.0, 0.1])
+def test_keepout_halfspaces_are_conservative(seed, margin):
+    rng = np.random.default_rng(seed)
+    ell = random_ellipsoid(rng)
+    # predicted positions: outside (some near the surface, some far) and inside, plus the centre
+    lv = np.r_[rng.uniform(1.0001, 1.2, 10), rng.uniform(1.2, 12.0, 15), rng.uniform(0.0, 0.999, 14)]
+    pbar = np.vstack([points_at_levels(rng, ell, lv), ell.centers])
+    idx = np.zeros((len(pbar), 1), dtype=int)
+    G, h, active, inside = keepout_halfspaces(pbar, ell, idx, margin)
+    assert active.all()
+    np.testing.assert_array_equal(inside[:, 0], np.r_[lv <= 1.0, True])
+    np.testing.assert_allclose(np.linalg.norm(G, axis=-1), 1.0, rtol=1e-12)
+    pts = samples_near(rng, ell)
+    lvl = level(ell, pts)
+    dist = distance_to(ell, pts)
+    sat = pts @ G[:, 0].T >= h[:, 0][None]                      # (samples, rows)
+    assert sat.sum() > 50_000, "the test must exercise many satisfying points"
+    ok_pts = np.any(sat, axis=1)
+    # every point satisfying any row is outside the ellipsoid, by at least the margin
+    assert lvl[ok_pts].min() >= 1.0
+    assert dist[ok_pts].min() >= margin - 1e-9
+    # and the rows are tangent (not needlessly conservative): the plane n.p = h - margin supports E
+    # (E lies in n.p <= max_E n.p = n.c + sqrt(n^T R diag(a^2) R^T n), touching it)
+    n = G[:, 0]
+    support_max = np.einsum("ki,i->k", n, ell.centers[0]) + np.sqrt(
+        np.einsum("ki,ij,kj->k", n, ell.rotations[0] @ np.diag(ell.semi_axes[0] ** 2) @ ell.rotations[0].T, n))
+    np.testing.assert_allclose(h[:, 0] - margin, support_max, atol=1e-9)
+    # outside predictions: the normal points from the nearest boundary point to the prediction
+    out = ~inside[:, 0]
+    ps, _, _ = nearest_boundary_points(pbar[out], np.repeat(ell.centers, out.sum(), 0),
+                                       np.repeat(ell.rotations, out.sum(), 0), np.repeat(ell.semi_axes, out.sum(), 0))
+    gap = np.linalg.norm(pbar[out] - ps, axis=1)
+    np.testing.assert_allclose(np.einsum("ki,ki->k", n[out], pbar[out] - ps), gap, rtol=1e-7, atol=1e-10)
+    # an outside prediction at distance >= margin satisfies its own row (the row is not absurd)
+    own = np.einsum("ki,ki->k", G[:, 0], pbar) >= h[:, 0] - 1e-12
+    far = out & (distance_to(ell, pbar) >= margin)
+    assert own[far].all()
+
+
+def test_keepout_halfspaces_unused_rows_and_several_ellipsoids(rng):
+    ells = [random_ellipsoid(rng) for _ in range(3)]
+    ell = EllipsoidSet(np.vstack([e.centers for e in ells]), np.vstack([e.rotations for e in ells]),
+                       np.vstack([e.semi_axes for e in ells]))
+    pbar = rng.uniform(-8, 8, (6, 3))
+    idx = np.array([[0, 1, 2, -1]] * 6)
+    G, h, active, _ = keepout_halfspaces(pbar, ell, idx, 0.05)
+    assert active[:, :3].all() and not active[:, 3].any()
+    assert np.all(G[:, 3] == 0) and np.all(h[:, 3] == 0)
+    pts = rng.uniform(-10, 10, (N_SAMPLES, 3))
+    for j in range(3):
+        sat = np.any(pts @ G[:, j].T >= h[:, j][None], axis=1)
+        assert ell.level(pts[sat])[:, j].min() >= 1.0
+
+
+# ---------------------------------------------------------------------------------------------
+# nearest boundary point
+# ---------------------------------------------------------------------------------------------
+def brute_force_nearest(p, c, R, a):
+    """Nearest point of the ellipsoid surface: dense (theta, phi) grid, then local refinement."""
+    th, ph = np.meshgrid(np.linspace(0, np.pi, 181), np.linspace(-np.pi, np.pi, 361), indexing="ij")
+
+    def surf(t, f):
+        y = np.stack([a[0] * np.sin(t) * np.cos(f), a[1] * np.sin(t) * np.sin(f), a[2] * np.cos(t)], axis=-1)
+        return c + y @ R.T
+
+    S = surf(th, ph)
+    d2 = np.sum((S - p) ** 2, axis=-1)
+    i = np.unravel_index(np.argmin(d2), d2.shape)
+    res = minimize(lambda v: np.sum((surf(v[0], v[1]) - p) ** 2), x0=[th[i], ph[i]], method="Nelder-Mead",
+                   options={"xatol": 1e-12, "fatol": 1e-16, "maxiter": 4000})
+    q = surf(res.x[0], res.x[1])
+    return q, float(np.linalg.norm(q - p))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_nearest_boundary_point_matches_brute_force(seed):
+    rng = np.random.default_rng(100 + seed)
+    ell = random_ellipsoid(rng, 0.1, 4.0)
+    c, R, a = ell.centers[0], ell.rotations[0], ell.semi_axes[0]
+    lv = np.r_[1.0 + 1e-6, rng.uniform(1.001, 1.5, 3), rng.uniform(2.0, 50.0, 3), 400.0]
+    p = points_at_levels(rng, ell, lv)
+    M = len(p)
+    ps, n, inside = nearest_boundary_points(p, np.repeat(c[None], M, 0), np.repeat(R[None], M, 0), np.repeat(a[None], M, 0))
+    assert not inside.any()
+    np.testing.assert_allclose(level(ell, ps), 1.0, atol=1e-10)
+    for k in range(M):
+        q, d_bf = brute_force_nearest(p[k], c, R, a)
+        d = np.linalg.norm(p[k] - ps[k])
+        assert d <= d_bf + 1e-9, (k, d, d_bf)            # never farther than the brute-force minimum
+        assert d == pytest.approx(d_bf, abs=1e-6)
+        np.testing.assert_allclose(ps[k], q, atol=2e-4)
+    # outward normal P (p* - c): parallel to p - p* for outside points
+    nn = n / np.linalg.norm(n, axis=1, keepdims=True)
+    dd = (p - ps) / np.linalg.norm(p - ps, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("ki,ki->k", nn, dd), 1.0, atol=1e-9)
+
+
+def test_nearest_boundary_point_for_inside_points_is_radial(rng):
+    ell = random_ellipsoid(rng)
+    c, R, a = ell.centers[0], ell.rotations[0], ell.semi_axes[0]
+    p = np.vstack([points_at_levels(rng, ell, rng.uniform(0.0, 0.99, 20)), c[None]])
+    M = len(p)
+    ps, n, inside = nearest_boundary_points(p, np.repeat(c[None], M, 0), np.repeat(R[None], M, 0), np.repeat(a[None], M, 0))
+    assert inside.all()
+    np.testing.assert_allclose(level(ell, ps), 1.0, atol=1e-10)
+    u, v = p[:-1] - c, ps[:-1] - c
+    cosang = np.einsum("ki,ki->k", u, v) / np.linalg.norm(u, axis=1) / np.linalg.norm(v, axis=1)
+    np.testing.assert_allclose(cosang, 1.0, atol=1e-9)
+    assert np.all(np.isfinite(ps)) and np.all(np.isfinite(n)) and np.linalg.norm(n[-1]) > 0
+
+
+# ---------------------------------------------------------------------------------------------
+# keep-out selection
+# ---------------------------------------------------------------------------------------------
+def true_distances(p, ell: EllipsoidSet):
+    """``(M, E)`` exact distances (0 inside)."""
+    M, E = len(p), len(ell)
+    P = np.repeat(p, E, axis=0)
+    e = np.tile(np.arange(E), M)
+    ps, _, inside = nearest_boundary_points(P, ell.centers[e], ell.rotations[e], ell.semi_axes[e])
+    return np.where(inside, 0.0, np.linalg.norm(P - ps, axis=1)).reshape(M, E)
+
+
+def random_field(rng, n_ell):
+    cs, Rs, As = [], [], []
+    for _ in range(n_ell):
+        e = random_ellipsoid(rng, 0.1, 2.0)
+        cs.append(rng.uniform(-6, 6, 3))
+        Rs.append(e.rotations[0])
+        As.append(e.semi_axes[0])
+    return EllipsoidSet(np.array(cs), np.array(Rs), np.array(As))
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_select_keepouts_keeps_every_ellipsoid_within_reach_when_few_spheres(seed):
+    """Spheres (the bound ``|p - c| - a_max`` is then exact): nothing within reach is dropped."""
+    rng = np.random.default_rng(200 + seed)
+    E, K, reach = 12, 5, 2.0
+    r = rng.uniform(0.2, 1.5, E)
+    ell = EllipsoidSet(rng.uniform(-6, 6, (E, 3)), np.repeat(np.eye(3)[None], E, 0), np.repeat(r[:, None], 3, 1))
+    p = rng.uniform(-7, 7, (400, 3))
+    idx = select_keepouts(p, ell, K, reach)
+    d = true_distances(p, ell)
+    checked = 0
+    for k in range(len(p)):
+        within = set(np.nonzero(d[k] <= reach)[0].tolist())
+        chosen = set(idx[k][idx[k] >= 0].tolist())
+        if len(within) <= K:
+            checked += 1
+            assert within <= chosen, (k, within, chosen)
+        else:
+            assert len(chosen) == K
+    assert checked > 100
+
+
+def test_select_keepouts_never_misses_an_ellipsoid_within_reach():
+    """Docstring guarantee: no ellipsoid within ``reach`` is missed when at most ``k_max`` are.
+    Regression: the ranking by the loose bound ``|p - c| - a_max`` dropped A for the needle B."""
+    # constructed case: k_max = 1, reach = 1 m. A: sphere r = 0.5 whose surface is 0.8 m from p
+    # (within reach). B: a needle with semi-axes (10, 0.1, 0.1) along x centred 10.5 m away along
+    # y: bound 10.5 - 10 = 0.5 < 0.8, true distance 10.4 m. Only A is within reach.
+    ell = EllipsoidSet(np.array([[1.3, 0.0, 0.0], [0.0, 10.5, 0.0]]), np.repeat(np.eye(3)[None], 2, 0),
+                       np.array([[0.5, 0.5, 0.5], [10.0, 0.1, 0.1]]))
+    p = np.zeros((1, 3))
+    d = true_distances(p, ell)[0]
+    assert d[0] == pytest.approx(0.8) and d[1] == pytest.approx(10.4)
+    idx = select_keepouts(p, ell, 1, 1.0)
+    assert 0 in idx[0], f"the only ellipsoid within reach (A) was dropped for {idx[0]}"
+
+
+def test_controller_selection_keeps_every_ellipsoid_within_reach_on_the_reference_route(reference_mission):
+    """Along the reference schedule (every 0.5 s, the horizon's reference positions as the
+    predictions), whenever at most K ellipsoids are truly within reach they are all in the QP.
+    Regression: truncating the candidates by the loose level bound dropped ellipsoids 1.4-3 m
+    away (55 of the 0.5 s windows)."""
+    from qpmpc.mpc import LingerMPC, MPCSettings
+
+    ctrl = LingerMPC(reference_mission, 10.0, MPCSettings(horizon=20))
+    K, reach = ctrl.settings.keepout_rows, ctrl.settings.keepout_reach
+    missed = []
+    for t in np.arange(0.0, ctrl.schedule.t_end, 0.5):
+        pbar = ctrl.schedule.states(t + ctrl.knot_times[1:])[:, 0:3]
+        idx, _ = ctrl._select_keepouts(pbar)
+        d = true_distances(pbar, ctrl.ellipsoids).min(axis=0)
+        within = set(np.nonzero(d <= reach)[0].tolist())
+        chosen = set(idx[0][idx[0] >= 0].tolist())
+        if len(within) <= K and not within <= chosen:
+            missed.append((float(t), sorted(within - chosen), float(d[list(within - chosen)].min())))
+    assert not missed, f"{len(missed)} windows drop an ellipsoid within reach; first {missed[:3]}"
+
+
+def test_select_keepouts_marks_unused_rows():
+    ell = EllipsoidSet(np.array([[0.0, 0.0, 0.0]]), np.eye(3)[None], np.ones((1, 3)))
+    idx = select_keepouts(np.array([[1.5, 0, 0], [9.0, 0, 0]]), ell, 3, 1.0)
+    np.testing.assert_array_equal(idx, [[0, -1, -1], [-1, -1, -1]])
+    assert select_keepouts(np.zeros((2, 3)), EllipsoidSet.from_ellipsoids([]), 2, 1.0).tolist() == [[-1, -1]] * 2
+
+
+# ---------------------------------------------------------------------------------------------
+# keep-in polygon
+# ---------------------------------------------------------------------------------------------
+def line_distance(p, a, b):
+    t = (b - a) / np.linalg.norm(b - a)
+    w = p - a
+    return np.linalg.norm(w - (w @ t)[:, None] * t, axis=1), w @ t
+
+
+@pytest.mark.parametrize("m", [3, 4, 8, 16])
+@pytest.mark.parametrize("seed", [0, 1])
+def test_tube_rows_are_inside_the_tube_constant_radius(m, seed):
+    rng = np.random.default_rng(300 + seed)
+    a, b = rng.uniform(-5, 5, 3), rng.uniform(-5, 5, 3)
+    b = a + 4.0 * (b - a) / np.linalg.norm(b - a)
+    r = 1.0
+    path = Polyline(np.array([a, b]), np.array([r, r]))
+    L = np.linalg.norm(b - a)
+    tax = (b - a) / L
+    # predicted positions along and around the segment (the rows depend on p only via its projection)
+    pbar = a + rng.uniform(-0.5, 1.5, (20, 1)) * (b - a) + rng.normal(scale=0.7, size=(20, 3))
+    for shrink in (0.0, 0.05):
+        D, e = tube_rows(pbar, np.zeros(20, dtype=int), path, m, shrink=shrink)
+        np.testing.assert_allclose(D @ tax, 0.0, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(D, axis=-1), 1.0, rtol=1e-12)
+        # 10,000 points in a box around the segment: those satisfying all m rows (of any stage)
+        pts = a + rng.uniform(-0.3, 1.3, (N_SAMPLES, 1)) * (b - a) + rng.uniform(-1.6 * r, 1.6 * r, (N_SAMPLES, 3))
+        dist, _ = line_distance(pts, a, b)
+        for k in range(0, 20, 5):
+            sat = np.all(pts @ D[k].T <= e[k][None], axis=1)
+            assert sat.sum() > 300
+            assert dist[sat].max() <= r - shrink + 1e-12
+            # tightness: the polygon contains its inscribed disc (of radius (r - shrink) cos(pi/m))
+            inner = dist <= (r - shrink) * np.cos(np.pi / m) - 1e-9
+            assert np.all(sat[inner])
+
+
+def test_tube_rows_with_a_changing_radius_stay_within_the_local_radius(rng):
+    """The radius changes along the segment: points satisfying the rows and within 0.5 m (axially)
+    of the prediction's projection are within the keep-in radius at their own projection."""
+    a, b = np.zeros(3), np.array([3.0, 1.0, -1.0])
+    path = Polyline(np.array([a, b]), np.array([1.4, 0.6]))
+    L = np.linalg.norm(b - a)
+    pbar = a + np.linspace(0.05, 0.95, 10)[:, None] * (b - a) + rng.normal(scale=0.3, size=(10, 3))
+    D, e = tube_rows(pbar, np.zeros(10, dtype=int), path, 8)
+    tau_bar, _ = path.project(pbar, np.zeros(10, dtype=int))
+    pts = a + rng.uniform(-0.1, 1.1, (N_SAMPLES, 1)) * (b - a) + rng.uniform(-1.5, 1.5, (N_SAMPLES, 3))
+    dist, s = line_distance(pts, a, b)
+    tau = np.clip(s / L, 0, 1)
+    local_r = path.radius_at(np.zeros(N_SAMPLES, dtype=int), tau)
+    n_checked = 0
+    for k in range(10):
+        sat = np.all(pts @ D[k].T <= e[k][None], axis=1) & (np.abs(s - tau_bar[k] * L) <= 0.5) & (s >= 0) & (s <= L)
+        n_checked += sat.sum()
+        assert np.all(dist[sat] <= local_r[sat] + 1e-12)
+    assert n_checked > 1000
+
+
+def test_tube_rows_pick_each_stage_segment():
+    P = np.array([[0.0, 0, 0], [2.0, 0, 0], [2.0, 2.0, 0]])
+    path = Polyline(P, np.array([1.0, 1.0, 1.0]))
+    p = np.array([[1.0, 0.1, 0.0], [2.1, 1.0, 0.0]])
+    D, e = tube_rows(p, np.array([0, 1]), path, 6)
+    # stage 0 around the x axis, stage 1 around the line x = 2 (along y)
+    assert np.allclose(D[0][:, 0], 0) and np.allclose(D[1][:, 1], 0)
+    # the axis points satisfy their stage's rows with the full slack r cos(pi/m)
+    np.testing.assert_allclose(e[0] - D[0] @ np.array([1.0, 0, 0]), np.cos(np.pi / 6))
+    np.testing.assert_allclose(e[1] - D[1] @ np.array([2.0, 1.0, 0]), np.cos(np.pi / 6))
+
+
+def test_tube_directions_are_an_orthonormal_fan(rng):
+    for _ in range(20):
+        ax = rng.normal(size=3)
+        d = tube_directions(ax, 7)
+        np.testing.assert_allclose(d @ ax, 0.0, atol=1e-12)
+        np.testing.assert_allclose(np.linalg.norm(d, axis=1), 1.0)
+        ang = np.arccos(np.clip(np.einsum("ki,ki->k", d, np.roll(d, -1, 0)), -1, 1))
+        np.testing.assert_allclose(ang, 2 * np.pi / 7, atol=1e-9)
+
+
+def test_polyline_distance_matches_dense_sampling(rng):
+    P = rng.uniform(-3, 3, (5, 3))
+    path = Polyline(P, np.ones(5))
+    q = rng.uniform(-4, 4, (200, 3))
+    best, seg, tau = path.distance(q)
+    s = np.linspace(0, 1, 2001)
+    dense = np.vstack([P[i] + s[:, None] * (P[i + 1] - P[i]) for i in range(4)])
+    bf = np.min(np.linalg.norm(q[:, None] - dense[None], axis=-1), axis=1)
+    assert np.all(best <= bf + 1e-12)
+    np.testing.assert_allclose(best, bf, atol=5e-3)
+    closest = P[seg] + tau[:, None] * (P[seg + 1] - P[seg])
+    np.testing.assert_allclose(np.linalg.norm(q - closest, axis=1), best, atol=1e-12)

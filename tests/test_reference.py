@@ -1,0 +1,174 @@
+"""qpmpc/reference.py: the linger schedule arrives at each point at its (possibly delayed) time,
+holds exactly during the linger windows, and its profile is continuous and within the limits."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qpmpc import InspectionPoint, Limits, Mission, Mode
+from qpmpc.reference import LingerSchedule
+from qpmpc.rotation import quat_error, quat_to_rot
+
+A_REF = 0.03  # LingerSchedule's default reference acceleration [m/s^2]
+
+
+def mission_with(station, vehicle, pts, v_max=0.3, w_max=0.15):
+    return Mission("ref-test", Mode.LINGER, tuple(pts), station, vehicle, Limits(v_max, w_max))
+
+
+def rot_z(a):
+    return np.array([0.0, 0.0, np.sin(a / 2), np.cos(a / 2)])
+
+
+@pytest.fixture(scope="module")
+def sched(reference_mission):
+    return LingerSchedule(reference_mission)
+
+
+def same_attitude(q1, q2, tol=1e-9):
+    return np.allclose(quat_to_rot(q1), quat_to_rot(q2), atol=tol)
+
+
+def test_arrivals_are_the_requested_times_plus_the_accumulated_delays(reference_mission, sched):
+    pts = reference_mission.points
+    assert len(sched.arrivals) == len(pts) and len(sched.delays) == len(pts) - 1
+    cum = np.r_[0.0, np.cumsum(sched.delays)]
+    np.testing.assert_allclose(sched.arrivals, [p.t for p in pts] + cum, atol=1e-9)
+    np.testing.assert_allclose(sched.departures, np.array(sched.arrivals[:-1]) + [p.t_l for p in pts[:-1]], atol=1e-12)
+    assert sched.t_end == pytest.approx(sched.arrivals[-1] + pts[-1].t_l)
+    assert sched.total_delay == pytest.approx(sum(sched.delays))
+    # each point is reached exactly at its arrival, at rest, with its attitude
+    X = sched.states(np.array(sched.arrivals))
+    np.testing.assert_allclose(X[:, 0:3], reference_mission.positions, atol=1e-9)
+    np.testing.assert_allclose(X[:, 7:13], 0.0, atol=1e-9)
+    for x, p in zip(X, pts):
+        assert same_attitude(x[3:7], p.q, 1e-7)
+    # not before: just ahead of the arrival the reference is still on its way
+    Xb = sched.states(np.array(sched.arrivals[1:]) - 1.0)
+    assert np.all(np.linalg.norm(Xb[:, 0:3] - reference_mission.positions[1:], axis=1) > 1e-3)
+
+
+def test_the_reference_missions_times_are_too_short_and_delays_say_so(reference_mission, sched):
+    """missions/gateway.yaml budgets 5 s of ramps per leg; at a_ref = 0.03 m/s^2 the ramps take
+    longer, so every leg is delayed (and each delay is the minimum: the leg is flown at its
+    fastest admissible profile)."""
+    assert all(d > 0 for d in sched.delays)
+    for leg in sched.legs:
+        T = leg.t_arr - leg.t_dep
+        # fastest profile: ramp at a_ref to v_cruise, cruise, ramp down: T = L / v + v / a
+        assert T == pytest.approx(leg.length / leg.v_cruise + leg.v_cruise / A_REF, rel=1e-9)
+
+
+def test_no_delay_when_the_times_are_generous(small_mission):
+    s = LingerSchedule(small_mission)
+    assert s.delays == (0.0, 0.0)
+    np.testing.assert_allclose(s.arrivals, [p.t for p in small_mission.points])
+
+
+def test_too_short_times_are_delayed_and_later_points_shift(small_mission):
+    st, veh = small_mission.station, small_mission.vehicle
+    P = [p for p in small_mission.points]
+    # leg 1 asked in 5 s (impossible), leg 2 generous: the second arrival shifts by the first delay
+    pts = [P[0], InspectionPoint(5.0, 2.0, P[1].r, P[1].q, 1.0), InspectionPoint(80.0, 0.0, P[2].r, P[2].q, 0.8)]
+    s = LingerSchedule(mission_with(st, veh, pts, 0.25, 0.12))
+    assert s.delays[0] > 10.0 and s.delays[1] == 0.0
+    assert s.arrivals[1] == pytest.approx(5.0 + s.delays[0])
+    assert s.arrivals[2] == pytest.approx(80.0 + s.delays[0])
+    # a linger longer than the gap to the next arrival also delays it
+    pts = [P[0], InspectionPoint(30.0, 60.0, P[1].r, P[1].q, 1.0), InspectionPoint(60.0, 0.0, P[2].r, P[2].q, 0.8)]
+    s = LingerSchedule(mission_with(st, veh, pts, 0.25, 0.12))
+    assert s.departures[1] == pytest.approx(90.0)
+    assert s.arrivals[2] > 90.0 and s.delays[1] == pytest.approx(s.arrivals[2] - 60.0)
+
+
+def test_a_large_rotation_on_a_short_leg_is_delayed_by_the_rate_limit(small_mission):
+    st, veh = small_mission.station, small_mission.vehicle
+    r0 = small_mission.points[0].r
+    r1 = r0 + np.array([0.0, 0.0, 0.5])
+    w_max = 0.05
+    pts = [InspectionPoint(0.0, 0.0, r0, rot_z(0.0), 1.0), InspectionPoint(15.0, 0.0, r1, rot_z(3.0), 1.0)]
+    s = LingerSchedule(mission_with(st, veh, pts, 0.3, w_max))
+    T = s.legs[0].t_arr - s.legs[0].t_dep
+    # 3 rad at no more than 0.7 w_max: at least 3 / 0.035 = 86 s
+    assert T >= 3.0 / (0.7 * w_max) and s.delays[0] == pytest.approx(T - 15.0)
+    t = np.linspace(0, s.t_end, 4001)
+    assert np.abs(s.states(t)[:, 10:13]).max() <= 0.7 * w_max * (1 + 1e-9)
+
+
+def dense(sched, h=1e-3):
+    t = np.arange(-1.0, sched.t_end + 5.0, h)
+    return t, sched.states(t)
+
+
+def test_velocity_profile_is_continuous_and_consistent(sched, reference_mission):
+    h = 1e-3
+    t, X = dense(sched, h)
+    v = X[:, 7:10]
+    dv = np.linalg.norm(np.diff(v, axis=0), axis=1)
+    # continuous: the acceleration never exceeds a_ref, so no jump larger than a_ref h anywhere
+    assert dv.max() <= A_REF * h * (1 + 1e-6) + 1e-12
+    # and the velocity is the derivative of the position (central differences)
+    fd = (X[2:, 0:3] - X[:-2, 0:3]) / (2 * h)
+    assert np.abs(fd - v[1:-1]).max() <= A_REF * h + 1e-9
+    # body rate: continuous and the derivative of the attitude (body frame, q(t+h) = q(t) Exp(w h))
+    w = X[:, 10:13]
+    assert np.linalg.norm(np.diff(w, axis=0), axis=1).max() <= 1e-3
+    rot = quat_error(X[2:, 3:7], X[:-2, 3:7]) / (2 * h)
+    assert np.abs(rot - w[1:-1]).max() <= 1e-5
+    np.testing.assert_allclose(np.linalg.norm(X[:, 3:7], axis=1), 1.0, atol=1e-12)
+    # the path is the straight segment of each leg
+    for leg in sched.legs:
+        m = (t > leg.t_dep) & (t < leg.t_arr)
+        d = (leg.p1 - leg.p0) / leg.length
+        w_ = X[m, 0:3] - leg.p0
+        np.testing.assert_allclose(w_ - (w_ @ d)[:, None] * d, 0.0, atol=1e-9)
+
+
+def test_speed_and_rate_within_the_limits_per_component(sched, reference_mission):
+    t, X = dense(sched, 5e-3)
+    lim = reference_mission.limits
+    assert np.abs(X[:, 7:10]).max() <= 0.85 * lim.v_max * (1 + 1e-9)
+    assert np.abs(X[:, 10:13]).max() <= 0.7 * lim.w_max * (1 + 1e-9)
+    # the limits are used, not ignored: some leg cruises near its per-component bound
+    assert np.abs(X[:, 7:10]).max() >= 0.8 * lim.v_max
+
+
+def test_holding_is_true_exactly_in_the_linger_windows(sched, reference_mission):
+    t, X = dense(sched, 1e-2)
+    hold = sched.holding(t)
+    expect = t < sched.legs[0].t_dep
+    for i, p in enumerate(reference_mission.points):
+        a = sched.arrivals[i]
+        e = sched.departures[i] if i < len(sched.legs) else np.inf
+        expect |= (t >= a) & (t < e)
+    np.testing.assert_array_equal(hold, expect)
+    # while holding the reference is at rest at the point; while not, it moves
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert np.all(speed[hold] == 0.0)
+    for leg in sched.legs:
+        moving = (t > leg.t_dep + 0.05) & (t < leg.t_arr - 0.05)
+        assert moving.any() and not hold[moving].any() and np.all(speed[moving] > 0.0)
+    # exactly at the boundaries
+    for i, leg in enumerate(sched.legs):
+        assert not sched.holding(np.array([leg.t_dep]))[0]
+        assert sched.holding(np.array([leg.t_dep - 1e-6]))[0] == (i == 0 or reference_mission.points[i].t_l > 0)
+        assert sched.holding(np.array([leg.t_arr]))[0]
+        assert not sched.holding(np.array([leg.t_arr - 1e-6]))[0]
+    assert sched.holding(np.array([sched.t_end + 100.0]))[0]
+
+
+def test_leg_index(sched):
+    for i, leg in enumerate(sched.legs):
+        mid = 0.5 * (leg.t_dep + leg.t_arr)
+        assert sched.leg_index(np.array([mid]))[0] == i
+        assert sched.leg_index(np.array([leg.t_dep]))[0] == i
+    assert sched.leg_index(np.array([-5.0]))[0] == 0
+    assert sched.leg_index(np.array([sched.t_end + 5.0]))[0] == len(sched.legs) - 1
+
+
+def test_states_before_the_start_and_after_the_end(sched, reference_mission):
+    X = sched.states(np.array([-3.0, sched.t_end + 50.0]))
+    np.testing.assert_allclose(X[0, 0:3], reference_mission.points[0].r)
+    np.testing.assert_allclose(X[1, 0:3], reference_mission.points[-1].r, atol=1e-9)
+    np.testing.assert_allclose(X[:, 7:13], 0.0, atol=1e-12)
