@@ -40,6 +40,7 @@ from .solvers import make_backend
 
 INF = np.inf
 GROUPS = ("box", "keep_out", "keep_in")
+_CHECKABLE = (SolveStatus.SOLVED, SolveStatus.MAX_ITER, SolveStatus.TIME_LIMIT, SolveStatus.SOLVED_INACCURATE)
 
 
 @dataclass(frozen=True)
@@ -66,10 +67,12 @@ class MPCSettings:
         slack_l1, slack_l2: exact-penalty weight and conditioning weight of the slacks. The
             strong quadratic term matters for OSQP: with a large L1 weight alone the slack-bound
             duals make ADMM crawl (~800 iterations a step here); with it, ~25.
-        hold_speed: velocity bound at stages where the reference is at rest [m/s].
+        hold_speed: velocity bound at stages where the reference is at rest [m/s]. A guard, not
+            the mechanism: the tracking cost brings the vehicle to rest. Bounds much tighter than
+            this are active during every arrival and make OSQP need 10-30x more iterations.
         sqp_iterations: QP solves per step (1 = real-time iteration).
         max_iter, time_limit: per-solve guards of the backend (time in s, 0 = none). The
-            iteration budget is the deterministic stand-in for the step's deadline (about 25 ms
+            iteration budget is the deterministic stand-in for the step's deadline (about 50 ms
             of OSQP at N = 20 here); a solve that exhausts it is a failed step.
         solver: "osqp" or "clarabel".
         estimate_health: infer failed (stuck-off) thrusters from one-step residuals and stop
@@ -95,9 +98,9 @@ class MPCSettings:
     r_du: float = 2.0
     slack_l1: float = 1e3
     slack_l2: float = 1e5
-    hold_speed: float = 0.005
+    hold_speed: float = 0.02
     sqp_iterations: int = 1
-    max_iter: int = 1000
+    max_iter: int = 2000
     time_limit: float = 0.0
     solver: str = "osqp"
     solver_settings: dict = field(default_factory=dict)
@@ -169,7 +172,8 @@ class SequentialMPC:
         self.w_max = mission.limits.w_max
         self.path = Polyline(mission.positions, np.array([p.r_in for p in mission.points]))
         self.ellipsoids = EllipsoidSet.from_ellipsoids(mission.station.keep_outs)
-        self.qp_failures = 0
+        self.qp_failures = 0  #: steps whose QP was not solved to tolerance
+        self.qp_inexact = 0  #: of those, budget-terminated plans that passed the re-check and were used
         self._build_layout()
         # the QP data the backend was set up with (OSQP's scaling depends on it): reset() restores it
         self._qp0 = (self.qp.P.values.copy(), self.qp.A.values.copy(), self.qp.q.copy(), self.qp.l.copy(), self.qp.u.copy())
@@ -380,6 +384,7 @@ class SequentialMPC:
         self._u_prev = np.zeros(self.nu)
         self._x_prev = None
         self.qp_failures = 0
+        self.qp_inexact = 0
         if self.estimator is not None:
             self.estimator.reset()
         self.inferred_failed[:] = False
@@ -600,9 +605,14 @@ class SequentialMPC:
             res = SolveResult(SolveStatus.ERROR, message=f"{type(exc).__name__}: {exc}")
         t_after = time.perf_counter()
         build_ms = 1e3 * (t_after - tl1) - res.solve_ms
-        res = self._check(z, res, Ax)
-        if not res.status.ok:
+        res, usable = self._check(z, res, Ax)
+        if not usable:
             return self._record_fail(t, t_start, res, tl1 - tl0, build_ms / 1e3)
+        if not res.status.ok:
+            # stopped by the iteration budget (or inaccurate) but finite and within the hard
+            # rows: a usable, suboptimal plan. Not solved to tolerance, so it still counts.
+            self.qp_failures += 1
+            self.qp_inexact += 1
         # read the plan back
         dX = z[: (N + 1) * nd].reshape(N + 1, nd)
         dU = z[(N + 1) * nd: (N + 1) * nd + N * self.nuu].reshape(N, self.nuu)
@@ -623,11 +633,17 @@ class SequentialMPC:
         total = 1e3 * (time.perf_counter() - t_start)
         return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1)
 
-    def _check(self, z: np.ndarray, res: SolveResult, Ax: np.ndarray) -> SolveResult:
-        if res.status is not SolveStatus.SOLVED:
-            return res
+    def _check(self, z: np.ndarray, res: SolveResult, Ax: np.ndarray) -> tuple[SolveResult, bool]:
+        """Re-check what the backend returned: ``(result, usable)``.
+
+        SOLVED results and budget-terminated ones (MAX_ITER, TIME_LIMIT, SOLVED_INACCURATE) are
+        usable only if finite and within tolerance on every hard row (initial state, dynamics,
+        thrust bounds, slack signs); anything else is not.
+        """
+        if res.status not in _CHECKABLE:
+            return res, False
         if z is None or z.shape != (self.n_var,) or not np.all(np.isfinite(z)):
-            return SolveResult(SolveStatus.NON_FINITE, res.iterations, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "non-finite solution")
+            return SolveResult(SolveStatus.NON_FINITE, res.iterations, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "non-finite solution"), False
         self._A_csc.data[:] = Ax
         Az = self._A_csc @ z
         l, u = self.qp.l, self.qp.u
@@ -636,8 +652,8 @@ class SequentialMPC:
         bad = self._hard_rows & (viol > tol)
         if np.any(bad):
             return SolveResult(SolveStatus.CONSTRAINT_VIOLATION, res.iterations, res.primal_residual, res.dual_residual,
-                               res.objective, res.solve_ms, f"{int(bad.sum())} hard rows violated, worst {float(viol[bad].max()):.3g}")
-        return res
+                               res.objective, res.solve_ms, f"{int(bad.sum())} hard rows violated, worst {float(viol[bad].max()):.3g}"), False
+        return res, True
 
     def _record_fail(self, t, t_start, res: SolveResult, lin_s: float, build_s: float):
         self.qp_failures += 1

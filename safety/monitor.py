@@ -260,10 +260,13 @@ class Monitor:
             ``r_in``); ``None``: no tube checks.
         healthy_mask: thrusters known failed before the flight (``None``: all healthy).
         world: an :class:`FclWorld` of ``station`` to share (built here when ``None``).
+        check_deadline: judge the step's wall time against the period (on board: yes). A
+            simulation on a shared host turns this off to stay deterministic; the controller's
+            iteration budget then stands in for the deadline (an exhausted budget is a failed QP).
     """
 
     def __init__(self, station: Station, vehicle: Vehicle, dt: float, *, keep_in=None, healthy_mask=None,
-                 world: FclWorld | None = None):
+                 world: FclWorld | None = None, check_deadline: bool = True):
         if not isinstance(vehicle, Vehicle):
             raise TypeError(f"vehicle: expected a qpmpc Vehicle, got {type(vehicle).__name__}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -271,6 +274,7 @@ class Monitor:
         self.station = station
         self.vehicle = vehicle
         self.dt = float(dt)
+        self.check_deadline = bool(check_deadline)
         self.world = world if world is not None else FclWorld(station)
         self.keep_in = None if keep_in is None else (keep_in if isinstance(keep_in, KeepIn) else KeepIn(keep_in))
         self._base_healthy, _ = health_masks(vehicle, healthy_mask, None)
@@ -444,7 +448,7 @@ class Monitor:
                     if not (s <= mg.SLACK_TOL):  # NaN counts as used
                         reasons.append(f"slack_{group}")
             total_ms = float(getattr(info, "total_ms", 0.0))
-            late = not (total_ms <= self.dt * 1e3 * mg.DEADLINE_FACTOR)
+            late = self.check_deadline and not (total_ms <= self.dt * 1e3 * mg.DEADLINE_FACTOR)
             self._late = self._late + 1 if late else 0
             fig["step_ms"], fig["deadline_misses_run"] = total_ms, self._late
 

@@ -33,6 +33,8 @@ def _build_parser() -> argparse.ArgumentParser:
     r.add_argument("--out", default=None)
     r.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
     r.add_argument("--horizon", type=int, default=None)
+    r.add_argument("--wall-clock-deadline", action="store_true",
+                   help="let the monitor judge controller step times against the period (host-dependent)")
 
     b = sub.add_parser("bench", help="measure controller step times")
     b.add_argument("--out", default="runs/bench")

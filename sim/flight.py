@@ -49,6 +49,9 @@ class FlightConfig:
     horizon: int | None = None
     progress: bool = False
     tell_controller: bool = False  # the paper's failures are unknown to the controller
+    # the monitor's wall-clock deadline check makes a flight depend on the host's load; off by
+    # default in simulation (the MPC's iteration budget is the deterministic deadline)
+    wall_clock_deadline: bool = False
     mpc_overrides: dict = field(default_factory=dict)
 
 
@@ -77,7 +80,8 @@ def make_monitor(mission: Mission, cfg: FlightConfig):
     from safety.monitor import Monitor
 
     keep_in = [(p.r, p.r_in) for p in mission.points]
-    return Monitor(mission.station, mission.vehicle, 1.0 / cfg.rate_hz, keep_in=keep_in)
+    return Monitor(mission.station, mission.vehicle, 1.0 / cfg.rate_hz, keep_in=keep_in,
+                   check_deadline=cfg.wall_clock_deadline)
 
 
 def default_max_time(mission: Mission, controller) -> float:
@@ -219,6 +223,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         "control_rate_hz": float(cfg.rate_hz),
         "step_ms": {"p50": float(np.nanpercentile(arr, 50)), "p99": float(np.nanpercentile(arr, 99)), "max": float(np.nanmax(arr))},
         "qp_failures": int(controller.qp_failures),
+        "qp_inexact_used": int(getattr(controller, "qp_inexact", 0)),
         "monitor": {
             "enabled": monitor is not None,
             "triggered": trig is not None,
@@ -342,7 +347,8 @@ def run_main(args) -> int:
         return 2
     cfg = FlightConfig(mode=args.mode, fail=fail, fail_at=args.fail_at, fail_kind=args.fail_kind,
                        monitor=not args.no_monitor, seed=args.seed, max_time=args.max_time,
-                       rate_hz=args.rate or 10.0, horizon=args.horizon, progress=True)
+                       rate_hz=args.rate or 10.0, horizon=args.horizon, progress=True,
+                       wall_clock_deadline=args.wall_clock_deadline)
     result = fly(mission, cfg)
     out = Path(args.out) if args.out else Path("runs") / mission.name
     write_outputs(result, out)

@@ -29,7 +29,7 @@ def ellipsoid_depth(p: np.ndarray, center: np.ndarray, R: np.ndarray, a: np.ndar
     """Depth [m] of points inside an ellipsoid (distance to its boundary), 0 outside.
 
     For ``y = R^T (p - c)`` inside, the nearest boundary point is ``y_i a_i^2 / (a_i^2 + lam)`` with
-    ``lam`` in ``(-a_min^2, 0]`` the root of an increasing function there; found by bisection.
+    ``lam`` in ``(-a_min^2, 0]`` the root of a decreasing function there; found by bisection.
     """
     y = (p - center) @ R
     lvl = np.sum((y / a) ** 2, axis=1)
@@ -42,10 +42,11 @@ def ellipsoid_depth(p: np.ndarray, center: np.ndarray, R: np.ndarray, a: np.ndar
     lo = np.full(ins.size, -a2.min() * (1 - 1e-12))
     hi = np.zeros(ins.size)
     for _ in range(100):
+        # g decreases in lam on (-a_min^2, 0]: g > 0 means the root lies to the right
         mid = 0.5 * (lo + hi)
         g = np.sum(a2 * yi**2 / (a2 + mid[:, None]) ** 2, axis=1) - 1.0
-        hi = np.where(g > 0, mid, hi)
-        lo = np.where(g > 0, lo, mid)
+        lo = np.where(g > 0, mid, lo)
+        hi = np.where(g > 0, hi, mid)
     lam = 0.5 * (lo + hi)
     ys = yi * a2 / (a2 + lam[:, None])
     depth[ins] = np.linalg.norm(ys - yi, axis=1)

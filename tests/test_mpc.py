@@ -68,8 +68,13 @@ def check_closed_loop(ctrl, recs, *, lateral_max, min_binding=None, max_failures
         assert np.all(np.isfinite(out.u)) and np.all(out.u >= 0.0) and np.all(out.u <= f_max)
         lat.append(ctrl.path.distance(x[None, 0:3])[0][0])
         if info.result.status is not SolveStatus.SOLVED:
-            assert info.used_previous_plan, (t, info.result.message)
             failures += 1
+            if info.used_previous_plan:
+                continue
+            # a budget-terminated plan that passed the hard-row re-check was used: it must
+            # still keep its knots outside every ellipsoid (the margin covers ADMM's residual)
+            assert info.result.status in (SolveStatus.MAX_ITER, SolveStatus.SOLVED_INACCURATE, SolveStatus.TIME_LIMIT)
+            assert np.all(ctrl.ellipsoids.level(out.plan.positions[1:]) >= 1.0), t
             continue
         assert not info.used_previous_plan
         # slacks ~ 0 (the route is feasible: the exact penalty keeps them at zero)
@@ -118,9 +123,10 @@ def test_small_mission_keepout_binds_and_the_plan_goes_around(small_mission, mon
     assert ctrl.ellipsoids.level(X[:, 0:3]).min() >= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="qpmpc: with a keep-out row binding, OSQP needs up to ~2900 iterations at N = 10/20 "
-                                       "(p90 ~1450 at N = 20); the default max_iter = 1000 (commit 67d8aae) turns ~9 steps "
-                                       "of this nominal flight into QP failures (see the report)")
+@pytest.mark.xfail(strict=True, reason="known limitation: with a keep-out row binding, OSQP needs up to ~2900 iterations at "
+                                       "N = 10/20 (p90 ~1450 at N = 20); the iteration budget (max_iter = 2000, the "
+                                       "deterministic deadline) stops a few steps early. Their iterates are used when they "
+                                       "pass the hard-row re-check, but they are not solved to tolerance")
 def test_small_mission_binding_keepout_solves_every_step(small_mission, monkeypatch):
     ctrl, recs = closed_loop(small_mission, 180, monkeypatch, horizon=20)
     check_closed_loop(ctrl, recs, lateral_max=0.1, min_binding=50, max_failures=0)
@@ -182,7 +188,10 @@ def test_known_failed_thrusters_stay_at_zero(small_mission):
         assert np.all(out.u[FAILED] == 0.0) and np.all(out.plan.inputs[:, FAILED] == 0.0)
         assert np.all(out.u >= 0) and np.all(out.u <= ctrl.f_max)
         solved += out.info.result.status is SolveStatus.SOLVED
-        assert out.info.used_previous_plan == (out.info.result.status is not SolveStatus.SOLVED)
+        if out.info.result.status is SolveStatus.SOLVED:
+            assert not out.info.used_previous_plan
+        elif out.info.result.status not in (SolveStatus.MAX_ITER, SolveStatus.SOLVED_INACCURATE):
+            assert out.info.used_previous_plan
         used += out.u
     assert solved >= 0.9 * steps, f"only {solved}/{steps} steps solved"
     assert ctrl.qp_failures == steps - solved
@@ -272,9 +281,10 @@ def test_bad_solver_results_fall_back_to_the_shifted_plan(running, kind):
         "wrong_shape": (np.zeros(n - 1), SolveStatus.SOLVED, SolveStatus.NON_FINITE),
         "none": (None, SolveStatus.SOLVED, SolveStatus.NON_FINITE),
         "infeasible": (np.zeros(n), SolveStatus.PRIMAL_INFEASIBLE, SolveStatus.PRIMAL_INFEASIBLE),
-        "inaccurate": (np.zeros(n), SolveStatus.SOLVED_INACCURATE, SolveStatus.SOLVED_INACCURATE),
-        "max_iter": (np.zeros(n), SolveStatus.MAX_ITER, SolveStatus.MAX_ITER),
-        "time_limit": (np.zeros(n), SolveStatus.TIME_LIMIT, SolveStatus.TIME_LIMIT),
+        # budget-terminated iterates are used only if they pass the hard-row re-check: these do not
+        "inaccurate": (np.ones(n), SolveStatus.SOLVED_INACCURATE, SolveStatus.CONSTRAINT_VIOLATION),
+        "max_iter": (np.ones(n), SolveStatus.MAX_ITER, SolveStatus.CONSTRAINT_VIOLATION),
+        "time_limit": (np.ones(n), SolveStatus.TIME_LIMIT, SolveStatus.CONSTRAINT_VIOLATION),
         "dual_infeasible": (np.zeros(n), SolveStatus.DUAL_INFEASIBLE, SolveStatus.DUAL_INFEASIBLE),
     }
     z, claimed, expected = fakes[kind]
@@ -288,6 +298,28 @@ def test_bad_solver_results_fall_back_to_the_shifted_plan(running, kind):
     np.testing.assert_allclose(out.plan.states[:-1], prev.plan.states[1:], atol=1e-12)
     assert out.plan.t0 == t
     ctrl.backend.solve = real_solve
+    assert_recovers(ctrl, plant, x, t, out)
+
+
+@pytest.mark.parametrize("status", [SolveStatus.MAX_ITER, SolveStatus.SOLVED_INACCURATE, SolveStatus.TIME_LIMIT])
+def test_budget_terminated_iterate_within_the_hard_rows_is_used(running, status):
+    """An iterate stopped by the budget but feasible on the hard rows is a usable plan: it is
+    flown (not the shifted previous plan) and still counted as a QP not solved to tolerance."""
+    ctrl, plant, x, t, prev = running
+    real_solve = ctrl.backend.solve
+
+    def early():
+        z, y, res = real_solve()  # the real solution, reported as budget-terminated
+        return z, y, SolveResult(status, 1000, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "fake early stop")
+
+    ctrl.backend.solve = early
+    before, inexact = ctrl.qp_failures, ctrl.qp_inexact
+    out = ctrl.step(x, t)
+    ctrl.backend.solve = real_solve
+    assert not out.info.used_previous_plan
+    assert out.info.result.status is status
+    assert ctrl.qp_failures == before + 1 and ctrl.qp_inexact == inexact + 1
+    assert np.all(np.isfinite(out.u)) and np.all(out.u >= 0) and np.all(out.u <= ctrl.f_max)
     assert_recovers(ctrl, plant, x, t, out)
 
 
