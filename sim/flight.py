@@ -187,8 +187,10 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         while summ_pass < len(P) and np.linalg.norm(x[0:3] - P[summ_pass]) <= min(0.25, radii[summ_pass]):
             summ_pass += 1
         speed = float(np.linalg.norm(x[7:10]))
-        if summ_pass == len(P) and speed < 0.01 and np.linalg.norm(x[0:3] - P[-1]) <= 0.1:
+        if completed_at is None and summ_pass == len(P) and speed < 0.01 and np.linalg.norm(x[0:3] - P[-1]) <= 0.1:
             completed_at = t
+        # linger mode keeps holding the last point for its t_l (the hold is part of the mission)
+        if completed_at is not None and (mission.mode is not Mode.LINGER or t >= controller.schedule.t_end):
             break
         if monitor is not None and monitor.latched:
             if speed < 0.01 and monitor.state == "hold":

@@ -23,9 +23,13 @@ def path(flyby_mission):
 
 def test_path_is_arc_length_parameterized_and_stays_near_the_legs(path, flyby_mission):
     s = np.linspace(0.0, path.length, 40001)
+    ds = s[1] - s[0]
     p = path.position(s)
     step = np.linalg.norm(np.diff(p, axis=0), axis=1)
-    assert np.allclose(step, s[1] - s[0], rtol=1e-6, atol=1e-9)  # unit speed in s
+    # unit speed in s: a chord never exceeds its arc, and falls short by at most (ds/rho)^2/24
+    rho = path.blend_radius[path.blend_radius > 0].min()
+    assert np.all(step <= ds + 1e-12)
+    assert np.all(step >= ds * (1.0 - (ds / rho) ** 2 / 24.0) - 1e-12)
     t = path.tangent(s)
     assert np.allclose(np.linalg.norm(t, axis=1), 1.0)
     num = np.gradient(p, s[1] - s[0], axis=0)
@@ -37,12 +41,12 @@ def test_path_is_arc_length_parameterized_and_stays_near_the_legs(path, flyby_mi
 
 
 def test_speed_limit_brakes_for_corners_and_stops_at_the_end(path):
-    s = np.linspace(0.0, path.length, 20001)
+    s = path._grid  # the profile's own grid (between its points it is interpolated linearly)
     v = path.speed_limit(s)
     assert v[-1] == pytest.approx(0.0, abs=1e-12)
     # braking feasibility: v(s)^2 - v(s+ds)^2 <= 2 a ds everywhere
     dv2 = v[:-1] ** 2 - v[1:] ** 2
-    assert np.all(dv2 <= 2 * path.a_brake * (s[1] - s[0]) + 1e-9)
+    assert np.all(dv2 <= 2 * path.a_brake * np.diff(s) + 1e-9)
     sharp = int(np.argmax(path.turn_angle))
     assert path.speed_limit([path.s_points[sharp]])[0] < 0.5 * v.max()
 
