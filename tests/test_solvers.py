@@ -69,7 +69,8 @@ def test_osqp_and_clarabel_agree_on_captured_qps(captured):
             assert np.max(np.abs(zo - zc)) <= 1e-4
             assert np.linalg.norm(zo - zc) <= 1e-2 * max(np.linalg.norm(zc), 1e-2)
         u0 = slice(ctrl.iu(0), ctrl.iu(0) + ctrl.nu)
-        np.testing.assert_allclose(zo[u0], zc[u0], atol=2e-5)
+        # the applied command: micronewtons when polished, 0.1 mN (2e-4 of f_max) otherwise
+        np.testing.assert_allclose(zo[u0], zc[u0], atol=2e-5 if r.info.status_polish == 1 else 1e-4)
         # both feasible for the captured data (within tolerance)
         Az = qp.A.matrix() @ zc
         assert np.all(Az >= qp.l - 1e-6) and np.all(Az <= qp.u + 1e-6)
