@@ -590,7 +590,9 @@ class SequentialMPC:
         Px = self._stage_cost(tk, xb, ub)
         tb = time.perf_counter()
         Ax = A.data()
+        tu0 = time.perf_counter()
         problem = self.backend.update(Px=Px, Ax=Ax)
+        update_ms = 1e3 * (time.perf_counter() - tu0)  # OSQP's own work: copying and refactoring the KKT
         if problem is not None:
             return self._record_fail(t, t_start, SolveResult(SolveStatus.ERROR, message=problem), tl1 - tl0, time.perf_counter() - tl1)
         if getattr(self, "_z_warm", None) is not None:
@@ -604,7 +606,7 @@ class SequentialMPC:
             z, y = None, None
             res = SolveResult(SolveStatus.ERROR, message=f"{type(exc).__name__}: {exc}")
         t_after = time.perf_counter()
-        build_ms = 1e3 * (t_after - tl1) - res.solve_ms
+        build_ms = 1e3 * (t_after - tl1) - res.solve_ms - update_ms
         res, usable = self._check(z, res, Ax)
         if not usable:
             return self._record_fail(t, t_start, res, tl1 - tl0, build_ms / 1e3)
@@ -631,7 +633,7 @@ class SequentialMPC:
         slack["keep_out_rows_saturated"] = bool(ko_saturated)
         slack["keep_out_inside"] = n_inside
         total = 1e3 * (time.perf_counter() - t_start)
-        return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1)
+        return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1, update_ms)
 
     def _check(self, z: np.ndarray, res: SolveResult, Ax: np.ndarray) -> tuple[SolveResult, bool]:
         """Re-check what the backend returned: ``(result, usable)``.

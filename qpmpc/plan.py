@@ -101,7 +101,9 @@ class StepInfo:
         used_previous_plan: the QP failed and the shifted previous plan was used instead.
         slack: largest slack used per constraint group [m or m/s], e.g. ``{"keep_out": 0.0}``.
         linearize_ms, build_ms, total_ms: wall time of the parts of the step [ms];
-            ``result.solve_ms`` is the backend's share.
+            ``result.solve_ms`` is the backend's solve and ``qp_update_ms`` its ``update()`` (OSQP
+            copies the new values and refactors its KKT matrix there), so the controller's own
+            Python work is ``total_ms - result.solve_ms - qp_update_ms``.
         sqp_iterations: QP solves done this step.
     """
 
@@ -112,3 +114,4 @@ class StepInfo:
     build_ms: float = 0.0
     total_ms: float = 0.0
     sqp_iterations: int = 1
+    qp_update_ms: float = 0.0

@@ -224,7 +224,7 @@ def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, con
             monitor = _make_monitor(monitor_cls, mission, rate_hz)
         except Exception as exc:  # noqa: BLE001
             monitor_error = f"{type(exc).__name__}: {exc}"
-    rec = {k: [] for k in ("step", "solve", "lin", "build", "outside", "iters", "rows", "reach", "mon", "slack")}
+    rec = {k: [] for k in ("step", "solve", "lin", "build", "outside", "iters", "rows", "reach", "mon", "slack", "update", "python")}
     n_solved = 0
     saturated = 0
     fail0 = ctrl.qp_failures
@@ -251,6 +251,8 @@ def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, con
         rec["lin"].append(info.linearize_ms)
         rec["build"].append(info.build_ms)
         rec["outside"].append(ms - solve_ms)
+        rec["update"].append(getattr(info, "qp_update_ms", 0.0))
+        rec["python"].append(ms - solve_ms - getattr(info, "qp_update_ms", 0.0))
         rec["iters"].append(info.result.iterations)
         rec["rows"].append(keepout_rows_in_use(ctrl))
         rec["reach"].append(ellipsoids_in_reach(ctrl.ellipsoids, out.plan.positions[1:], reach))
@@ -275,6 +277,8 @@ def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, con
         "linearize_ms_p50": _pct(rec["lin"], 50),
         "build_ms_p50": _pct(rec["build"], 50),
         "outside_solve_ms_p50": _pct(rec["outside"], 50),
+        "qp_update_ms_p50": _pct(rec["update"], 50),
+        "outside_osqp_ms_p50": _pct(rec["python"], 50),
         "step_ms_max": float(np.max(rec["step"])),
         "iterations_p50": _pct(rec["iters"], 50),
         "qp_failures": int(ctrl.qp_failures - fail0),
@@ -370,7 +374,7 @@ def _f(v, nd=2) -> str:
 def table_markdown(rows: list[dict]) -> str:
     has_mon = any("monitor_ms_p50" in r for r in rows)
     head = ["config", "solver", "N", "keep-outs (rows / in reach)", "step p50 ms", "step p99 ms", "solve p50",
-            "linearize p50", "build p50", "outside solve p50", "iters p50", "converged", "failures", "ratio", "ratio / (h/h0)"]
+            "linearize p50", "build p50", "outside solve p50", "OSQP update p50", "outside OSQP p50", "iters p50", "converged", "failures", "ratio", "ratio / (h/h0)"]
     if has_mon:
         head += ["monitor p50 ms", "monitor p99 ms"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
@@ -378,7 +382,8 @@ def table_markdown(rows: list[dict]) -> str:
         conv = _f(r["converged"], 3) + ("" if r["converged"] == 1.0 else " **NOT CONVERGED**")
         cells = [r["config"], r["solver"], str(r["horizon"]), f"{r['n_keepouts']} / {_f(r['n_keepouts_in_reach_p50'], 0)}",
                  _f(r["step_ms_p50"]), _f(r["step_ms_p99"]), _f(r["solve_ms_p50"]), _f(r["linearize_ms_p50"]),
-                 _f(r["build_ms_p50"]), _f(r["outside_solve_ms_p50"]), _f(r["iterations_p50"], 0), conv,
+                 _f(r["build_ms_p50"]), _f(r["outside_solve_ms_p50"]), _f(r.get("qp_update_ms_p50")),
+                 _f(r.get("outside_osqp_ms_p50")), _f(r["iterations_p50"], 0), conv,
                  str(r["qp_failures"]), _f(r.get("step_ratio")), _f(r.get("step_ratio_per_h"))]
         if has_mon:
             cells += [_f(r.get("monitor_ms_p50"), 3), _f(r.get("monitor_ms_p99"), 3)]
@@ -396,7 +401,9 @@ def write_outputs(rows: list[dict], machine: dict, out: Path, notes: list[str]) 
           f"{RATE_HZ:g} Hz, after {rows[0]['warmup_steps'] if rows else WARMUP_STEPS} untimed warm-up steps. "
           "`ratio` = step p50 / step p50 at the smallest horizon of the same config and solver; "
           "`ratio / (h/h0)` = 1 means linear growth, < 1 sub-linear. `keep-outs`: rows in the QP on the median "
-          "step / ellipsoids truly within reach (median). `outside solve` = step minus backend solve.", "",
+          "step / ellipsoids truly within reach (median). `outside solve` = step minus backend solve; "
+          "`OSQP update` = the backend's update() (OSQP copies the values and refactors its KKT matrix); "
+          "`outside OSQP` = the controller's own Python work (step minus solve minus update).", "",
           table_markdown(rows), "",
           "Machine: " + ", ".join(f"{k}={v}" for k, v in machine.items()), ""]
     md += [f"- {n}" for n in notes]
