@@ -165,8 +165,17 @@ def plot_trajectories(mission, results, path: Path):
             we = e.center + (unit * e.semi_axes) @ e.rotation.T
             _hull_patch(ax, we[:, [i, j]], "tab:red", 0.0, edge=True)
         # tube outline (projected): the polyline and its radius
-        for a, bpt, ra in zip(P[:-1], P[1:], [p.r_in for p in mission.points]):
-            ax.plot([a[i], bpt[i]], [a[j], bpt[j]], color="k", lw=0.8, ls="--")
+        radii = [p.r_in for p in mission.points]
+        for k in range(len(P) - 1):
+            a, bpt = P[k][[i, j]], P[k + 1][[i, j]]
+            ax.plot([a[0], bpt[0]], [a[1], bpt[1]], color="k", lw=0.8, ls="--")
+            d = bpt - a
+            if np.linalg.norm(d) > 1e-9:
+                nrm = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+                for sgn in (-1.0, 1.0):
+                    e0 = a + sgn * radii[k] * nrm
+                    e1 = bpt + sgn * radii[k + 1] * nrm
+                    ax.plot([e0[0], e1[0]], [e0[1], e1[1]], color="tab:blue", lw=0.5, alpha=0.5)
         ax.scatter(P[:, i], P[:, j], color="k", s=18, zorder=5)
         for k, (name, monitor, s, pos, states) in enumerate(results):
             lab = name + ("+monitor" if monitor else "")
@@ -181,7 +190,8 @@ def plot_trajectories(mission, results, path: Path):
         ax.set_ylabel(yl)
         ax.set_title(title)
     axes[0].legend(fontsize=7, loc="best")
-    fig.suptitle("Flown trajectories (grey: true station shapes; red outlines: keep-out ellipsoids; dashed: inspection path; x: monitor hold)")
+    fig.suptitle("Flown trajectories (grey: true station shapes; red: keep-out ellipsoids; dashed: inspection path; "
+                 "thin blue: keep-in tube outline; x: monitor latched)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
