@@ -430,6 +430,22 @@ class SequentialMPC:
             self._t_plan = t
             self._z_warm = self._y_warm = None
             return
+        n_shift = self._shift_plan(t)
+        if self._z_prev is not None and n_shift == 1:
+            # the previous deviations are already folded into xbar/ubar: the new QP's
+            # solution is near zero except for the slacks, which shift with the stages
+            zs = np.where(self._z_shift >= 0, self._z_prev[np.maximum(self._z_shift, 0)], 0.0)
+            self._z_warm = np.zeros(self.n_var)
+            self._z_warm[self._slack_cols] = zs[self._slack_cols]
+            self._y_warm = np.where(self._y_shift >= 0, self._y_prev[np.maximum(self._y_shift, 0)], 0.0)
+        else:
+            self._z_warm = self._y_warm = None
+
+    def _shift_plan(self, t: float) -> int:
+        """Move the plan to start at ``t``: an index shift on uniform knots, else a resample.
+
+        Returns the number of whole knots shifted (0 when resampled).
+        """
         shift = (t - self._t_plan) / self.dt
         n_shift = int(round(shift))
         if self.uniform and abs(shift - n_shift) < 1e-6:
@@ -442,16 +458,9 @@ class SequentialMPC:
                     self._sbar = np.r_[self._sbar[1:], self._sbar[-1] + self.dt * ub[-1, self.nu]]
         else:
             self._xbar, self._ubar, self._sbar = self._resample(t - self._t_plan)
-        if self._z_prev is not None and n_shift == 1:
-            # the previous deviations are already folded into xbar/ubar: the new QP's
-            # solution is near zero except for the slacks, which shift with the stages
-            zs = np.where(self._z_shift >= 0, self._z_prev[np.maximum(self._z_shift, 0)], 0.0)
-            self._z_warm = np.zeros(self.n_var)
-            self._z_warm[self._slack_cols] = zs[self._slack_cols]
-            self._y_warm = np.where(self._y_shift >= 0, self._y_prev[np.maximum(self._y_shift, 0)], 0.0)
-        else:
-            self._z_warm = self._y_warm = None
+            n_shift = 0
         self._t_plan = t
+        return n_shift
 
     def _resample(self, delta: float):
         """The previous plan at the new knots ``delta + knot_times`` (interpolated, extended).
@@ -680,18 +689,9 @@ class SequentialMPC:
 
     def _shift_blind(self, t: float):
         """Shift the previous plan to ``t`` without a measurement (a bad state was given)."""
-        if self.uniform and abs((t - self._t_plan) / self.dt - round((t - self._t_plan) / self.dt)) < 1e-6:
-            n_shift = int(round((t - self._t_plan) / self.dt))
-            for _ in range(max(n_shift, 0)):
-                x_end = self._x_ext if (self._x_ext is not None and n_shift == 1) else self.dyn.step(self._xbar[-1], self._ubar[-1, :self.nu])
-                self._xbar = np.vstack([self._xbar[1:], x_end])
-                self._ubar = np.vstack([self._ubar[1:], self._ubar[-1:]])
-                if self._sbar is not None:
-                    self._sbar = np.r_[self._sbar[1:], self._sbar[-1] + self.dt * self._ubar[-1, self.nu]]
-        else:
-            self._xbar, self._ubar, self._sbar = self._resample(t - self._t_plan)
+        self._shift_plan(t)
         self._x_ext = None
-        self._t_plan = t
+        self._z_warm = self._y_warm = None
 
     def _select_keepouts(self, pbar: np.ndarray):
         """The same ellipsoids for every stage: those within reach of the horizon's span.

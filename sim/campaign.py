@@ -91,13 +91,9 @@ def _fly_one(job):
 
 
 def campaign_main(args) -> int:
-    from .files import InputError, load_mission
+    from .files import load_mission
 
-    try:
-        mission = load_mission(args.mission)
-    except InputError as exc:
-        print(exc.format(), file=sys.stderr)
-        return 2
+    mission = load_mission(args.mission, mode=getattr(args, "mode", None))  # InputError -> exit 2 in sim.cli
     problems = []
     if args.runs < 1:
         problems.append(f"error: (command line): --runs: must be >= 1, got {args.runs}")

@@ -13,6 +13,8 @@ import logging
 import os
 import sys
 
+from .files import InputError
+
 
 def _build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="qpmpc", description="Safe free-flyer inspection: MPC, safety monitor, MuJoCo simulator.")
@@ -76,6 +78,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "campaign":
             from .campaign import campaign_main
             return campaign_main(args)
+    except InputError as exc:  # invalid input of any command: one line per problem, exit 2
+        print(exc.format(), file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130

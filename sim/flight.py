@@ -327,13 +327,9 @@ def parse_fail(text: str, n: int, problems: list) -> tuple[int, ...]:
 
 
 def run_main(args) -> int:
-    from .files import InputError, load_mission
+    from .files import load_mission
 
-    try:
-        mission = load_mission(args.mission)
-    except InputError as exc:
-        print(exc.format(), file=sys.stderr)
-        return 2
+    mission = load_mission(args.mission, mode=args.mode)  # InputError -> exit 2 in sim.cli
     problems = []
     fail = parse_fail(args.fail, mission.vehicle.n_thrusters, problems)
     if not (math.isfinite(args.fail_at) and args.fail_at >= 0):

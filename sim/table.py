@@ -51,14 +51,10 @@ def _fly_case(job):
 
 
 def table_main(args) -> int:
-    from .files import InputError, load_mission
+    from .files import load_mission
 
     mission_path = Path(args.mission) if args.mission else default_mission_path()
-    try:
-        mission = load_mission(mission_path)
-    except InputError as exc:
-        print(exc.format(), file=sys.stderr)
-        return 2
+    mission = load_mission(mission_path)  # InputError -> exit 2 in sim.cli
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
