@@ -36,6 +36,11 @@ thrusters' wrench is subtracted from the demand first. The command is clipped to
 ``[0, f_max]``, non-healthy thrusters are set to 0, and a malformed or non-finite state (or
 any internal error) gives the zero command.
 
+Runaway guard: when the speed rose on each of the last ``GUARD_STEPS`` steps while braking or
+turning (or above 1.5 x the hold's approach cap), the thrusters left out only on suspicion of
+being off (``relax_mask`` of :meth:`StopAndHold.set_health`) are put back in use, stuck-on ones
+stay out, and braking starts anew (``guard_trips``).
+
 Cost: one LP per braking step (~1 ms); the first step, and a re-planned turn (at most
 ``MAX_REPLANS``), search turns about the clean axes: up to ~50 LPs (~70 ms) after failures.
 """
@@ -58,6 +63,8 @@ TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
 TURN_DONE_RATE_RADPS = 0.02  #: [rad/s] body rate that ends the turn phase
 FORCED_MIN_N = 0.02  #: [N] smallest unmet force demand for which a rotation is accepted to give it
 MAX_REPLANS = 5  #: turns re-planned at most while braking (when nothing pushes against v any more)
+GUARD_STEPS = 10  #: steps of rising speed under the fallback that trip the runaway guard
+GUARD_RISE_MPS2 = 0.002  #: [m/s^2] smallest acceleration away that counts as rising
 _PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
 _REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
 _F_SCALE = 1.0  # [N] normalizer of force rows
@@ -103,20 +110,27 @@ class StopAndHold:
         self.M = np.array(vehicle.allocation, dtype=float)
         self.f_max = vehicle.f_max
         self.errors = 0  #: steps that raised inside (their command was zero)
+        self.guard_trips = 0  #: times the runaway guard put suspected-off thrusters back in use
         self.set_health(healthy_mask, stuck_on_mask)
         self.reset()
 
     # ---- configuration --------------------------------------------------------------------------
-    def set_health(self, healthy_mask=None, stuck_on_mask=None) -> None:
+    def set_health(self, healthy_mask=None, stuck_on_mask=None, *, relax_mask=None) -> None:
         """Change which thrusters may be used (e.g. when the monitor isolates a new failure).
+
+        ``relax_mask``: thrusters left out on *suspicion* of being off (not known failed); the
+        runaway guard may put them back in use (``None``: none).
 
         Raises:
             ValueError: a mask of the wrong length.
         """
         h, s = health_masks(self.vehicle, healthy_mask, stuck_on_mask)
+        _, r = health_masks(self.vehicle, None, relax_mask)
         self.healthy, self.stuck_on = h, s
+        self._relax = r & ~h & ~s
         self._cols = np.flatnonzero(h)
         self._stuck_wrench = self.M[:, s] @ self.f_max[s]
+        self._speeds: list[float] = []
 
     def reset(self) -> None:
         """Forget the latched references: the next :meth:`step` starts braking anew."""
@@ -144,6 +158,7 @@ class StopAndHold:
         if not qn > 1e-6:
             return np.zeros(n)
         try:
+            self._guard(float(np.linalg.norm(x[7:10])))
             u = self._step(x, x[3:7] / qn)
         except Exception:  # noqa: BLE001 - the last line of defence returns a command, always
             self.errors += 1
@@ -152,6 +167,25 @@ class StopAndHold:
         u = np.clip(u, 0.0, self.f_max)
         u[~self.healthy] = 0.0
         return u
+
+    def _guard(self, speed: float) -> None:
+        """Runaway guard: the speed rose on each of the last ``GUARD_STEPS`` steps while braking
+        or turning (or above anything the hold commands): the health assumed is wrong, most
+        likely a thruster suspected off that is needed to cancel a stuck-on one. Put the
+        suspected-off thrusters back in use (the stuck-on ones stay out) and brake anew."""
+        self._speeds.append(speed)
+        if len(self._speeds) > GUARD_STEPS + 1:
+            self._speeds.pop(0)
+        if len(self._speeds) <= GUARD_STEPS or not self._relax.any():
+            return
+        s = np.array(self._speeds)
+        rising = bool(np.all(np.diff(s) > GUARD_RISE_MPS2 * self.dt))
+        fast = speed > HOLD_SPEED_MPS + 1.5 * margins.FALLBACK_APPROACH_SPEED_MPS
+        if rising and (self.phase in ("brake", "turn") or fast):
+            h = (self.healthy | self._relax) & ~self.stuck_on
+            self.guard_trips += 1
+            self.set_health(h, self.stuck_on)
+            self.reset()
 
     def _step(self, x: np.ndarray, q: np.ndarray) -> np.ndarray:
         self.steps += 1

@@ -40,6 +40,7 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.optimize import linprog
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel, state_error
 from qpmpc.plan import Plan, StepInfo
@@ -155,13 +156,19 @@ class FaultIsolator:
 
     Over one step the velocity residual of a thruster deviation ``du`` is, to first order,
     :math:`\Delta v = \Delta t\, R M_F du / m`, :math:`\Delta\omega = \Delta t\, J^{-1} M_\tau du`.
-    A stuck-off thruster has ``du_i = -u_i`` (its command), a stuck-on one ``du_i = f_max - u_i``.
-    For the current run of exceeding steps (at most ``RESIDUAL_WINDOW``), the residuals and these
-    per-thruster signatures are stacked (normalized by the thresholds) and explained greedily:
-    the single hypothesis (thruster, off/on) that removes most of the remaining residual is
-    accepted while it removes a significant share, up to ``RESIDUAL_MAX_FAULTS``. Because a
-    hypothesis fixes the *amount* of the deviation from the command, an off thruster and an
-    opposite thruster stuck on are told apart as soon as the commands vary over the run.
+    A stuck-off thruster has ``du_i = -u_i`` (its command), a stuck-on one ``du_i = f_max - u_i``
+    (visible even when commanded 0; a thruster commanded ~0 cannot show as off). For the current
+    run of exceeding steps (at most ``RESIDUAL_WINDOW``), the residuals and these per-thruster
+    signatures are stacked (normalized by the thresholds) and the most parsimonious explanation
+    is taken: the fewest hypotheses (exhaustive singles and pairs, a beam beyond, up to
+    ``RESIDUAL_MAX_FAULTS``) that bring the misfit to the noise floor (plus the model's relative
+    error on their own effect); ties go to a set under which an equilibrium exists. The
+    hypothesis held so far (``prior``) is kept while it explains as well, less refuted members;
+    held members without evidence either way are carried over unless they make an equilibrium
+    impossible; and a set without an equilibrium is never returned when a simpler one that
+    explains about as much has one. Because a hypothesis fixes the *amount* of the deviation
+    from the command, an off thruster and an opposite thruster stuck on are told apart as soon as
+    the commands vary.
     """
 
     def __init__(self, vehicle: Vehicle, dt: float):
@@ -171,12 +178,15 @@ class FaultIsolator:
         self.MF_m = vehicle.allocation[:3] / vehicle.mass
         self.Ja = np.linalg.inv(vehicle.inertia) @ vehicle.allocation[3:]
         self.f_max = vehicle.f_max
+        self._eq_cache: dict[tuple, bool] = {}
         self.reset()
 
     def reset(self) -> None:
         self._run: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
 
-    def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x: np.ndarray, dt: float) -> Residual:
+    def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x: np.ndarray, dt: float, prior=None) -> Residual:
+        """One residual step; ``prior``: the hypothesis held so far (``{thruster: "off" | "on"}``),
+        kept while it explains the run as well as the best fresh one (see :meth:`_isolate`)."""
         x_pred = self.dyn.step(np.asarray(x_prev, float), np.asarray(u_prev, float), dt)
         e = state_error(np.asarray(x, float), x_pred)
         a_cmd = float(np.linalg.norm(self.MF_m @ u_prev))
@@ -195,56 +205,126 @@ class FaultIsolator:
             self._run.append((y, G * (-u_prev), G * (self.f_max - u_prev)))
             if len(self._run) > mg.RESIDUAL_WINDOW:
                 self._run.pop(0)
-            suspects = self._isolate()
+            suspects = self._isolate(prior)
         else:
             self._run.clear()
         return Residual(e, ratio, exceeded, len(self._run), suspects)
 
-    def _isolate(self) -> dict:
+    def _isolate(self, prior=None) -> dict:
         Y = np.concatenate([r[0] for r in self._run])
         n = self.vehicle.n_thrusters
-        # hypothesis a < n: thruster a stuck off; a >= n: thruster a - n stuck on
+        N = 2 * n
+        # hypothesis h < n: thruster h stuck off; h >= n: thruster h - n stuck on
         E = np.hstack([np.vstack([r[1] for r in self._run]), np.vstack([r[2] for r in self._run])])
         G = E.T @ E
-        d = np.diag(G)
+        c = E.T @ Y
+        d = np.diag(G).copy()
+        y2 = float(Y @ Y)
         k = len(self._run)
-        valid = d > 1e-12  # a thruster never commanded gives no evidence of being off (etc.)
-        pair_ok = valid[:, None] & valid[None, :] & ~np.eye(2 * n, dtype=bool)
-        idx = np.arange(2 * n) % n
-        pair_ok &= idx[:, None] != idx[None, :]  # not off and on at once
-        res = Y.copy()
-        chosen: set[int] = set()
-        while len({h % n for h in chosen}) < mg.RESIDUAL_MAX_FAULTS:
-            base = float(res @ res)
-            if base < 0.25 * k:  # explained down to the noise floor
+        valid = d > 1e-12  # a thruster never commanded gives no evidence of being off
+        rel2 = mg.RESIDUAL_MODEL_REL_ERR ** 2
+
+        def misfit(S) -> float:
+            if not S:
+                return y2
+            i = list(S)
+            return float(y2 - 2 * c[i].sum() + G[np.ix_(i, i)].sum())
+
+        def explained(S, r=None) -> bool:
+            # down to the noise floor, plus the model's relative error on the faults' own effect
+            i = list(S)
+            e = float(G[np.ix_(i, i)].sum()) if i else 0.0
+            return (misfit(S) if r is None else r) <= 0.25 * k + rel2 * e
+
+        # ---- parsimonious search: the fewest hypotheses that explain the residual (a beam per
+        # number of faults; the first level and the pairs are exhaustive)
+        levels: list[list[tuple[float, tuple]]] = [[(y2, ())]]
+        beam = [()]
+        for _ in range(mg.RESIDUAL_MAX_FAULTS):
+            cand: dict[tuple, float] = {}
+            for S in beam:
+                used = {h % n for h in S}
+                base = misfit(S)
+                cross = G[list(S)].sum(axis=0) if S else np.zeros(N)
+                gain = base - 2 * c + d + 2 * cross  # misfit of S + {h}
+                for h in np.flatnonzero(valid):
+                    if h % n in used:
+                        continue
+                    T = tuple(sorted(S + (int(h),)))
+                    cand[T] = float(gain[h])
+            if not cand:
                 break
-            c = E.T @ res
-            free = valid & ~np.isin(idx, [h % n for h in chosen])
-            # single moves: gain = 2 c_a - G_aa; pair moves (two faults that partly cancel, as
-            # an opposite pair on one axis): gain = 2 c_a + 2 c_b - G_aa - G_bb - 2 G_ab
-            g1 = np.where(free, 2 * c - d, -np.inf)
-            g2 = 2 * c[:, None] + 2 * c[None, :] - d[:, None] - d[None, :] - 2 * G
-            g2 = np.where(pair_ok & free[:, None] & free[None, :], g2, -np.inf)
-            e1 = d  # energy of each move's own signature
-            e2 = d[:, None] + d[None, :] + 2 * G
-            # score: the gain less one noise unit per step and per hypothesis, and a hair more
-            # for "stuck on" (an opposite pair off or both on give the very same signature;
-            # off is the likelier fault, and the fallback treats both alike: not used)
-            prior = np.where(np.arange(2 * n) >= n, 1e-3 * k, 0.0)
-            s1 = g1 - k - prior
-            s2 = g2 - 2 * k - prior[:, None] - prior[None, :]
-            a = int(np.argmax(s1))
-            ab = np.unravel_index(int(np.argmax(s2)), s2.shape)
-            if len(chosen) + 2 > mg.RESIDUAL_MAX_FAULTS:
-                s2 = np.full_like(s2, -np.inf)
-            use_pair = s2[ab] > s1[a]
-            gain, energy, move = (g2[ab], e2[ab], [int(ab[0]), int(ab[1])]) if use_pair else (g1[a], e1[a], [a])
-            # accept a move that removes most of its own signature's energy and beats the noise
-            if not (max(s1[a], s2[ab]) > 0 and gain >= 0.5 * energy):
+            lvl = sorted((r, T) for T, r in cand.items())
+            levels.append(lvl)
+            beam = [T for _, T in lvl[:N]]
+        # smallest number of faults whose best explains; ties (within a noise unit) broken for
+        # the hypotheses under which the vehicle can still hold an equilibrium
+        choice: tuple | None = None
+        for lvl in levels[1:]:
+            ok = [(r, T) for r, T in lvl if explained(T, r)]
+            if ok:
+                r0 = ok[0][0]
+                tied = [T for r, T in ok if r <= r0 + k]
+                choice = next((T for T in tied if self._equilibrium(T)), tied[0])
                 break
-            chosen.update(move)
-            res = res - E[:, move].sum(axis=1)
-        return {h % n: ("off" if h < n else "on") for h in sorted(chosen)}
+        if choice is None:
+            # nothing explains down to the floor: add faults while each removes most of what is
+            # left and beats one noise unit per step
+            choice = ()
+            r_prev = y2
+            for lvl in levels[1:]:
+                r, T = lvl[0]
+                if not (r_prev - r > k and r <= 0.5 * r_prev):
+                    break
+                choice, r_prev = T, r
+        fresh = choice
+        # ---- the hypothesis held so far: kept while it explains as well (the fallback's own
+        # commands often make a stuck-on thruster and its opposite stuck off look the same), less
+        # any member the data refute
+        P = tuple(sorted(int(i) if kind == "off" else int(i) + n for i, kind in (prior or {}).items()
+                         if 0 <= int(i) < n))
+        if P:
+            S = list(P)
+            for h in list(S):
+                if len(S) > 0 and misfit([g for g in S if g != h]) < misfit(S) - k:
+                    S.remove(h)  # including it makes the fit worse: refuted
+            S = tuple(S)
+            if S and explained(S) and misfit(S) <= misfit(fresh) + k:
+                choice = S
+            # a held member with no evidence either way (not commanded in this run) stays
+            for h in P:
+                if h in choice or any(g % n == h % n for g in choice) or valid[h]:
+                    continue
+                T = tuple(sorted(choice + (h,)))
+                if self._equilibrium(T) or not self._equilibrium(choice):
+                    choice = T
+        # never hold a hypothesis without an equilibrium when a simpler one that explains about
+        # as much has one: the fallback can only stop under the latter
+        if choice and not self._equilibrium(choice):
+            r_c = misfit(choice)
+            for lvl in levels[1:len(choice) + 1]:
+                alt = next((T for r, T in lvl if self._equilibrium(T) and (explained(T, r) or r <= r_c + k)), None)
+                if alt is not None:
+                    choice = alt
+                    break
+        return {h % n: ("off" if h < n else "on") for h in sorted(choice, key=lambda h: h % n)}
+
+    def _equilibrium(self, S) -> bool:
+        """The stuck-on wrench of hypothesis set ``S`` can be cancelled by the other thrusters."""
+        key = tuple(sorted(S))
+        hit = self._eq_cache.get(key)
+        if hit is None:
+            n = self.vehicle.n_thrusters
+            lo, hi = np.zeros(n), self.f_max.copy()
+            for h in key:
+                if h < n:
+                    hi[h] = 0.0
+                else:
+                    lo[h - n] = hi[h - n] = self.f_max[h - n]
+            res = linprog(np.zeros(n), A_eq=self.vehicle.allocation, b_eq=np.zeros(6), bounds=list(zip(lo, hi)),
+                          method="highs")
+            hit = self._eq_cache[key] = res.status == 0
+        return hit
 
 
 # ---- the monitor -----------------------------------------------------------------------------------
@@ -300,6 +380,7 @@ class Monitor:
         self._latched_reasons: set[str] = set()
         self.isolator.reset()
         self.fallback.set_health(self._base_healthy)
+        self._guard_seen = self.fallback.guard_trips
         self.fallback.reset()
 
     @property
@@ -371,8 +452,15 @@ class Monitor:
         self.trigger = Event(t, reason, dict(figures))
         self.events.append(self.trigger)
         self._latched_reasons.add(reason)
-        self.fallback.set_health(self.healthy_mask, self.stuck_on_mask)
+        self._update_fallback_health()
         self.fallback.reset()
+
+    def _update_fallback_health(self) -> None:
+        relax = np.zeros(self.vehicle.n_thrusters, dtype=bool)
+        for i, kind in self.suspected.items():
+            relax[i] = kind == "off" and self._base_healthy[i]
+        self.fallback.set_health(self.healthy_mask, self.stuck_on_mask, relax_mask=relax)
+        self._guard_seen = self.fallback.guard_trips
 
     def _check(self, t, x, plan, info, u_prev) -> tuple[list[str], dict]:
         reasons: list[str] = []
@@ -470,14 +558,15 @@ class Monitor:
         if self._x_prev is not None and ua is not None and self._t_prev is not None:
             h = tf - self._t_prev
             if 0 < h <= 10 * self.dt:
-                res = self.isolator.update(self._x_prev, ua, xs, h)
+                res = self.isolator.update(self._x_prev, ua, xs, h, prior=self.suspected)
                 fig["residual_ratio"], fig["residual_run"] = res.ratio, res.run
                 if res.run >= mg.RESIDUAL_CONSECUTIVE:
-                    new = {i: k for i, k in res.suspects.items() if i not in self.suspected}
-                    if new:
-                        self.suspected.update(new)
-                        if self.latched:  # tell the fallback what it may no longer use
-                            self.fallback.set_health(self.healthy_mask, self.stuck_on_mask)
+                    # the isolator's current best explanation replaces the held one (it keeps the
+                    # held one while that explains as well, and members without evidence either way)
+                    if res.suspects != self.suspected:
+                        self.suspected = dict(res.suspects)
+                        if self.latched:  # tell the fallback what it may (no longer) use
+                            self._update_fallback_health()
                     reasons.append("residual")
         fig["suspected"] = dict(self.suspected)
         self._x_prev, self._t_prev = xs, tf
@@ -499,10 +588,16 @@ class Monitor:
         if not self.latched:
             raise RuntimeError("Monitor.command: the monitor has not triggered; the controller is in charge")
         try:
-            return self.fallback.step(x)
+            u = self.fallback.step(x)
         except Exception:  # noqa: BLE001 - StopAndHold.step already guards; belt and braces
             self.errors += 1
             return np.zeros(self.vehicle.n_thrusters)
+        if self.fallback.guard_trips != self._guard_seen:
+            # the vehicle kept speeding up under the fallback: it has put the suspected-off
+            # thrusters back in use; forget those suspicions so the residual can judge them anew
+            self._guard_seen = self.fallback.guard_trips
+            self.suspected = {i: kind for i, kind in self.suspected.items() if kind == "on"}
+        return u
 
 
 _ORDER = ["non_finite_state", "invalid_attitude", "non_finite_input", "input_out_of_bounds", "non_finite_plan",

@@ -156,3 +156,30 @@ def test_rejects_bad_construction(vehicle):
         StopAndHold(vehicle, 0.0, None)
     with pytest.raises(ValueError):
         StopAndHold(vehicle, DT, np.ones(3, bool))
+
+
+def test_runaway_guard_puts_a_wrongly_suspected_thruster_back(vehicle):
+    """T3 stuck on (known) and T1, the only thruster that can cancel it, wrongly left out on
+    suspicion: the vehicle speeds up under the fallback, the guard re-enables T1 (T3 stays out)
+    and the vehicle stops."""
+    stuck = np.zeros(12, bool)
+    stuck[3] = True
+    relax = np.zeros(12, bool)
+    relax[1] = True
+    fb = StopAndHold(vehicle, DT, _mask(1), stuck_on_mask=stuck)
+    fb.set_health(_mask(1), stuck, relax_mask=relax)
+    X, U = _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0.1, 0.1, 0, 0, 0, 0], 50.0, plant_stuck=(3,))
+    assert fb.guard_trips == 1
+    assert fb.healthy[1] and not fb.healthy[3] and fb.stuck_on[3]
+    assert fb.phase == "hold"
+    assert np.max(np.linalg.norm(X[-100:, 7:10], axis=1)) < 0.01
+    assert np.all(U[:, 3] == 0)
+
+
+def test_runaway_guard_does_not_trip_on_a_nominal_hold_or_back_away(vehicle):
+    relax = np.zeros(12, bool)
+    relax[5] = True
+    fb = StopAndHold(vehicle, DT, _mask(5))
+    fb.set_health(_mask(5), None, relax_mask=relax)
+    _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0.25, 0, 0, 0, 0, 0], 30.0, plant_failed=(5,))
+    assert fb.guard_trips == 0 and fb.phase == "hold" and not fb.healthy[5]

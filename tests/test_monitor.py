@@ -332,3 +332,101 @@ def test_independent_of_the_mpc_and_the_simulator():
             "print(bad); sys.exit(1 if bad else 0)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stdout + out.stderr
+
+
+# ---- stuck on: parsimony, the fallback's own commands, closed loop -----------------------------------
+
+@pytest.mark.parametrize("u1", [0.0, 0.02, 0.06])
+def test_isolator_prefers_a_single_stuck_on_thruster_over_an_on_off_pair(vehicle, u1):
+    """T3 stuck on while T1 (its exact opposite) is commanded small or zero: only {3: on}; T1's
+    failure is not needed to explain the residual."""
+    from safety.monitor import FaultIsolator
+
+    rng = np.random.default_rng(3)
+    iso = FaultIsolator(vehicle, DT)
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x = _state([0.0, 0.0, 0.0], v=[0.1, 0, 0])
+    for k in range(8):
+        u = rng.uniform(0.0, 0.05, 12)
+        u[1] = u1
+        u[3] = 0.0 if k % 2 else 0.03
+        ua = u.copy()
+        ua[3] = vehicle.f_max[3]
+        xn = x
+        for _ in range(SUB):
+            xn = plant.step(xn, ua)
+        res = iso.update(x, u, xn, DT)
+        x = xn
+        assert res.exceeded
+        assert res.suspects == {3: "on"}, (k, res.suspects)
+
+
+def test_isolator_keeps_a_stuck_on_hypothesis_under_the_fallbacks_cancelling_command(vehicle):
+    """The fallback cancels T3 (stuck on, commanded 0) with T1 at full thrust: "T3 on" and "T1 off"
+    then give the very same residual. The hypothesis held is kept; without it, the one under
+    which an equilibrium exists is chosen, never the pair."""
+    from safety.monitor import FaultIsolator
+
+    iso = FaultIsolator(vehicle, DT)
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x = _state([0.0, 0.0, 0.0])
+    u = np.zeros(12)
+    u[1] = vehicle.f_max[1]
+    for k in range(8):
+        ua = u.copy()
+        ua[3] = vehicle.f_max[3]
+        xn = x
+        for _ in range(SUB):
+            xn = plant.step(xn, ua)
+        res = iso.update(x, u, xn, DT, prior={3: "on"})
+        x = xn
+        assert res.suspects == {3: "on"}, (k, res.suspects)
+    # a wrong held pair (T1 suspected off, so not commanded) under which nothing can cancel T3
+    iso.reset()
+    u = np.zeros(12)
+    for k in range(4):
+        ua = u.copy()
+        ua[3] = vehicle.f_max[3]
+        xn = x
+        for _ in range(SUB):
+            xn = plant.step(xn, ua)
+        res = iso.update(x, u, xn, DT, prior={3: "on", 1: "off"})
+        x = xn
+    assert res.suspects == {3: "on"}
+
+
+def test_stuck_on_thruster_closed_loop_monitor_and_fallback_stop(vehicle, station):
+    """RK4 plant, T3 stuck on at full thrust from t = 0 while coasting at 0.2 m/s: the residual
+    triggers within a few steps with {3: on} only, and the fallback (T1 cancelling T3) stops the
+    vehicle and holds it within a few metres."""
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    mon = Monitor(station, vehicle, DT)
+    v0 = 0.2 * np.array([0.6, -0.48, 0.64])
+    x0 = _state([-4.0, -2.0, 0.0], v=v0)
+    x = x0.copy()
+    u_prev = None
+    k_trigger = None
+    speeds, dist = [], []
+    for k in range(450):
+        v = mon.check(k * DT, x, None, None, u_prev)
+        if mon.latched and k_trigger is None:
+            k_trigger = k
+            assert v.reason == "residual"
+        u = mon.command(x) if mon.latched else np.zeros(12)
+        ua = u.copy()
+        ua[3] = vehicle.f_max[3]
+        for _ in range(SUB):
+            x = plant.step(x, ua)
+        u_prev = u
+        speeds.append(float(np.linalg.norm(x[7:10])))
+        # distance from the straight line the vehicle was on
+        d = x[0:3] - x0[0:3]
+        dist.append(float(np.linalg.norm(d - (d @ v0) / (v0 @ v0) * v0)))
+    assert k_trigger is not None and k_trigger <= 1 + margins.RESIDUAL_CONSECUTIVE
+    assert mon.suspected == {3: "on"}
+    assert mon.fallback.stuck_on[3] and mon.fallback.healthy[1]
+    speeds = np.array(speeds)
+    assert np.all(speeds[400:] < 0.01), speeds[400:].max()  # at rest within 40 s, and stays
+    assert max(dist) < 3.0
+    assert mon.state == "hold"
+    assert np.linalg.norm(x[0:3] - mon.fallback.r_hold) < 0.05
