@@ -215,7 +215,12 @@ def _pct(a, q) -> float:
 def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, config: str = "reference",
                  warmup: int = WARMUP_STEPS, rate_hz: float = RATE_HZ, monitor_cls=None) -> dict:
     """Fly ``warmup + steps`` steps and return the row of this configuration."""
-    ctrl = LingerMPC(mission, rate_hz, MPCSettings(horizon=int(horizon), solver=solver))
+    if mission.mode is Mode.FLYBY:
+        from qpmpc.flyby import FlybyMPC, FlybySettings
+
+        ctrl = FlybyMPC(mission, rate_hz, FlybySettings(horizon=int(horizon), solver=solver))
+    else:
+        ctrl = LingerMPC(mission, rate_hz, MPCSettings(horizon=int(horizon), solver=solver))
     reach = ctrl.settings.keepout_reach
     monitor = None
     monitor_error = None
@@ -449,7 +454,11 @@ def _parse_solvers(text: str, problems: list) -> list[str]:
     return out
 
 
-def run_bench(mission: Mission, horizons: list[int], solvers: list[str], steps: int, *, corridor: bool = True,
+FLYBY_CONFIG = "reference-flyby"
+FLYBY_HORIZON = 20
+
+
+def run_bench(mission: Mission, horizons: list[int], solvers: list[str], steps: int, *, corridor: bool = True, flyby: bool = True,
               warmup: int = WARMUP_STEPS, log=print) -> list[dict]:
     """All rows: every (solver, horizon) on ``mission``, then the corridor row per solver."""
     mon = monitor_factory()
@@ -466,7 +475,18 @@ def run_bench(mission: Mission, horizons: list[int], solvers: list[str], steps: 
             log(f"  {r['config']:<20} {solver:<8} N={CORRIDOR_HORIZON:<3} step p50 {r['step_ms_p50']:7.2f} ms  p99 {r['step_ms_p99']:7.2f} ms  "
                 f"in reach >= {r['n_keepouts_in_reach_min']}  converged {r['converged']:.3f}")
             rows.append(r)
+        if flyby:
+            r = bench_config(mission.with_mode(Mode.FLYBY), FLYBY_HORIZON, solver, steps, config=FLYBY_CONFIG,
+                             warmup=warmup, monitor_cls=mon)
+            log(f"  {r['config']:<20} {solver:<8} N={FLYBY_HORIZON:<3} step p50 {r['step_ms_p50']:7.2f} ms  p99 {r['step_ms_p99']:7.2f} ms  "
+                f"solve p50 {r['solve_ms_p50']:6.2f} ms  converged {r['converged']:.3f}")
+            rows.append(r)
     add_ratios(rows)
+    for r in rows:  # flyby's step against linger's at the same horizon and solver (issue: within 1.3x)
+        if r["config"] == FLYBY_CONFIG:
+            lin = [q for q in rows if q["config"] == "reference" and q["solver"] == r["solver"] and q["horizon"] == r["horizon"]]
+            if lin:
+                r["step_ratio_to_linger"] = r["step_ms_p50"] / lin[0]["step_ms_p50"]
     return rows
 
 
@@ -513,6 +533,9 @@ def bench_main(args) -> int:
         if len(grp) > 1:
             print(f"ratios {cfg}/{solver}: " + ", ".join(
                 f"N={r['horizon']}: {r['step_ratio']:.2f} (per h {r['step_ratio_per_h']:.2f})" for r in grp))
+    for r in rows:
+        if "step_ratio_to_linger" in r:
+            print(f"flyby / linger step p50 at N={r['horizon']} ({r['solver']}): {r['step_ratio_to_linger']:.2f}")
     for n in notes:
         print(n)
     print(f"results in {out}/ (bench.json, bench.md)")
