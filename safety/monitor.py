@@ -23,6 +23,8 @@ Each :meth:`Monitor.check` runs, in order of severity (the first failing one is 
 ``plan_keep_in``       a predicted centre is more than ``TUBE_TOLERANCE_M`` outside the tube
 ``residual``           the model residual exceeded its threshold ``RESIDUAL_CONSECUTIVE``
                        steps in a row
+``qp_invalid``         the QP's answer was unusable: non-finite, violating its hard rows,
+                       infeasible, or the backend failed (at once, no streak needed)
 ``qp_failures``        ``MAX_CONSECUTIVE_QP_FAILURES`` consecutive unsolved QPs
 ``deadline``           ``MAX_CONSECUTIVE_DEADLINE_MISSES`` consecutive steps over
                        ``DEADLINE_FACTOR`` periods
@@ -529,6 +531,11 @@ class Monitor:
             solved = bool(getattr(status, "ok", False))
             self._qp_fail = 0 if solved else self._qp_fail + 1
             fig["qp_failures_run"] = self._qp_fail
+            # a solver that returns garbage (non-finite, violating its own hard rows, infeasible,
+            # or failing outright) is not a slow solver: hold now rather than after a streak
+            if getattr(status, "value", None) in _INVALID_QP:
+                fig["qp_status"] = status.value
+                reasons.append("qp_invalid")
             if solved:
                 for group in ("keep_out", "keep_in"):
                     s = float((getattr(info, "slack", None) or {}).get(group, 0.0))
@@ -602,7 +609,11 @@ class Monitor:
 
 _ORDER = ["non_finite_state", "invalid_attitude", "non_finite_input", "input_out_of_bounds", "non_finite_plan",
           "clearance", "reachability", "plan_clearance", "slack_keep_out", "slack_keep_in", "keep_in",
-          "plan_keep_in", "residual", "qp_failures", "deadline"]
+          "plan_keep_in", "residual", "qp_invalid", "qp_failures", "deadline"]
+
+#: QP outcomes that mean the solver's answer is unusable (qpmpc.plan.SolveStatus values), as opposed
+#: to a solve stopped by its budget (max_iter, time_limit, solved_inaccurate), which only counts
+_INVALID_QP = frozenset({"non_finite", "constraint_violation", "error", "primal_infeasible", "dual_infeasible"})
 
 
 def _ordered(reasons: list[str]) -> list[str]:
