@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import NDX, state_error
+from .dynamics import NDX
 from .mission import Mission
 from .mpc import MPCSettings, SequentialMPC
 from .path import BlendedPath

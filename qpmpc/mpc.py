@@ -28,9 +28,8 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-import scipy.sparse as sp
 
-from .dynamics import DR, DTH, DV, DW, NDX, Dynamics, RigidBodyModel, state_error, state_retract
+from .dynamics import NDX, Dynamics, RigidBodyModel, state_error, state_retract
 from .geometry import EllipsoidSet, Polyline, keepout_halfspaces, nearest_boundary_points, tube_rows
 from .mission import Mission
 from .plan import Plan, SolveResult, SolveStatus, StepInfo
@@ -240,7 +239,6 @@ class SequentialMPC:
         t0 = rows["thrust"][0]
         A.add("thrust", (t0 + kk[:, None] * nuu + np.arange(nuu)[None]).ravel(), (self.iu(kk)[:, None] + np.arange(nuu)[None]).ravel())
         b0 = rows["box"][0]
-        st_idx = np.r_[DV, DV, DW, DW]
         st_idx = np.concatenate([np.arange(6, 9), np.arange(6, 9), np.arange(9, 12), np.arange(9, 12)])
         kk1 = np.arange(1, N + 1)
         brow = b0 + (kk1[:, None] - 1) * 12 + np.arange(12)[None]
@@ -297,7 +295,7 @@ class SequentialMPC:
         self._hard_rows = hard
 
     def _build_cost_pattern(self, P: SparseBuilder):
-        N, nd, nuu, nu = self.N, self.nd, self.nuu, self.nu
+        N, nuu, nu = self.N, self.nuu, self.nu
         kk1 = np.arange(1, N + 1)
         P.add("x_diag", (self.ix(kk1)[:, None] + np.arange(NDX)[None]).ravel(), (self.ix(kk1)[:, None] + np.arange(NDX)[None]).ravel())
         kk = np.arange(N)
@@ -325,7 +323,7 @@ class SequentialMPC:
         P.values[P.blocks["slack"]] = st.slack_l2
 
     def _shift_map_vars(self) -> np.ndarray:
-        N, nd, nuu = self.N, self.nd, self.nuu
+        N, nuu = self.N, self.nuu
         src = -np.ones(self.n_var, dtype=int)
         for k in range(N):
             if k + 1 <= N - 1:
@@ -337,7 +335,6 @@ class SequentialMPC:
 
     def _shift_map_rows(self) -> np.ndarray:
         src = -np.ones(self.n_con, dtype=int)
-        N = self.N
         for name, per in (("dyn", self.nd), ("thrust", self.nuu), ("box", 12), ("ko", self.settings.keepout_rows),
                           ("tube", self.settings.tube_sides), ("slack", 3), ("prog", self.n_s)):
             r0, r1 = self.rows[name]
@@ -597,7 +594,6 @@ class SequentialMPC:
             u[r0:r1] = self.path_length - self._sbar[1:]
         # cost
         Px = self._stage_cost(tk, xb, ub)
-        tb = time.perf_counter()
         Ax = A.data()
         tu0 = time.perf_counter()
         problem = self.backend.update(Px=Px, Ax=Ax)
@@ -608,7 +604,6 @@ class SequentialMPC:
             self.backend.warm_start(self._z_warm, self._y_warm)
         elif self._z_prev is not None:
             self.backend.warm_start(np.zeros(self.n_var), self._y_prev)
-        t_build = tb - tl1 + 0.0
         try:
             z, y, res = self.backend.solve()
         except Exception as exc:  # a backend must not take the controller down

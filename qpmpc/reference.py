@@ -18,7 +18,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import make_state
 from .mission import Mission
 from .rotation import quat_error, quat_exp, quat_mul
 

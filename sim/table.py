@@ -133,7 +133,7 @@ def plot_trajectories(mission, results, path: Path):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from qpmpc.station import Box, Capsule, Cylinder, Sphere
+    from qpmpc.station import Box, Capsule, Cylinder
 
     views = [(0, 1, "x [m]", "y [m]", "top (x-y)"), (0, 2, "x [m]", "z [m]", "side (x-z)"), (1, 2, "y [m]", "z [m]", "end (y-z)")]
     fig, axes = plt.subplots(1, 3, figsize=(18, 6.5))

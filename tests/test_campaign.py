@@ -4,7 +4,6 @@ import csv
 import json
 from pathlib import Path
 
-import pytest
 
 import sim.campaign as campaign
 from sim.cli import main

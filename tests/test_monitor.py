@@ -8,7 +8,7 @@ import pytest
 from qpmpc.dynamics import Dynamics, RigidBodyModel
 from qpmpc.plan import Plan, SolveResult, SolveStatus, StepInfo
 from qpmpc.rotation import rot_to_quat
-from qpmpc.station import Body, Box, Cylinder, Ellipsoid, Station, enclosing_ellipsoid
+from qpmpc.station import Body, Box, Cylinder, Station, enclosing_ellipsoid
 from qpmpc.vehicle import Thruster, Vehicle
 from safety import margins
 from safety.monitor import KeepIn, Monitor

@@ -18,7 +18,6 @@ import numpy as np
 import pytest
 
 import qpmpc.mpc as mpc_mod
-from qpmpc.dynamics import NDX
 from qpmpc.mpc import LingerMPC, MPCSettings
 from qpmpc.plan import SolveResult, SolveStatus
 from qpmpc.qp import QPData
