@@ -117,6 +117,8 @@ def campaign_main(args) -> int:
         futs = [ex.submit(_fly_one, j) for j in jobs]
         for k, f in enumerate(as_completed(futs)):
             rows.append(f.result())
+            if not tty and ((k + 1) % 20 == 0 or k + 1 == len(jobs)):
+                print(f"campaign: {k + 1}/{len(jobs)} flights, {time.monotonic() - t0:.0f} s", file=sys.stderr, flush=True)
             if tty:
                 done = k + 1
                 bar = "#" * int(30 * done / len(jobs))
