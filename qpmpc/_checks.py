@@ -52,14 +52,7 @@ def finite_matrix(field: str, value, shape: tuple[int, int]) -> np.ndarray:
 
 
 def positive(field: str, value, *, allow_zero: bool = False) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float, np.floating, np.integer)):
-        raise InvalidModelError(field, f"expected a number, got {value!r}")
-    try:
-        v = float(value)
-    except OverflowError:
-        raise InvalidModelError(field, "must be finite, got an integer too large for a float") from None
-    if not math.isfinite(v):
-        raise InvalidModelError(field, f"must be finite, got {v}")
+    v = finite_number(field, value)
     if v < 0 or (v == 0 and not allow_zero):
         raise InvalidModelError(field, f"must be {'>= 0' if allow_zero else '> 0'}, got {v}")
     return v

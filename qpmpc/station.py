@@ -29,9 +29,7 @@ class Sphere:
 
 
 @dataclass(frozen=True)
-class Cylinder:
-    """Solid cylinder along local z: ``radius`` [m], ``length`` [m] end to end."""
-
+class _RadiusLength:
     radius: float
     length: float
 
@@ -41,15 +39,13 @@ class Cylinder:
 
 
 @dataclass(frozen=True)
-class Capsule:
+class Cylinder(_RadiusLength):
+    """Solid cylinder along local z: ``radius`` [m], ``length`` [m] end to end."""
+
+
+@dataclass(frozen=True)
+class Capsule(_RadiusLength):
     """Cylinder of ``length`` (the straight part) along local z with hemispherical caps."""
-
-    radius: float
-    length: float
-
-    def __post_init__(self):
-        object.__setattr__(self, "radius", positive("radius", self.radius))
-        object.__setattr__(self, "length", positive("length", self.length))
 
 
 @dataclass(frozen=True)
