@@ -20,35 +20,30 @@ def _only_numbers(value) -> bool:
     return isinstance(value, _REAL) and not isinstance(value, (bool, np.bool_))
 
 
-def finite_vector(field: str, value, n: int) -> np.ndarray:
-    """A read-only float array of shape ``(n,)`` with finite entries, or InvalidModelError."""
+def _float_array(field: str, value, shape: tuple, what: str, shape_text: str, got: str, list_values: bool) -> np.ndarray:
+    """A read-only float array of ``shape`` with finite entries, or InvalidModelError."""
     try:
         if not _only_numbers(value):
             raise TypeError
         arr = np.array(value, dtype=float)
     except (TypeError, ValueError, OverflowError):
-        raise InvalidModelError(field, f"expected a list of {n} numbers, got {value!r}") from None
-    if arr.shape != (n,):
-        raise InvalidModelError(field, f"expected {n} numbers, got shape {arr.shape}")
+        raise InvalidModelError(field, f"expected {what}, got {value!r}") from None
+    if arr.shape != shape:
+        raise InvalidModelError(field, f"expected {shape_text}, got {got}{arr.shape}")
     if not np.all(np.isfinite(arr)):
-        raise InvalidModelError(field, f"must be finite, got {arr.tolist()}")
+        raise InvalidModelError(field, f"must be finite, got {arr.tolist()}" if list_values else "must be finite")
     arr.setflags(write=False)
     return arr
+
+
+def finite_vector(field: str, value, n: int) -> np.ndarray:
+    """A read-only float array of shape ``(n,)`` with finite entries, or InvalidModelError."""
+    return _float_array(field, value, (n,), f"a list of {n} numbers", f"{n} numbers", "shape ", True)
 
 
 def finite_matrix(field: str, value, shape: tuple[int, int]) -> np.ndarray:
-    try:
-        if not _only_numbers(value):
-            raise TypeError
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError, OverflowError):
-        raise InvalidModelError(field, f"expected a {shape[0]}x{shape[1]} matrix, got {value!r}") from None
-    if arr.shape != shape:
-        raise InvalidModelError(field, f"expected shape {shape}, got {arr.shape}")
-    if not np.all(np.isfinite(arr)):
-        raise InvalidModelError(field, "must be finite")
-    arr.setflags(write=False)
-    return arr
+    """A read-only float array of ``shape`` with finite entries, or InvalidModelError."""
+    return _float_array(field, value, shape, f"a {shape[0]}x{shape[1]} matrix", f"shape {shape}", "", False)
 
 
 def positive(field: str, value, *, allow_zero: bool = False) -> float:

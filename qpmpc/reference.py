@@ -38,18 +38,6 @@ class Leg:
     def length(self) -> float:
         return float(np.linalg.norm(self.p1 - self.p0))
 
-    def progress(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Distance along the leg [m] and speed [m/s] at times ``t`` (clipped to the leg)."""
-        tau = np.clip(t - self.t_dep, 0.0, self.t_arr - self.t_dep)
-        T = self.t_arr - self.t_dep
-        a = self.v_cruise / self.t_acc if self.t_acc > 0 else 0.0
-        s = np.where(
-            tau < self.t_acc, 0.5 * a * tau**2,
-            np.where(tau <= T - self.t_acc, 0.5 * a * self.t_acc**2 + self.v_cruise * (tau - self.t_acc),
-                     self.length - 0.5 * a * (T - tau) ** 2))
-        v = np.where(tau < self.t_acc, a * tau, np.where(tau <= T - self.t_acc, self.v_cruise, a * (T - tau)))
-        return s, v
-
 
 class LingerSchedule:
     """Reference states ``x_ref(t)`` for linger mode, built once from a mission.

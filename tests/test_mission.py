@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _helpers import shared_reference, write_yaml
 
 from qpmpc import Mode
 from sim.cli import main
@@ -16,13 +17,8 @@ from sim.files import InputError, load_mission, load_station, load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 MISSION = REPO / "missions" / "gateway.yaml"
-ROUTE = Path("/work/shared/reference/inspection_route.md")
+ROUTE = shared_reference("inspection_route.md")
 LINE = re.compile(r"^error: .+: .+: .+$")
-
-
-class _NoAliases(yaml.SafeDumper):
-    def ignore_aliases(self, data):
-        return True
 
 
 def base() -> dict:
@@ -30,9 +26,7 @@ def base() -> dict:
 
 
 def write(tmp_path: Path, doc, name="mission.yaml") -> Path:
-    p = tmp_path / name
-    p.write_text(doc if isinstance(doc, str) else yaml.dump(doc, Dumper=_NoAliases, sort_keys=False))
-    return p
+    return write_yaml(tmp_path, doc, name)
 
 
 def assert_rejected(capsys, path, field: str, fragment: str = "", file: str | None = None) -> list[str]:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _helpers import shared_reference, write_yaml
 
 from qpmpc import Body, Box, Capsule, Cylinder, Sphere
 from qpmpc.rotation import quat_exp, quat_to_rot
@@ -16,20 +17,13 @@ from sim.cli import main
 from sim.files import derive_keep_out, load_station
 
 REPO = Path(__file__).resolve().parents[1]
-REFERENCE = Path("/work/shared/reference/gateway.yaml")
+REFERENCE = shared_reference("gateway.yaml")
 LINE = re.compile(r"^error: .+: .+: .+$")
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])
 
 
-class _NoAliases(yaml.SafeDumper):
-    def ignore_aliases(self, data):
-        return True
-
-
 def write(tmp_path: Path, doc, name="station.yaml") -> Path:
-    p = tmp_path / name
-    p.write_text(doc if isinstance(doc, str) else yaml.dump(doc, Dumper=_NoAliases, sort_keys=False))
-    return p
+    return write_yaml(tmp_path, doc, name)
 
 
 def small_station() -> dict:

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import yaml
+from _helpers import shared_reference, write_yaml
 
 from qpmpc.vehicle import positively_spanning
 from sim.cli import main
@@ -15,23 +16,16 @@ from sim.files import load_vehicle
 
 REPO = Path(__file__).resolve().parents[1]
 LINE = re.compile(r"^error: .+: .+: .+$")
-REF = yaml.safe_load((Path("/work/shared/reference/freeflyer.yaml")).read_text()) if Path(
-    "/work/shared/reference/freeflyer.yaml").exists() else None
+_REF_PATH = shared_reference("freeflyer.yaml")
+REF = yaml.safe_load(_REF_PATH.read_text()) if _REF_PATH.exists() else None
 
 
 def base() -> dict:
     return yaml.safe_load((REPO / "sim" / "data" / "default.yaml").read_text())
 
 
-class _NoAliases(yaml.SafeDumper):
-    def ignore_aliases(self, data):
-        return True
-
-
 def write(tmp_path: Path, doc, name="vehicle.yaml") -> Path:
-    p = tmp_path / name
-    p.write_text(doc if isinstance(doc, str) else yaml.dump(doc, Dumper=_NoAliases, sort_keys=False))
-    return p
+    return write_yaml(tmp_path, doc, name)
 
 
 def assert_rejected(capsys, path, field: str, fragment: str = "") -> list[str]:
