@@ -6,8 +6,23 @@ import numpy as np
 import pytest
 
 from qpmpc import Thruster, Vehicle
-from qpmpc.dynamics import NDX, Dynamics, RigidBodyModel, make_state, state_error, state_retract
-from qpmpc.rotation import quat_normalize, quat_to_rot
+from qpmpc.dynamics import (
+    NDX,
+    Dynamics,
+    RigidBodyModel,
+    make_state,
+    state_error,
+    state_retract,
+)
+from qpmpc.rotation import (
+    quat_conj,
+    quat_left,
+    quat_mul,
+    quat_normalize,
+    quat_right,
+    quat_to_rot,
+    skew,
+)
 
 # /work/shared/reference/freeflyer.yaml, inline (the file loader is someone else's module)
 POSITIONS = [(-0.17, 0.0, 0.12), (-0.17, 0.0, -0.12), (0.17, 0.0, 0.12), (0.17, 0.0, -0.12),
@@ -36,6 +51,81 @@ def vehicle() -> Vehicle:
 @pytest.fixture(scope="module")
 def dyn(vehicle) -> Dynamics:
     return Dynamics(RigidBodyModel.from_vehicle(vehicle), 0.1)
+
+
+# ---- reference: the original (unstructured) implementation, kept to check the fast one -------
+_CONJ4 = np.diag([-1.0, -1.0, -1.0, 1.0])
+
+
+def _xdot_reference(dyn: Dynamics, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    q, w = x[..., 3:7], x[..., 10:13]
+    out = np.empty(x.shape)
+    out[..., 0:3] = x[..., 7:10]
+    out[..., 3:7] = 0.5 * np.einsum("...ij,...j->...i", quat_left(q)[..., :, :3], w)
+    out[..., 7:10] = np.einsum("...ij,...j->...i", quat_to_rot(q), u @ dyn.MF_m.T)
+    out[..., 10:13] = u @ dyn.JinvMt.T - np.cross(w, w @ dyn.J.T) @ dyn.Jinv.T
+    return out
+
+
+def _jac_continuous_reference(dyn: Dynamics, x: np.ndarray, u: np.ndarray):
+    batch = x.shape[:-1]
+    q, w = x[..., 3:7], x[..., 10:13]
+    Fx = np.zeros(batch + (13, 13))
+    Fu = np.zeros(batch + (13, dyn.n_u))
+    Fx[..., 0:3, 7:10] = np.eye(3)
+    Fx[..., 3:7, 3:7] = 0.5 * quat_right(np.concatenate([w, np.zeros(batch + (1,))], axis=-1))
+    Fx[..., 3:7, 10:13] = 0.5 * quat_left(q)[..., :, :3]
+    fq = np.concatenate([u @ dyn.MF_m.T, np.zeros(batch + (1,))], axis=-1)
+    dq = quat_right(quat_mul(fq, quat_conj(q))) + quat_left(quat_mul(q, fq)) @ _CONJ4
+    Fx[..., 7:10, 3:7] = dq[..., :3, :]
+    Fu[..., 7:10, :] = quat_to_rot(q) @ dyn.MF_m
+    Fx[..., 10:13, 10:13] = dyn.Jinv @ (skew(w @ dyn.J.T) - skew(w) @ dyn.J)
+    Fu[..., 10:13, :] = dyn.JinvMt
+    return Fx, Fu
+
+
+def _linearize_reference(dyn: Dynamics, x: np.ndarray, u: np.ndarray, dt=None):
+    """The original ``Dynamics.linearize``: full 13 x 13 Jacobians at the 4 stages, chained."""
+    x = np.asarray(x, dtype=float)
+    u = np.asarray(u, dtype=float)
+    single = x.ndim == 1
+    if single:
+        x, u = x[None], u[None]
+    n = len(x)
+    h = np.broadcast_to(np.asarray(dyn.dt if dt is None else dt, dtype=float), (n,))[:, None]
+    hm = h[:, :, None]
+    k1 = _xdot_reference(dyn, x, u)
+    x2 = x + 0.5 * h * k1
+    k2 = _xdot_reference(dyn, x2, u)
+    x3 = x + 0.5 * h * k2
+    k3 = _xdot_reference(dyn, x3, u)
+    x4 = x + h * k3
+    k4 = _xdot_reference(dyn, x4, u)
+    F, G = _jac_continuous_reference(dyn, np.concatenate([x, x2, x3, x4]), np.concatenate([u, u, u, u]))
+    FG = [np.concatenate([F[i * n:(i + 1) * n], G[i * n:(i + 1) * n]], axis=2) for i in range(4)]
+    KL2 = FG[1] + (0.5 * hm) * (F[n:2 * n] @ FG[0])
+    KL3 = FG[2] + (0.5 * hm) * (F[2 * n:3 * n] @ KL2)
+    KL4 = FG[3] + hm * (F[3 * n:] @ KL3)
+    PG = (hm / 6.0) * (FG[0] + 2.0 * KL2 + 2.0 * KL3 + KL4)
+    PG[:, np.arange(13), np.arange(13)] += 1.0
+    Phi, Gam = PG[:, :, :13], PG[:, :, 13:]
+    xn = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
+    qraw = xn[:, 3:7]
+    nq = np.sqrt(np.einsum("ni,ni->n", qraw, qraw))[:, None]
+    qn = qraw / nq
+    xn[:, 3:7] = qn
+    Gin = 0.5 * quat_left(x[:, 3:7])[:, :, :3]
+    Nrm = (np.eye(4) - qn[:, :, None] * qn[:, None, :]) / nq[:, :, None]
+    Gout = 2.0 * quat_left(quat_conj(qn))[:, :3, :] @ Nrm
+    PhiG = np.concatenate([Phi[:, :, 0:3], Phi[:, :, 3:7] @ Gin, Phi[:, :, 7:13], Gam], axis=2)
+    AB = np.empty((n, NDX, NDX + dyn.n_u))
+    AB[:, 0:3] = PhiG[:, 0:3]
+    AB[:, 3:6] = Gout @ PhiG[:, 3:7]
+    AB[:, 6:12] = PhiG[:, 7:13]
+    A, B = AB[:, :, :NDX], AB[:, :, NDX:]
+    if single:
+        return xn[0], A[0], B[0]
+    return xn, A, B
 
 
 def _random_state(rng, w_scale=0.3):
@@ -87,6 +177,76 @@ def test_linearize_batched_equals_per_sample(dyn):
         np.testing.assert_allclose(A_b[k], A, rtol=0, atol=1e-14)
         np.testing.assert_allclose(B_b[k], B, rtol=0, atol=1e-14)
     np.testing.assert_allclose(dyn.step(X, U), xn_b, rtol=0, atol=1e-14)
+
+
+def _random_batch(rng, n, w_scale, u_max=0.5):
+    X = np.stack([_random_state(rng, w_scale) for _ in range(n)])
+    U = rng.uniform(0.0, u_max, (n, 12))
+    return X, U
+
+
+def _assert_same_linearization(got, want, tol=1e-11):
+    for g, w, name in zip(got, want, ("xn", "A", "B")):
+        assert g.shape == w.shape, name
+        assert np.abs(g - w).max() <= tol, (name, np.abs(g - w).max())
+
+
+@pytest.mark.parametrize("n, w_scale, u_max", [(22, 0.05, 0.5), (7, 0.3, 0.5), (22, 1.0, 0.5), (5, 1.0, 0.0), (1, 0.3, 0.5)])
+def test_linearize_matches_reference_non_uniform_dt(dyn, n, w_scale, u_max):
+    """The structured linearization reproduces the original 13 x 13 chain (per-entry dt)."""
+    rng = np.random.default_rng(100 + n)
+    X, U = _random_batch(rng, n, w_scale, u_max)
+    h = rng.uniform(0.02, 0.5, n)
+    _assert_same_linearization(dyn.linearize(X, U, h), _linearize_reference(dyn, X, U, h))
+    # and the model's default step, a scalar step, a length-1 array broadcast over the batch
+    _assert_same_linearization(dyn.linearize(X, U), _linearize_reference(dyn, X, U))
+    _assert_same_linearization(dyn.linearize(X, U, 0.25), _linearize_reference(dyn, X, U, 0.25))
+    _assert_same_linearization(dyn.linearize(X, U, np.array([0.05])), _linearize_reference(dyn, X, U, np.array([0.05])))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_linearize_single_state_matches_reference(dyn, seed):
+    rng = np.random.default_rng(seed)
+    x = _random_state(rng, 1.0)
+    for u in (rng.uniform(0.0, 0.5, dyn.n_u), np.zeros(dyn.n_u)):
+        for dt in (None, 0.1, 0.37):
+            got = dyn.linearize(x, u, dt)
+            assert got[0].shape == (13,) and got[1].shape == (NDX, NDX) and got[2].shape == (NDX, dyn.n_u)
+            _assert_same_linearization(got, _linearize_reference(dyn, x, u, dt))
+            # xn agrees to the bit with step (the same computation)
+            np.testing.assert_array_equal(got[0], dyn.step(x, u, dt))
+
+
+def test_linearize_non_unit_quaternion_matches_reference(dyn):
+    """Off the unit sphere the model is the homogeneous quadratic form, as before."""
+    rng = np.random.default_rng(5)
+    X, U = _random_batch(rng, 6, 0.5)
+    X[:, 3:7] *= rng.uniform(0.9, 1.1, (6, 1))
+    _assert_same_linearization(dyn.linearize(X, U, 0.2), _linearize_reference(dyn, X, U, 0.2))
+
+
+def test_linearize_empty_batch(dyn):
+    xn, A, B = dyn.linearize(np.zeros((0, 13)), np.zeros((0, dyn.n_u)))
+    assert xn.shape == (0, 13) and A.shape == (0, NDX, NDX) and B.shape == (0, NDX, dyn.n_u)
+
+
+def test_step_and_xdot_match_reference(dyn):
+    rng = np.random.default_rng(9)
+    X, U = _random_batch(rng, 8, 1.0)
+    np.testing.assert_allclose(dyn.xdot(X, U), _xdot_reference(dyn, X, U), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dyn.xdot(X[3], U[3]), _xdot_reference(dyn, X[3], U[3]), rtol=0, atol=1e-14)
+    # one input for the whole batch, and extra leading axes
+    np.testing.assert_allclose(dyn.xdot(X, U[0]), _xdot_reference(dyn, X, U[0]), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dyn.xdot(X.reshape(2, 4, 13), U.reshape(2, 4, -1)),
+                               _xdot_reference(dyn, X, U).reshape(2, 4, 13), rtol=0, atol=1e-14)
+    for dt in (None, 0.3):
+        ref = _linearize_reference(dyn, X, U, dt)[0]
+        np.testing.assert_allclose(dyn.step(X, U, dt), ref, rtol=0, atol=1e-14)
+        np.testing.assert_allclose(dyn.step(X[2], U[2], dt), ref[2], rtol=0, atol=1e-14)
+        np.testing.assert_allclose(dyn.step(X.reshape(2, 4, 13), U.reshape(2, 4, -1), dt), ref.reshape(2, 4, 13),
+                                   rtol=0, atol=1e-14)
+    np.testing.assert_allclose(dyn.step(X, U[0]), _linearize_reference(dyn, X, np.tile(U[0], (8, 1)))[0],
+                               rtol=0, atol=1e-14)
 
 
 @pytest.mark.parametrize("w_scale", [0.1, 0.3])
