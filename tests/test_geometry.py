@@ -8,8 +8,15 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from qpmpc.geometry import (EllipsoidSet, Polyline, keepout_halfspaces, nearest_boundary_points, select_keepouts,
-                            tube_directions, tube_rows)
+from qpmpc.geometry import (
+    EllipsoidSet,
+    Polyline,
+    keepout_halfspaces,
+    nearest_boundary_points,
+    select_keepouts,
+    tube_directions,
+    tube_rows,
+)
 from qpmpc.rotation import quat_normalize, quat_to_rot
 
 N_SAMPLES = 10_000
@@ -346,3 +353,312 @@ def test_polyline_distance_matches_dense_sampling(rng):
     np.testing.assert_allclose(best, bf, atol=5e-3)
     closest = P[seg] + tau[:, None] * (P[seg + 1] - P[seg])
     np.testing.assert_allclose(np.linalg.norm(q - closest, axis=1), best, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# the fast implementations against the previous (reference) ones and the exact geometry
+# ---------------------------------------------------------------------------------------------
+def ref_nearest_boundary_points(p, centers, rotations, semi_axes, iters=30):
+    """The previous exact implementation (Newton on the secular equation itself from 0)."""
+    y = np.einsum("mi,mij->mj", p - centers, rotations)
+    a2 = semi_axes**2
+    lvl = np.sum(y * y / a2, axis=1)
+    inside = lvl <= 1.0
+    lam = np.zeros(len(p))
+    out = ~inside
+    if np.any(out):
+        yo, ao = y[out], a2[out]
+        lo = np.zeros(len(yo))
+        for _ in range(iters):
+            den = ao + lo[:, None]
+            t = ao * yo * yo / den**2
+            g = t.sum(axis=1) - 1.0
+            dg = -2.0 * (t / den).sum(axis=1)
+            step = g / dg
+            lo = lo - step
+            if np.all(np.abs(step) <= 1e-12 * (1.0 + lo)):
+                break
+        lam[out] = lo
+    ys = y * a2 / (a2 + lam[:, None])
+    if np.any(inside):
+        s = np.sqrt(np.maximum(lvl[inside], 1e-300))
+        yi = y[inside]
+        zero = s < 1e-12
+        yi = np.where(zero[:, None], np.array([0.0, 0.0, 1.0]) * semi_axes[inside], yi / np.where(zero, 1.0, s)[:, None])
+        ys[inside] = yi
+    p_star = centers + np.einsum("mij,mj->mi", rotations, ys)
+    normal = np.einsum("mij,mj->mi", rotations, ys / a2)
+    return p_star, normal, inside
+
+
+def ref_keepout_halfspaces(p, ell, idx, margin):
+    """The previous implementation (exact nearest points of the active rows)."""
+    N, K = idx.shape
+    active = idx >= 0
+    G = np.zeros((N, K, 3))
+    h = np.zeros((N, K))
+    inside = np.zeros((N, K), dtype=bool)
+    if np.any(active):
+        kk, jj = np.nonzero(active)
+        e = idx[kk, jj]
+        ps, n, ins = ref_nearest_boundary_points(p[kk], ell.centers[e], ell.rotations[e], ell.semi_axes[e])
+        nn = n / np.linalg.norm(n, axis=1, keepdims=True)
+        G[kk, jj] = nn
+        h[kk, jj] = np.einsum("mi,mi->m", nn, ps) + margin
+        inside[kk, jj] = ins
+    return G, h, active, inside
+
+
+def ref_level(ell, p):
+    y = np.einsum("mki,kij->mkj", p[:, None, :] - ell.centers[None], ell.rotations)
+    return np.sum((y / ell.semi_axes[None]) ** 2, axis=-1)
+
+
+def ref_project(path, p, seg):
+    a = path.points[seg]
+    d = path.points[seg + 1] - a
+    tau = np.clip(np.einsum("ni,ni->n", p - a, d) / np.einsum("ni,ni->n", d, d), 0.0, 1.0)
+    closest = a + tau[:, None] * d
+    return tau, np.linalg.norm(p - closest, axis=1)
+
+
+def ref_distance(path, p):
+    M = len(p)
+    best = np.full(M, np.inf)
+    bseg = np.zeros(M, dtype=int)
+    btau = np.zeros(M)
+    for s in range(path.n_segments):
+        tau, dist = ref_project(path, p, np.full(M, s))
+        better = dist < best
+        best = np.where(better, dist, best)
+        bseg = np.where(better, s, bseg)
+        btau = np.where(better, tau, btau)
+    return best, bseg, btau
+
+
+def ref_tube_rows(p, seg, path, m, shrink=0.0):
+    N = len(p)
+    tau, _ = ref_project(path, p, seg)
+    r = path.radius_at(seg, tau) - shrink
+    slope = np.abs(path.radii[seg + 1] - path.radii[seg]) / path.lengths[seg]
+    r = r - slope * 0.5
+    D = np.empty((N, m, 3))
+    e = np.empty((N, m))
+    cos_pm = np.cos(np.pi / m)
+    for s in np.unique(seg):
+        rows = seg == s
+        a = path.points[s]
+        dirs = tube_directions(path.points[s + 1] - a, m)
+        D[rows] = dirs
+        e[rows] = (dirs @ a)[None, :] + (r[rows] * cos_pm)[:, None]
+    return D, e
+
+
+def ellipsoid_field(rng, n, max_ratio=10.0):
+    """``n`` random poses and axes with largest/smallest up to ``max_ratio`` (half of them at it)."""
+    amax = rng.uniform(0.2, 5.0, n)
+    ratio = np.where(rng.random(n) < 0.5, max_ratio, rng.uniform(1.0, max_ratio, n))
+    a = np.stack([amax, amax / ratio * rng.uniform(1.0, ratio), amax / ratio], axis=1)
+    a = rng.permuted(a, axis=1)
+    R = np.array([quat_to_rot(quat_normalize(q)) for q in rng.normal(size=(n, 4))])
+    return EllipsoidSet(rng.uniform(-20, 20, (n, 3)), R, a)
+
+
+def points_at_distances(rng, ell, e, dist, near_axis=0.3):
+    """Points at exactly ``dist`` outside ellipsoid ``e[k]``: a boundary point plus ``dist`` along
+    its outward normal (its nearest point, the set being convex). A share of the boundary points is
+    within a tiny angle of a semi-axis tip."""
+    M = len(e)
+    a = ell.semi_axes[e]
+    u = rng.normal(size=(M, 3))
+    ax = rng.random(M) < near_axis
+    tip = np.eye(3)[rng.integers(0, 3, ax.sum())] * rng.choice([-1.0, 1.0], (ax.sum(), 1))
+    u[ax] = tip + rng.normal(size=(ax.sum(), 3)) * 10 ** rng.uniform(-12, -1, (ax.sum(), 1))
+    ys = u * a
+    ys /= np.sqrt(np.sum(ys**2 / a**2, axis=1))[:, None]
+    n = ys / a**2
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    R, c = ell.rotations[e], ell.centers[e]
+    return c + np.einsum("mij,mj->mi", R, ys + dist[:, None] * n)
+
+
+def support(ell, e, n):
+    """``max_{x in E} n . x`` for unit normals ``n`` against ellipsoids ``e``."""
+    loc = np.einsum("mi,mij->mj", n, ell.rotations[e]) * ell.semi_axes[e]
+    return np.einsum("mi,mi->m", n, ell.centers[e]) + np.linalg.norm(loc, axis=1)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_keepout_rows_are_within_1e6_m_of_the_exact_distance(seed):
+    """Points 1e-3 m .. 100 m outside ellipsoids of aspect ratio up to 10 (a third near a
+    semi-axis tip): each row is tangent (its plane supports the ellipsoid) and the prediction's
+    distance to it is never more than the exact distance and at most 1e-6 m less."""
+    rng = np.random.default_rng(400 + seed)
+    ell = ellipsoid_field(rng, 40)
+    N, K = 2000, 4
+    idx = rng.integers(0, len(ell), (N, K))
+    # the stage's position at a known distance (log-uniform, a quarter below 0.1 m) from the
+    # ellipsoid of its first row; the other rows' exact distances from the reference
+    dist = 10 ** np.where(rng.random(N) < 0.25, rng.uniform(-3, -1, N), rng.uniform(-3, 2, N))
+    p = points_at_distances(rng, ell, idx[:, 0], dist)
+    e = idx.ravel()
+    P = np.repeat(p, K, axis=0)
+    ps, _, ins = ref_nearest_boundary_points(P, ell.centers[e], ell.rotations[e], ell.semi_axes[e])
+    exact = np.linalg.norm(P - ps, axis=1)
+    np.testing.assert_allclose(exact[0::K], dist, rtol=1e-9, atol=1e-12)
+    out = ~ins & (exact >= 1e-3)
+    assert out[0::K].all() and out.sum() > 0.9 * len(out)
+    for margin in (0.0, 0.1):
+        G, h, active, inside = keepout_halfspaces(p, ell, idx, margin)
+        assert active.all()
+        np.testing.assert_array_equal(inside.ravel(), ins)
+        n = G.reshape(-1, 3)
+        np.testing.assert_allclose(np.linalg.norm(n, axis=1), 1.0, rtol=1e-12)
+        # the plane n . x = h - margin supports the ellipsoid (the point is on the boundary)
+        np.testing.assert_allclose(h.ravel() - margin, support(ell, e, n), atol=1e-9)
+        row = np.einsum("mi,mi->m", n, P) - (h.ravel() - margin)        # p's distance to the plane
+        assert np.all(row[out] <= exact[out] + 1e-9)
+        assert np.all(row[out] >= exact[out] - 1e-6), np.max(exact[out] - row[out])
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_keepout_rows_match_the_exact_rows(seed):
+    """Against the previous implementation (exact nearest points): the same masks, normals within
+    1e-4 (the distance is second order in them), inside rows identical to rounding."""
+    rng = np.random.default_rng(500 + seed)
+    ell = ellipsoid_field(rng, 12)
+    N, K = 20, 8
+    idx = np.tile(rng.permutation(len(ell))[:K], (N, 1))
+    idx[:, 6:] = -1
+    idx[3, 2] = -1
+    p = rng.uniform(-25, 25, (N, 3))
+    e = idx[:5, 0]                                                         # some inside
+    u = rng.normal(size=(5, 3))
+    u *= rng.uniform(0.0, 0.99, (5, 1)) / np.linalg.norm(u, axis=1, keepdims=True)
+    p[:5] = ell.centers[e] + np.einsum("mij,mj->mi", ell.rotations[e], u * ell.semi_axes[e])
+    p[5] = ell.centers[idx[5, 1]]                                          # the centre itself
+    G, h, active, inside = keepout_halfspaces(p, ell, idx, 0.1)
+    G0, h0, active0, inside0 = ref_keepout_halfspaces(p, ell, idx, 0.1)
+    np.testing.assert_array_equal(active, active0)
+    np.testing.assert_array_equal(inside, inside0)
+    assert inside.sum() >= 5 and (~inside & active).sum() > 50
+    assert np.all(G[~active] == 0) and np.all(h[~active] == 0)
+    np.testing.assert_allclose(G, G0, atol=1e-4)
+    np.testing.assert_allclose(G[inside], G0[inside], atol=1e-12)
+    np.testing.assert_allclose(h[inside], h0[inside], atol=1e-9)
+    # the distance of each prediction to its plane: never worse than the exact row by 1e-6 m
+    out = active & ~inside
+    row = np.einsum("nki,ni->nk", G, p) - h
+    row0 = np.einsum("nki,ni->nk", G0, p) - h0
+    assert np.all(row[out] >= row0[out] - 1e-6)
+    assert np.all(row[out] <= row0[out] + 1e-8)
+
+
+def test_keepout_halfspaces_degenerate_inputs():
+    ell = EllipsoidSet(np.array([[0.0, 0.0, 0.0]]), np.eye(3)[None], np.array([[1.0, 2.0, 3.0]]))
+    p = np.array([[5.0, 0, 0], [0.0, 0, 0]])
+    G, h, active, inside = keepout_halfspaces(p, ell, -np.ones((2, 3), dtype=int), 0.1)
+    assert G.shape == (2, 3, 3) and not G.any() and not h.any() and not active.any() and not inside.any()
+    G, h, active, inside = keepout_halfspaces(p, EllipsoidSet.from_ellipsoids([]), -np.ones((2, 1), dtype=int), 0.1)
+    assert not active.any() and not G.any()
+    G, h, active, inside = keepout_halfspaces(np.zeros((0, 3)), ell, np.zeros((0, 2), dtype=int), 0.1)
+    assert G.shape == (0, 2, 3) and h.shape == (0, 2)
+    # the centre: the +z semi-axis tip, as the exact version; a point on an axis: that axis' tip
+    G, h, active, inside = keepout_halfspaces(p, ell, np.zeros((2, 1), dtype=int), 0.1)
+    assert inside[:, 0].tolist() == [False, True]
+    np.testing.assert_allclose(G[:, 0], [[1.0, 0, 0], [0, 0, 1.0]], atol=1e-12)
+    np.testing.assert_allclose(h[:, 0], [1.1, 3.1], atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_nearest_boundary_points_match_the_previous_implementation(seed):
+    rng = np.random.default_rng(600 + seed)
+    ell = ellipsoid_field(rng, 30)
+    M = 3000
+    e = rng.integers(0, len(ell), M)
+    dist = 10 ** rng.uniform(-6, 2.5, M)
+    p = points_at_distances(rng, ell, e, dist)
+    u = rng.normal(size=(300, 3))                                                # some inside
+    u *= rng.uniform(0.0, 1.0, (300, 1)) / np.linalg.norm(u, axis=1, keepdims=True)
+    p[:300] = ell.centers[e[:300]] + np.einsum("mij,mj->mi", ell.rotations[e[:300]], u * ell.semi_axes[e[:300]])
+    p[300] = ell.centers[e[300]]
+    args = (p, ell.centers[e], ell.rotations[e], ell.semi_axes[e])
+    ps, n, inside = nearest_boundary_points(*args)
+    ps0, n0, inside0 = ref_nearest_boundary_points(*args)
+    np.testing.assert_array_equal(inside, inside0)
+    scale = 1.0 + np.abs(p).max()
+    np.testing.assert_allclose(ps, ps0, atol=1e-9 * scale)
+    np.testing.assert_allclose(n, n0, rtol=1e-8, atol=1e-9 * np.abs(n0).max())
+    out = ~inside
+    np.testing.assert_allclose(np.linalg.norm(p[out] - ps[out], axis=1), dist[out], rtol=1e-9, atol=1e-9)
+
+
+def test_level_matches_the_previous_implementation(rng):
+    ell = ellipsoid_field(rng, 26)
+    for M in (1, 20, 500):
+        p = rng.uniform(-30, 30, (M, 3))
+        np.testing.assert_allclose(ell.level(p), ref_level(ell, p), rtol=1e-12)
+    assert EllipsoidSet.from_ellipsoids([]).level(np.zeros((4, 3))).shape == (4, 0)
+
+
+def random_path(rng, n_points=7, constant_radius=False):
+    P = np.cumsum(rng.uniform(-3, 3, (n_points, 3)), axis=0)
+    r = np.full(n_points, 1.2) if constant_radius else rng.uniform(0.5, 2.0, n_points)
+    return Polyline(P, r)
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_polyline_project_and_distance_are_unchanged(seed):
+    rng = np.random.default_rng(700 + seed)
+    path = random_path(rng)
+    q = np.vstack([rng.uniform(-12, 12, (300, 3)), path.points,                  # the vertices:
+                   0.5 * (path.points[1:] + path.points[:-1])])                  # ties at the knots
+    seg = rng.integers(0, path.n_segments, len(q))
+    for got, want in zip(path.project(q, seg), ref_project(path, q, seg)):
+        np.testing.assert_array_equal(got, want)
+    for got, want in zip(path.distance(q), ref_distance(path, q)):
+        np.testing.assert_array_equal(got, want)
+    for got, want in zip(path.distance(q[:0]), ref_distance(path, q[:0])):
+        np.testing.assert_array_equal(got, want)
+    single = Polyline(path.points[:1], path.radii[:1])
+    for got, want in zip(single.distance(q[:5]), ref_distance(single, q[:5])):
+        np.testing.assert_array_equal(got, want)
+
+
+@pytest.mark.parametrize("m", [3, 6, 8, 16])
+def test_tube_rows_are_unchanged(m, rng):
+    path = random_path(rng)
+    p = rng.uniform(-12, 12, (20, 3))
+    for seg in (np.sort(rng.integers(0, path.n_segments, 20)), rng.integers(0, path.n_segments, 20),
+                np.full(20, path.n_segments - 1)):
+        for shrink in (0.0, 0.02):
+            D, e = tube_rows(p, seg, path, m, shrink=shrink)
+            D0, e0 = ref_tube_rows(p, seg, path, m, shrink=shrink)
+            np.testing.assert_array_equal(D, D0)
+            np.testing.assert_array_equal(e, e0)
+    # the rows are the caller's: changing them leaves the cached directions alone
+    D[:] = 0.0
+    e[:] = 0.0
+    D1, e1 = tube_rows(p, seg, path, m, shrink=0.02)
+    np.testing.assert_array_equal(D1, D0)
+    np.testing.assert_array_equal(e1, e0)
+
+
+def test_keepout_halfspaces_repeated_calls_with_changing_rows(rng):
+    """The last gather of ellipsoid data is reused for the same rows: alternating, changing (also
+    in place) and partly unused rows give what a fresh ellipsoid set gives."""
+    ell = ellipsoid_field(rng, 10)
+    p = rng.uniform(-25, 25, (20, 3))
+    a = np.tile(np.arange(8), (20, 1))
+    b = a.copy()
+    b[:, 5:] = -1
+    for idx in (a, b, a, a, b, b[:, :4]):
+        got = keepout_halfspaces(p, ell, idx, 0.1)
+        fresh = keepout_halfspaces(p, EllipsoidSet(ell.centers, ell.rotations, ell.semi_axes), idx, 0.1)
+        for x, y in zip(got, fresh):
+            np.testing.assert_array_equal(x, y)
+    a[:, 0] = 9                                   # in place: the same array, other rows
+    got = keepout_halfspaces(p, ell, a, 0.1)
+    fresh = keepout_halfspaces(p, EllipsoidSet(ell.centers, ell.rotations, ell.semi_axes), a, 0.1)
+    for x, y in zip(got, fresh):
+        np.testing.assert_array_equal(x, y)
