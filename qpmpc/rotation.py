@@ -108,25 +108,28 @@ def rot_to_quat(R: np.ndarray) -> np.ndarray:
 def quat_exp(theta: np.ndarray) -> np.ndarray:
     """Unit quaternion of the rotation vector ``theta`` [rad] (axis times angle)."""
     theta = np.asarray(theta, dtype=float)
-    ang = np.linalg.norm(theta, axis=-1, keepdims=True)
-    half = 0.5 * ang
-    # sin(a/2)/a with its Taylor series near zero (no division by zero, smooth)
-    small = ang < 1e-8
-    safe = np.where(small, 1.0, ang)
-    k = np.where(small, 0.5 - ang * ang / 48.0, np.sin(half) / safe)
-    return np.concatenate([k * theta, np.cos(half)], axis=-1)
+    ang = np.hypot(np.hypot(theta[..., 0], theta[..., 1]), theta[..., 2])  # no underflow of squares
+    # sin(a/2)/a, exact down to the smallest angles (sin(a/2) = a/2 in floating point there);
+    # the floor only avoids 0/0 at a = 0, where theta is zero anyway
+    k = np.sin(0.5 * ang) / np.maximum(ang, 1e-300)
+    out = np.empty(theta.shape[:-1] + (4,))
+    np.multiply(k[..., None], theta, out=out[..., :3])
+    out[..., 3] = np.cos(0.5 * ang)
+    return out
 
 
 def quat_log(q: np.ndarray) -> np.ndarray:
     """Rotation vector [rad] of a unit quaternion, the shortest one (angle in ``[0, pi]``)."""
     q = np.asarray(q, dtype=float)
-    q = np.where(q[..., 3:4] < 0.0, -q, q)
+    w = q[..., 3]
+    # q and -q are the same rotation: take qw >= 0 (w + 0.0 turns -0.0 into +0.0)
+    sgn = np.copysign(1.0, w + 0.0)
     v = q[..., :3]
-    s = np.linalg.norm(v, axis=-1, keepdims=True)
-    ang = 2.0 * np.arctan2(s, q[..., 3:4])
-    small = s < 1e-8
-    k = np.where(small, 2.0 / np.where(small, q[..., 3:4], 1.0), ang / np.where(small, 1.0, s))
-    return k * v
+    s = np.hypot(np.hypot(v[..., 0], v[..., 1]), v[..., 2])  # no underflow of squares
+    # angle / |v| with angle = 2 atan2(|v|, |qw|): exact as |v| -> 0 (atan2(s, w) = s / w
+    # there), the floor only avoids 0/0 at v = 0
+    k = 2.0 * np.arctan2(s, np.abs(w)) / np.maximum(s, 1e-300)
+    return (k * sgn)[..., None] * v
 
 
 def quat_error(q: np.ndarray, qbar: np.ndarray) -> np.ndarray:
