@@ -49,7 +49,15 @@ DEFAULT_OSQP_SETTINGS = dict(
 
 
 def _data_problem(qp: QPData, Px: np.ndarray | None, Ax: np.ndarray | None) -> str | None:
-    # one reduction per array: a sum is finite iff every entry is (inf - inf and NaN propagate)
+    # one reduction per array: a sum is finite iff every entry is (inf - inf and NaN propagate),
+    # and ``l <= u`` is False wherever either bound is NaN; the details are worked out only on failure
+    total = float(qp.q.sum())
+    if Px is not None:
+        total += float(Px.sum())
+    if Ax is not None:
+        total += float(Ax.sum())
+    if math.isfinite(total) and (qp.l <= qp.u).all():
+        return None
     if not math.isfinite(float(qp.q.sum())):
         return "q has non-finite entries"
     if Px is not None and not math.isfinite(float(Px.sum())):
@@ -58,10 +66,8 @@ def _data_problem(qp: QPData, Px: np.ndarray | None, Ax: np.ndarray | None) -> s
         return "A has non-finite entries"
     if np.isnan(qp.l).any() or np.isnan(qp.u).any():
         return "bounds have NaN entries"
-    if not (qp.l <= qp.u).all():
-        bad = np.nonzero(~(qp.l <= qp.u))[0]
-        return f"lower bound above upper bound in rows {bad[:5].tolist()}"
-    return None
+    bad = np.nonzero(~(qp.l <= qp.u))[0]
+    return f"lower bound above upper bound in rows {bad[:5].tolist()}"
 
 
 class OsqpBackend:
@@ -84,13 +90,24 @@ class OsqpBackend:
         self.n = qp.P.shape[0]
         self.m = qp.A.shape[0]
         self._inf = float(self._solver.constant("OSQP_INFTY"))
+        self._l = np.empty(self.m)
+        self._u = np.empty(self.m)
+        raw = getattr(self._solver, "_solver", None)
+        self._use_raw = raw is not None and all(hasattr(raw, a) for a in ("update_data_vec", "update_data_mat", "solve", "info", "solution"))
+
+    @property
+    def _raw(self):
+        """OSQP's extension object (osqp >= 1.0), or None: its update calls return the C layer's
+        exit flag, which the public ``OSQP.update()`` discards, and its ``solve()`` skips the
+        wrapper's per-call copies of the info into new namespaces."""
+        return self._solver._solver if self._use_raw else None
 
     def update(self, *, Px: np.ndarray | None = None, Ax: np.ndarray | None = None) -> str | None:
         """Push the current q, l, u (and P, A values if given). Returns a problem or None."""
         problem = _data_problem(self.qp, Px, Ax)
         if problem:
             return problem
-        raw = getattr(self._solver, "_solver", None)
+        raw = self._raw
         if raw is None:  # not the osqp>=1.0 Python interface we know: use the public call
             kw = {"q": self.qp.q, "l": self.qp.l, "u": self.qp.u}
             if Px is not None:
@@ -99,10 +116,9 @@ class OsqpBackend:
                 kw["Ax"] = Ax
             self._solver.update(**kw)
             return None
-        # the extension object directly: it returns the C layer's exit flag, which the public
-        # OSQP.update() discards; infinities are clipped to OSQP_INFTY as update() would
-        l = np.maximum(self.qp.l, -self._inf)
-        u = np.minimum(self.qp.u, self._inf)
+        # infinities are clipped to OSQP_INFTY as OSQP.update() would
+        l = np.maximum(self.qp.l, -self._inf, out=self._l)
+        u = np.minimum(self.qp.u, self._inf, out=self._u)
         flag = raw.update_data_vec(q=self.qp.q, l=l, u=u)
         if flag:
             return f"OSQP rejected the vector update (exit flag {flag})"
@@ -126,16 +142,22 @@ class OsqpBackend:
 
     def solve(self) -> tuple[np.ndarray, np.ndarray, SolveResult]:
         t0 = time.perf_counter()
+        raw = self._raw
         try:
-            res = self._solver.solve(raise_error=False)
+            if raw is not None:
+                raw.solve()
+                info = raw.info
+                x, y = raw.solution.x, raw.solution.y  # copies owned by the caller
+            else:
+                res = self._solver.solve(raise_error=False)
+                info, x, y = res.info, res.x, res.y
         except Exception as exc:  # a backend failure is a result, not a crash
             return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, message=str(exc),
                                                                                   solve_ms=1e3 * (time.perf_counter() - t0))
         ms = 1e3 * (time.perf_counter() - t0)
-        info = res.info
         status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.ERROR)
-        return res.x, res.y, SolveResult(status, int(info.iter), float(info.prim_res), float(info.dual_res),
-                                         float(info.obj_val), ms, str(info.status))
+        return x, y, SolveResult(status, int(info.iter), float(info.prim_res), float(info.dual_res),
+                                 float(info.obj_val), ms, str(info.status))
 
 
 class ClarabelBackend:

@@ -28,3 +28,17 @@ def write_yaml(tmp_path: Path, doc, name: str) -> Path:
     p = tmp_path / name
     p.write_text(doc if isinstance(doc, str) else yaml.dump(doc, Dumper=_NoAliases, sort_keys=False))
     return p
+
+
+class RaisingSolve:
+    """Stands in for OSQP's extension object (``OSQP._solver``): everything forwarded, except
+    that ``solve()`` raises ``RuntimeError(message)``."""
+
+    def __init__(self, raw, message: str):
+        self._raw, self._message = raw, message
+
+    def solve(self, *a, **k):
+        raise RuntimeError(self._message)
+
+    def __getattr__(self, name):
+        return getattr(self._raw, name)

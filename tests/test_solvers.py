@@ -8,6 +8,7 @@ import copy
 import numpy as np
 import osqp
 import pytest
+from _helpers import RaisingSolve
 
 from qpmpc.errors import SolverError
 from qpmpc.mpc import LingerMPC, MPCSettings
@@ -164,10 +165,7 @@ def test_osqp_backend_refuses_bad_updates_instead_of_resolving_the_old_problem()
 def test_osqp_backend_turns_an_exception_into_an_error_status(monkeypatch):
     b = OsqpBackend(tiny_qp([0, 0, -np.inf], [10, 10, 1.0]))
 
-    def boom(*a, **k):
-        raise RuntimeError("workspace corrupted")
-
-    monkeypatch.setattr(b._solver, "solve", boom)
+    monkeypatch.setattr(b._solver, "_solver", RaisingSolve(b._solver._solver, "workspace corrupted"))
     z, y, res = b.solve()
     assert res.status is SolveStatus.ERROR and "workspace corrupted" in res.message
     assert np.all(np.isnan(z)) and z.shape == (2,) and y.shape == (3,)
