@@ -46,6 +46,8 @@ class FlybySettings(MPCSettings):
         v_cruise: largest progress speed [m/s] (the velocity box may allow more along diagonals).
         a_accel: if set, the speed-limit profile also ramps up at this rate [m/s^2] from rest.
         end_zone: stages within this of the path's end hold the velocity at rest [m].
+        osqp_rho: OSQP's initial rho; flyby keeps OSQP's default 0.1 (larger values lengthen its
+            worst solves: max 140 iterations at 0.1, 290-400 at 0.3-0.7 on the reference route).
     """
 
     dt: float | None = 0.3
@@ -61,6 +63,7 @@ class FlybySettings(MPCSettings):
     v_cruise: float = 0.27
     a_accel: float | None = None
     end_zone: float = 0.02
+    osqp_rho: float = 0.1
 
 
 class FlybyMPC(SequentialMPC):
@@ -140,7 +143,7 @@ class FlybyMPC(SequentialMPC):
         end = s >= self.path_length - self.settings.end_zone
         return np.where(end, self.settings.hold_speed, self.v_max), np.full(len(tk), self.w_max)
 
-    def _stage_cost(self, tk, xb, ub):
+    def _stage_cost(self, tk, xb, ub, err):
         st, N, nu, nd = self.settings, self.N, self.nu, self.nd
         sb = self._sbar[1:]
         gam, tan, _ = self.bpath._eval(sb)

@@ -17,6 +17,8 @@ thruster shows as effectiveness above 1 and is left to the runtime monitor.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .dynamics import Dynamics
@@ -54,6 +56,8 @@ class ThrusterHealthEstimator:
         self.failed = np.zeros(n, dtype=bool)
         self._Gw = dynamics.JinvMt * self.dt  # rate rows (constant)
         self._GF = dynamics.MF_m * self.dt  # force rows in B (rotated each step)
+        self._G = np.empty((6, n))
+        self._ridge_eye = ridge * np.eye(n)
 
     def reset(self):
         self.H[:] = 0.0
@@ -68,18 +72,22 @@ class ThrusterHealthEstimator:
         ``pred`` is the model's prediction ``f(x_prev, u_prev)`` over one control period when the
         caller has it already (the MPC computes it in its batched linearization).
         """
-        if not (np.all(np.isfinite(x_prev)) and np.all(np.isfinite(u_prev)) and np.all(np.isfinite(x_now))):
+        if not (math.isfinite(float(x_prev.sum() + u_prev.sum() + x_now.sum()))):
             return self.failed
         if pred is None:
             pred = self.dyn.step(x_prev, u_prev, self.dt)
-        rho = np.r_[x_now[7:10] - pred[7:10], x_now[10:13] - pred[10:13]]
-        R = quat_to_rot(x_prev[3:7])
-        G = np.vstack([R @ self._GF, self._Gw]) * u_prev[None, :]
+        rho = x_now[7:13] - pred[7:13]
+        G = self._G
+        G[:3] = quat_to_rot(x_prev[3:7]) @ self._GF
+        G[3:] = self._Gw
+        G *= u_prev[None, :]
         f = self.forgetting
-        self.H = f * self.H + G.T @ G
-        self.g = f * self.g + G.T @ rho
+        self.H *= f
+        self.H += G.T @ G
+        self.g *= f
+        self.g += G.T @ rho
         Hd = np.diag(self.H)
-        delta = np.linalg.solve(self.H + self.ridge * np.eye(self.n), self.g)
+        delta = np.linalg.solve(self.H + self._ridge_eye, self.g)
         self.eta = 1.0 + delta
         judged = Hd >= self.excitation
         suspect = judged & (self.eta < self.threshold) & ~self.failed

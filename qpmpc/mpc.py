@@ -24,13 +24,20 @@ feasible) and a small quadratic one for conditioning.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .dynamics import NDX, Dynamics, RigidBodyModel, state_error, state_retract
-from .geometry import EllipsoidSet, Polyline, keepout_halfspaces, nearest_boundary_points, tube_rows
+from .geometry import (
+    EllipsoidSet,
+    Polyline,
+    keepout_halfspaces,
+    nearest_boundary_points,
+    tube_rows,
+)
 from .mission import Mission
 from .plan import Plan, SolveResult, SolveStatus, StepInfo
 from .qp import QPData, SparseBuilder
@@ -74,6 +81,10 @@ class MPCSettings:
             iteration budget is the deterministic stand-in for the step's deadline (about 50 ms
             of OSQP at N = 20 here); a solve that exhausts it is a failed step.
         solver: "osqp" or "clarabel".
+        osqp_rho: OSQP's initial ADMM step ``rho`` (``solver_settings`` may override it). Few
+            solves here reach OSQP's first rho adaptation (50 iterations), so the initial value is
+            the one used: 0.5 takes the reference linger flight from 35 to 25 iterations a step
+            (median) and the binding keep-out case from p90 ~1600 to ~360 (OSQP's default is 0.1).
         estimate_health: infer failed (stuck-off) thrusters from one-step residuals and stop
             planning with them (qpmpc/health.py); the controller is never told of a fault.
     """
@@ -102,6 +113,7 @@ class MPCSettings:
     max_iter: int = 2000
     time_limit: float = 0.0
     solver: str = "osqp"
+    osqp_rho: float = 0.5
     solver_settings: dict = field(default_factory=dict)
     estimate_health: bool = True
 
@@ -116,6 +128,8 @@ class MPCSettings:
             raise ValueError("keepout_rows must be >= 0 and tube_sides >= 3")
         if self.sqp_iterations < 1:
             raise ValueError("sqp_iterations must be >= 1")
+        if not self.osqp_rho > 0:
+            raise ValueError(f"osqp_rho must be > 0, got {self.osqp_rho}")
 
 
 @dataclass(frozen=True)
@@ -176,7 +190,7 @@ class SequentialMPC:
         self._build_layout()
         # the QP data the backend was set up with (OSQP's scaling depends on it): reset() restores it
         self._qp0 = (self.qp.P.values.copy(), self.qp.A.values.copy(), self.qp.q.copy(), self.qp.l.copy(), self.qp.u.copy())
-        self.backend = make_backend(st.solver, self.qp, **st.solver_settings)
+        self.backend = make_backend(st.solver, self.qp, **self._backend_settings())
         if st.time_limit or st.max_iter:
             self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)
         self._xbar: np.ndarray | None = None
@@ -293,6 +307,41 @@ class SequentialMPC:
         for name in ("init", "dyn", "thrust", "slack"):
             hard[rows[name][0]:rows[name][1]] = True
         self._hard_rows = hard
+        self._hard_eq_end = rows["thrust"][1]  # init, dyn and thrust rows are contiguous from row 0
+        self._prepare_buffers()
+
+    def _prepare_buffers(self):
+        """Per-step work arrays and views, so a step writes values in place and allocates little."""
+        N, nu, nd, nuu = self.N, self.nu, self.nd, self.nuu
+        rows, l, u, q = self.rows, self.qp.l, self.qp.u, self.qp.q
+
+        def blk(arr, name, per):
+            r0, r1 = rows[name]
+            return arr[r0:r1].reshape(-1, per) if per else arr[r0:r1]
+
+        # views into the QP's bound and gradient vectors (writing them writes the QP)
+        self._l_init, self._u_init = blk(l, "init", 0), blk(u, "init", 0)
+        self._l_dyn, self._u_dyn = blk(l, "dyn", nd), blk(u, "dyn", nd)
+        self._l_thr, self._u_thr = blk(l, "thrust", nuu), blk(u, "thrust", nuu)
+        self._l_box, self._u_box = blk(l, "box", 12), blk(u, "box", 12)
+        self._l_ko, self._u_tube = blk(l, "ko", 0), blk(u, "tube", 0)
+        self._q_x = q[: (N + 1) * nd].reshape(N + 1, nd)
+        o = (N + 1) * nd
+        self._q_u = q[o: o + N * nuu].reshape(N, nuu)
+        self._q_slack = q[self.isl(1, 0): self.isl(1, 0) + 3 * N]
+        self._slack_sl = slice(self.isl(1, 0), self.isl(1, 0) + 3 * N)
+        self._thr_lo = np.zeros((N, nuu))
+        self._thr_hi = np.zeros((N, nuu))
+        # one batched linearization per step: the N stages, the plan's extension past its end, and
+        # the one-step prediction of the measured state (for the health estimate)
+        self._lin_x = np.empty((N + 2, 13))
+        self._lin_u = np.empty((N + 2, nu))
+        self._lin_h = np.r_[self.knot_dt, self.knot_dt[-1], self.control_dt]
+        # the warm start's shift: slacks move one stage earlier, duals one row block earlier
+        src = self._y_shift
+        self._y_src = np.maximum(src, 0)
+        self._y_valid = (src >= 0).astype(float)
+        self._blk = {name: self.qp.A.blocks[name] for name in self.qp.A.blocks}
 
     def _build_cost_pattern(self, P: SparseBuilder):
         N, nuu, nu = self.N, self.nuu, self.nu
@@ -344,6 +393,12 @@ class SequentialMPC:
             src[idx] = idx + per
         return src
 
+    def _backend_settings(self) -> dict:
+        st = self.settings
+        if st.solver == "osqp":
+            return {"rho": st.osqp_rho, **st.solver_settings}
+        return dict(st.solver_settings)
+
     # ------------------------------------------------------------------------------------------
     # public API
     # ------------------------------------------------------------------------------------------
@@ -370,7 +425,7 @@ class SequentialMPC:
         qp = self.qp
         qp.P.values[:], qp.A.values[:] = self._qp0[0], self._qp0[1]
         qp.q[:], qp.l[:], qp.u[:] = self._qp0[2], self._qp0[3], self._qp0[4]
-        self.backend = make_backend(st.solver, self.qp, **st.solver_settings)
+        self.backend = make_backend(st.solver, self.qp, **self._backend_settings())
         if st.time_limit or st.max_iter:
             self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)
         self.health = np.ones(self.nu, dtype=bool)
@@ -431,10 +486,10 @@ class SequentialMPC:
         if self._z_prev is not None and n_shift == 1:
             # the previous deviations are already folded into xbar/ubar: the new QP's
             # solution is near zero except for the slacks, which shift with the stages
-            zs = np.where(self._z_shift >= 0, self._z_prev[np.maximum(self._z_shift, 0)], 0.0)
             self._z_warm = np.zeros(self.n_var)
-            self._z_warm[self._slack_cols] = zs[self._slack_cols]
-            self._y_warm = np.where(self._y_shift >= 0, self._y_prev[np.maximum(self._y_shift, 0)], 0.0)
+            sc = self._slack_cols
+            self._z_warm[sc[:-3]] = self._z_prev[sc[3:]]
+            self._y_warm = self._y_prev[self._y_src] * self._y_valid
         else:
             self._z_warm = self._y_warm = None
 
@@ -504,11 +559,16 @@ class SequentialMPC:
         # next shift), and on the first iteration the one-step prediction of the measured state
         # from the previous measurement and command (for the thruster health estimate)
         predict = it == 0 and self.estimator is not None and self._x_prev is not None
-        xs = [xb, self._x_prev[None]] if predict else [xb]
-        us = [ub[:, :nu], ub[-1:, :nu], self._u_prev[None]] if predict else [ub[:, :nu], ub[-1:, :nu]]
-        hs = np.r_[self.knot_dt, self.knot_dt[-1], self.control_dt] if predict else np.r_[self.knot_dt, self.knot_dt[-1]]
-        xf_all, A_all, B_all = self.dyn.linearize(np.concatenate(xs), np.concatenate(us), hs)
-        xf, Ak, Bk = xf_all[:N], A_all[:N], B_all[:N]
+        n_lin = N + 2 if predict else N + 1
+        X, U = self._lin_x, self._lin_u
+        X[:N + 1] = xb
+        U[:N] = ub[:, :nu]
+        U[N] = ub[-1, :nu]
+        if predict:
+            X[N + 1] = self._x_prev
+            U[N + 1] = self._u_prev
+        xf_all, A_all, B_all = self.dyn.linearize(X[:n_lin], U[:n_lin], self._lin_h[:n_lin])
+        Ak, Bk = A_all[:N], B_all[:N]
         self._ext_lin = (xf_all[N], A_all[N], B_all[N])
         self._x_ext = xf_all[N]
         if predict:
@@ -516,55 +576,47 @@ class SequentialMPC:
             if np.any(failed & ~self.inferred_failed):
                 self.inferred_failed = failed.copy()
                 self.health = self.health & ~failed
-        defect = state_error(xf, xb[1:])
+        tk = t + self._knot_times[1:]
+        ref = self._reference_states(tk)
+        # every error state of the step in one call: the initial-state error x (-) xbar_0, the
+        # dynamics defects f(xbar_k, ubar_k) (-) xbar_{k+1}, and (linger) xbar_k (-) ref_k
+        if ref is None:
+            E = state_error(np.concatenate([x[None], xf_all[:N]]), xb)
+        else:
+            E = state_error(np.concatenate([x[None], xf_all[:N], xb[1:]]), np.concatenate([xb, ref]))
         tl1 = time.perf_counter()
         A = qp.A
         V = A.values
-        V[A.blocks["dyn_A"]] = -Ak[:, self._maskA].ravel()
-        V[A.blocks["dyn_B"]] = -Bk[:, self._maskB].ravel()
-        l, u = qp.l, qp.u
-        # initial state
-        r0, r1 = self.rows["init"]
-        e0 = np.zeros(nd)
-        e0[:NDX] = state_error(x[None], xb[:1])[0]
+        blk = self._blk
+        V[blk["dyn_A"]] = -Ak[:, self._maskA].ravel()
+        V[blk["dyn_B"]] = -Bk[:, self._maskB].ravel()
+        # initial state and dynamics (equalities): dx_0 = e0, dx_{k+1} - A dx_k - B du_k = d_k
+        l_init = self._l_init
+        l_init[:NDX] = E[0]
+        ld = self._l_dyn
+        ld[:, :NDX] = E[1:N + 1]
         if self.n_s:
-            e0[NDX] = self._s_measured(x) - self._sbar[0] if hasattr(self, "_s_measured") else 0.0
-        l[r0:r1] = e0
-        u[r0:r1] = e0
-        # dynamics: dx_{k+1} - A dx_k - B du_k = d_k
-        r0, r1 = self.rows["dyn"]
-        dd = np.zeros((N, nd))
-        dd[:, :NDX] = defect
-        if self.n_s:
-            dd[:, NDX] = self._sbar[:-1] + self.knot_dt * ub[:, nu] - self._sbar[1:]
-        l[r0:r1] = dd.ravel()
-        u[r0:r1] = dd.ravel()
+            l_init[NDX] = self._s_measured(x) - self._sbar[0]
+            ld[:, NDX] = self._sbar[:-1] + self.knot_dt * ub[:, nu] - self._sbar[1:]
+        self._u_init[:] = l_init
+        self._u_dyn[:] = ld
         # thrust (hard) and progress speed
-        r0, r1 = self.rows["thrust"]
-        lo = np.zeros((N, self.nuu))
-        hi = np.zeros((N, self.nuu))
+        lo, hi = self._thr_lo, self._thr_hi
         hi[:, :nu] = self.f_max * self.health
         if self.n_vs:
             lo[:, nu], hi[:, nu] = self._vs_bounds()
-        l[r0:r1] = (lo - ub).ravel()
-        u[r0:r1] = (hi - ub).ravel()
-        tk = t + self.knot_times[1:]
-        # velocity and rate boxes (soft)
+        np.subtract(lo, ub, out=self._l_thr)
+        np.subtract(hi, ub, out=self._u_thr)
+        # velocity and rate boxes (soft; the infinite halves are constant)
         vlim, wlim = self._box_limits(tk)
-        r0, r1 = self.rows["box"]
+        lb, ubx = self._l_box, self._u_box
         vb, wb = xb[1:, 7:10], xb[1:, 10:13]
-        lb = np.empty((N, 12))
-        ubx = np.empty((N, 12))
-        ubx[:, 0:3] = vlim[:, None] - vb
-        lb[:, 0:3] = -INF
-        lb[:, 3:6] = -vlim[:, None] - vb
-        ubx[:, 3:6] = INF
-        ubx[:, 6:9] = wlim[:, None] - wb
-        lb[:, 6:9] = -INF
-        lb[:, 9:12] = -wlim[:, None] - wb
-        ubx[:, 9:12] = INF
-        l[r0:r1] = lb.ravel()
-        u[r0:r1] = ubx.ravel()
+        vl = vlim[:, None]
+        wl = wlim[:, None]
+        ubx[:, 0:3] = vl - vb
+        lb[:, 3:6] = -vl - vb
+        ubx[:, 6:9] = wl - wb
+        lb[:, 9:12] = -wl - wb
         pbar = xb[1:, 0:3]
         # keep-out half-spaces (soft)
         K = st.keepout_rows
@@ -574,26 +626,19 @@ class SequentialMPC:
             idx, ko_saturated = self._select_keepouts(pbar)
             G, h, active, inside = keepout_halfspaces(pbar, self.ellipsoids, idx, st.keepout_margin)
             n_inside = int(inside.sum())
-            V[A.blocks["ko_x"]] = G.ravel()
-            r0, r1 = self.rows["ko"]
-            lk = np.where(active, h - np.einsum("nki,ni->nk", G, pbar), -INF)
-            l[r0:r1] = lk.ravel()
-            u[r0:r1] = INF
+            V[blk["ko_x"]] = G.ravel()
+            self._l_ko[:] = np.where(active, h - np.einsum("nki,ni->nk", G, pbar), -INF).ravel()
         # keep-in tube (soft)
-        m = st.tube_sides
         seg = self._tube_segments(tk, pbar)
-        D, e = tube_rows(pbar, seg, self.path, m, shrink=st.tube_guard)
-        V[A.blocks["tube_x"]] = D.ravel()
-        r0, r1 = self.rows["tube"]
-        l[r0:r1] = -INF
-        u[r0:r1] = (e - np.einsum("nki,ni->nk", D, pbar)).ravel()
+        D, e = tube_rows(pbar, seg, self.path, st.tube_sides, shrink=st.tube_guard)
+        V[blk["tube_x"]] = D.ravel()
+        self._u_tube[:] = (e - np.einsum("nki,ni->nk", D, pbar)).ravel()
         # progress bounds (flyby)
         if self.n_s:
             r0, r1 = self.rows["prog"]
-            l[r0:r1] = -INF
-            u[r0:r1] = self.path_length - self._sbar[1:]
+            qp.u[r0:r1] = self.path_length - self._sbar[1:]
         # cost
-        Px = self._stage_cost(tk, xb, ub)
+        Px = self._stage_cost(tk, xb, ub, None if ref is None else E[N + 1:])
         Ax = A.data()
         tu0 = time.perf_counter()
         problem = self.backend.update(Px=Px, Ax=Ax)
@@ -619,21 +664,25 @@ class SequentialMPC:
             # rows: a usable, suboptimal plan. Not solved to tolerance, so it still counts.
             self.qp_failures += 1
             self.qp_inexact += 1
-        # read the plan back
-        dX = z[: (N + 1) * nd].reshape(N + 1, nd)
-        dU = z[(N + 1) * nd: (N + 1) * nd + N * self.nuu].reshape(N, self.nuu)
-        self._xbar = state_retract(xb, dX[:, :NDX])
-        self._ubar = ub + dU
-        # the extension past the end, corrected to first order for the new last knot and input
+        # read the plan back: the N + 1 knots and, corrected to first order for the new last knot
+        # and input, the extension past the end, retracted in one call
+        no = (N + 1) * nd
+        dX = z[:no].reshape(N + 1, nd)
+        dU = z[no: no + N * self.nuu].reshape(N, self.nuu)
         xe, Ae, Be = self._ext_lin
-        self._x_ext = state_retract(xe, Ae @ dX[N, :NDX] + Be @ dU[N - 1, :nu])
-        self._ubar[:, :nu] = np.clip(self._ubar[:, :nu], 0.0, self.f_max * self.health)
+        Xr = np.concatenate([xb, xe[None]])
+        dR = np.concatenate([dX[:, :NDX], (Ae @ dX[N, :NDX] + Be @ dU[N - 1, :nu])[None]])
+        Xn = state_retract(Xr, dR)
+        self._xbar = Xn[:N + 1]
+        self._x_ext = Xn[N + 1]
+        self._ubar = ub + dU
+        np.clip(self._ubar[:, :nu], 0.0, self.f_max * self.health, out=self._ubar[:, :nu])
         if self.n_s:
             self._sbar = self._sbar + dX[:, NDX]
         self._z_prev, self._y_prev = z, y
         self._z_warm = None
-        slacks = z[self.isl(1, 0): self.isl(1, 0) + 3 * N].reshape(N, 3)
-        slack = {g: float(max(slacks[:, i].max(), 0.0)) for i, g in enumerate(GROUPS)}
+        smax = z[self._slack_sl].reshape(N, 3).max(axis=0)
+        slack = {g: max(float(smax[i]), 0.0) for i, g in enumerate(GROUPS)}
         slack["keep_out_rows_saturated"] = bool(ko_saturated)
         slack["keep_out_inside"] = n_inside
         total = 1e3 * (time.perf_counter() - t_start)
@@ -648,18 +697,26 @@ class SequentialMPC:
         """
         if res.status not in _CHECKABLE:
             return res, False
-        if z is None or z.shape != (self.n_var,) or not np.all(np.isfinite(z)):
+        if z is None or z.shape != (self.n_var,) or not math.isfinite(float(z.sum())):
             return SolveResult(SolveStatus.NON_FINITE, res.iterations, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "non-finite solution"), False
         self._A_csc.data[:] = Ax
         Az = self._A_csc @ z
         l, u = self.qp.l, self.qp.u
-        tol = 1e-3 + 1e-3 * np.maximum(np.abs(np.where(np.isfinite(l), l, 0)), np.abs(np.where(np.isfinite(u), u, 0)))
-        viol = np.maximum(l - Az, Az - u)
-        bad = self._hard_rows & (viol > tol)
-        if np.any(bad):
-            return SolveResult(SolveStatus.CONSTRAINT_VIOLATION, res.iterations, res.primal_residual, res.dual_residual,
-                               res.objective, res.solve_ms, f"{int(bad.sum())} hard rows violated, worst {float(viol[bad].max()):.3g}"), False
-        return res, True
+        # the hard rows: init, dynamics and thrust (contiguous from row 0, finite bounds), and the
+        # slack signs (l = 0, u = +inf); tolerance 1e-3 absolute plus 1e-3 relative to the bound
+        h1 = self._hard_eq_end
+        a, lo, hi = Az[:h1], l[:h1], u[:h1]
+        viol = np.maximum(lo - a, a - hi)
+        tol = 1e-3 + 1e-3 * np.maximum(np.abs(lo), np.abs(hi))
+        s0, s1 = self.rows["slack"]
+        vs = -Az[s0:s1]
+        worst = max(float((viol - tol).max()), float(vs.max()) - 1e-3)
+        if not worst > 0.0 and math.isfinite(worst):
+            return res, True
+        bad = int((viol > tol).sum() + (vs > 1e-3).sum())
+        worst_v = max(float(viol.max()), float(vs.max()))
+        return SolveResult(SolveStatus.CONSTRAINT_VIOLATION, res.iterations, res.primal_residual, res.dual_residual,
+                           res.objective, res.solve_ms, f"{bad} hard rows violated, worst {worst_v:.3g}"), False
 
     def _record_fail(self, t, t_start, res: SolveResult, lin_s: float, build_s: float):
         self.qp_failures += 1
@@ -671,7 +728,6 @@ class SequentialMPC:
         u0 = np.clip(np.nan_to_num(self._ubar[0, :self.nu], nan=0.0), 0.0, self.f_max * self.health)
         self._u_prev = u0
         self._last_fail = ControlOutput(u0.copy(), self._current_plan(t), info)
-        return None
 
     def _fail_step(self, t, t_start, res):
         if self._xbar is None:  # nothing to fall back on yet: no thrust
@@ -729,16 +785,28 @@ class SequentialMPC:
         _, seg, _ = self.path.distance(pbar)
         return seg
 
-    def _stage_cost(self, tk: np.ndarray, xb: np.ndarray, ub: np.ndarray):
+    def _reference_states(self, tk: np.ndarray) -> np.ndarray | None:
+        """The reference 13-states at the stage times, if the mode tracks one (else None)."""
+        return None
+
+    def _stage_cost(self, tk: np.ndarray, xb: np.ndarray, ub: np.ndarray, err: np.ndarray | None):
+        """Write the gradient ``q`` (and return new ``P`` values, or None if constant).
+
+        ``err``: ``xbar_k (-) ref_k`` for k = 1..N when :meth:`_reference_states` gave a reference.
+        """
         raise NotImplementedError
 
     def _input_gradient(self, ub: np.ndarray) -> np.ndarray:
         """Gradient of the input cost at ``ubar`` (R u + c + rate terms with u_{-1} = last applied)."""
         st, nu = self.settings, self.nu
         U = ub[:, :nu]
-        prev = np.vstack([self._u_prev[None], U[:-1]])
-        g = st.r_u * U + st.c_u + st.r_du * (U - prev)
-        g[:-1] -= st.r_du * (U[1:] - U[:-1])
+        # r_du sum_k |u_k - u_{k-1}|^2 with u_{-1} the last command: interior stages see both
+        # neighbours, the last one only its predecessor
+        g = (st.r_u + 2.0 * st.r_du) * U + st.c_u
+        g[0] -= st.r_du * self._u_prev
+        g[1:] -= st.r_du * U[:-1]
+        g[:-1] -= st.r_du * U[1:]
+        g[-1] -= st.r_du * U[-1]
         return g
 
 
@@ -749,36 +817,43 @@ class LingerMPC(SequentialMPC):
         from .reference import LingerSchedule
 
         self.schedule = LingerSchedule(mission)
+        self._leg_cache: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
         super().__init__(mission, control_rate_hz, settings, **kw)
+
+    def _legs(self, tk: np.ndarray) -> np.ndarray:
+        """The schedule's leg index at the stage times (computed once per step for the same ``tk``)."""
+        t_cached, li = self._leg_cache
+        if t_cached is not tk:
+            li = self.schedule.leg_index(tk)
+            self._leg_cache = (tk, li)
+        return li
 
     def _initial_guess(self, x, t):
         xs = self.schedule.states(t + self.knot_times)
         xs[0] = x
         return xs, np.zeros((self.N, self.nuu)), None
 
+    def _reference_states(self, tk):
+        return self.schedule.states(tk, self._legs(tk))
+
     def _box_limits(self, tk):
-        hold = self.schedule.holding(tk)
+        hold = self.schedule.holding(tk, self._legs(tk))
         v = np.where(hold, self.settings.hold_speed, self.v_max)
         return v, np.full(len(tk), self.w_max)
 
     def _tube_segments(self, tk, pbar):
-        leg = self.schedule.leg_index(tk)
+        leg = self._legs(tk)
         prev = np.maximum(leg - 1, 0)
         _, d_leg = self.path.project(pbar, leg)
         _, d_prev = self.path.project(pbar, prev)
         return np.where(d_prev < d_leg, prev, leg)
 
-    def _stage_cost(self, tk, xb, ub):
-        N, nu = self.N, self.nu
-        ref = self.schedule.states(tk)
-        err = state_error(xb[1:], ref)
-        q = self.qp.q
-        qx = np.zeros((N + 1, self.nd))
-        qx[1:, :NDX] = self._W * err
-        q[: (N + 1) * self.nd] = qx.ravel()
-        gu = np.zeros((N, self.nuu))
-        gu[:, :nu] = self._input_gradient(ub)
-        o = (N + 1) * self.nd
-        q[o: o + N * self.nuu] = gu.ravel()
-        q[self.isl(1, 0): self.isl(1, 0) + 3 * N] = self.settings.slack_l1
-        return None  # P is constant in linger mode
+    def _stage_cost(self, tk, xb, ub, err):
+        if err is None:
+            err = state_error(xb[1:], self.schedule.states(tk, self._legs(tk)))
+        nu = self.nu
+        # the knot-0 rows of q stay zero: dx_0 is fixed by the initial-state rows
+        np.multiply(self._W, err, out=self._q_x[1:, :NDX])
+        self._q_u[:, :nu] = self._input_gradient(ub)
+        self._q_slack[:] = self.settings.slack_l1
+        # P is constant in linger mode

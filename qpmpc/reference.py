@@ -97,6 +97,14 @@ class LingerSchedule:
         }
         self._arrivals = np.array(self.arrivals[1:])
         self._next_dep = np.r_[np.array(self.departures[1:]), np.inf]
+        self._departures = np.array(self.departures)
+        A = self._arrays
+        acc = np.divide(A["v_c"], A["t_acc"], out=np.zeros_like(A["v_c"]), where=A["t_acc"] > 0)
+        # every per-leg number in one row, so a batch of times gathers its legs' data in one take:
+        # t_dep, duration T, L, v_c, t_acc, acc, p0 (3), dir (3), q0 (4), rotvec (3)
+        self._pack = np.hstack([A["t_dep"][:, None], (A["t_arr"] - A["t_dep"])[:, None], A["L"][:, None],
+                                A["v_c"][:, None], A["t_acc"][:, None], acc[:, None], A["p0"], A["dir"],
+                                A["q0"], A["rotvec"]])
 
     @property
     def total_delay(self) -> float:
@@ -104,34 +112,41 @@ class LingerSchedule:
 
     def leg_index(self, t: np.ndarray) -> np.ndarray:
         """Index of the leg in progress (or being waited for) at each time, shape like ``t``."""
-        deps = np.array(self.departures)
-        return np.clip(np.searchsorted(deps, t, side="right") - 1, 0, len(self.legs) - 1)
+        return np.clip(np.searchsorted(self._departures, t, side="right") - 1, 0, len(self.legs) - 1)
 
-    def holding(self, t: np.ndarray) -> np.ndarray:
-        """True where the reference is at rest at a point (lingering, or after the last arrival)."""
+    def holding(self, t: np.ndarray, li: np.ndarray | None = None) -> np.ndarray:
+        """True where the reference is at rest at a point (lingering, or after the last arrival).
+
+        ``li``: the times' :meth:`leg_index`, when the caller has it already.
+        """
         t = np.asarray(t, dtype=float)
-        li = self.leg_index(t)
+        if li is None:
+            li = self.leg_index(t)
         return (t < self.legs[0].t_dep) | ((t >= self._arrivals[li]) & (t < self._next_dep[li]))
 
-    def states(self, t: np.ndarray) -> np.ndarray:
-        """Reference 13-states at times ``t`` (1-D array) [r, q, v, w], vectorized."""
+    def states(self, t: np.ndarray, li: np.ndarray | None = None) -> np.ndarray:
+        """Reference 13-states at times ``t`` (1-D array) [r, q, v, w], vectorized.
+
+        ``li``: the times' :meth:`leg_index`, when the caller has it already.
+        """
         t = np.atleast_1d(np.asarray(t, dtype=float))
-        A = self._arrays
-        li = self.leg_index(t)
-        tdep, tarr, L = A["t_dep"][li], A["t_arr"][li], A["L"][li]
-        vc, tacc = A["v_c"][li], A["t_acc"][li]
-        T = tarr - tdep
+        if li is None:
+            li = self.leg_index(t)
+        g = self._pack.take(li, axis=0).T  # (20, n): one row per leg quantity
+        tdep, T, L, vc, tacc, acc = g[0], g[1], g[2], g[3], g[4], g[5]
         tau = np.clip(t - tdep, 0.0, T)
-        acc = np.divide(vc, tacc, out=np.zeros_like(vc), where=tacc > 0)
-        s = np.where(tau < tacc, 0.5 * acc * tau**2,
-                     np.where(tau <= T - tacc, 0.5 * acc * tacc**2 + vc * (tau - tacc), L - 0.5 * acc * (T - tau) ** 2))
-        v = np.where(tau < tacc, acc * tau, np.where(tau <= T - tacc, vc, acc * (T - tau)))
-        frac = s / L
-        d = A["dir"][li]
-        rot = A["rotvec"][li]
+        # three phases of the trapezoidal speed profile: accelerate, cruise, brake
+        ph_acc = tau < tacc
+        ph_brk = tau > T - tacc
+        rem = T - tau
+        s = np.where(ph_acc, 0.5 * acc * tau**2,
+                     np.where(ph_brk, L - 0.5 * acc * rem**2, 0.5 * acc * tacc**2 + vc * (tau - tacc)))
+        v = np.where(ph_acc, acc * tau, np.where(ph_brk, acc * rem, vc))
+        d = g[9:12].T
+        rot = g[16:19].T
         out = np.empty((len(t), 13))
-        out[:, 0:3] = A["p0"][li] + (frac * L)[:, None] * d
-        out[:, 3:7] = quat_mul(A["q0"][li], quat_exp(frac[:, None] * rot))
+        out[:, 0:3] = g[6:9].T + s[:, None] * d
+        out[:, 3:7] = quat_mul(g[12:16].T, quat_exp((s / L)[:, None] * rot))
         out[:, 7:10] = d * v[:, None]
         out[:, 10:13] = rot * (v / L)[:, None]  # body rate of the slerp (constant axis in B)
         return out

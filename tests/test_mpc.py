@@ -16,6 +16,7 @@ import copy
 
 import numpy as np
 import pytest
+from _helpers import RaisingSolve
 
 import qpmpc.mpc as mpc_mod
 from qpmpc.mpc import LingerMPC, MPCSettings
@@ -338,10 +339,7 @@ def test_repeated_failures_keep_shifting_and_stay_safe(running):
 def test_osqp_raising_inside_the_backend_is_a_failure(running, monkeypatch):
     ctrl, plant, x, t, prev = running
 
-    def boom(*a, **k):
-        raise RuntimeError("osqp exploded")
-
-    monkeypatch.setattr(ctrl.backend._solver, "solve", boom)
+    monkeypatch.setattr(ctrl.backend._solver, "_solver", RaisingSolve(ctrl.backend._solver._solver, "osqp exploded"))
     before = ctrl.qp_failures
     out = ctrl.step(x, t)
     assert_safe_fallback(ctrl, out, before, SolveStatus.ERROR)
@@ -449,7 +447,6 @@ def test_soft_rows_cannot_make_the_qp_infeasible(running):
 def test_hard_row_recheck_catches_a_tampered_solution(running, what):
     ctrl, plant, x, t, prev = running
     real_solve = ctrl.backend.solve
-    N = ctrl.N
 
     def tampered():
         z, y, res = real_solve()
