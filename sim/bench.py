@@ -212,15 +212,18 @@ def _pct(a, q) -> float:
     return float(np.percentile(a, q)) if a.size else float("nan")
 
 
-def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, config: str = "reference",
-                 warmup: int = WARMUP_STEPS, rate_hz: float = RATE_HZ, monitor_cls=None) -> dict:
-    """Fly ``warmup + steps`` steps and return the row of this configuration."""
+def _make_controller(mission: Mission, horizon: int, solver: str, rate_hz: float):
     if mission.mode is Mode.FLYBY:
         from qpmpc.flyby import FlybyMPC, FlybySettings
 
-        ctrl = FlybyMPC(mission, rate_hz, FlybySettings(horizon=int(horizon), solver=solver))
-    else:
-        ctrl = LingerMPC(mission, rate_hz, MPCSettings(horizon=int(horizon), solver=solver))
+        return FlybyMPC(mission, rate_hz, FlybySettings(horizon=int(horizon), solver=solver))
+    return LingerMPC(mission, rate_hz, MPCSettings(horizon=int(horizon), solver=solver))
+
+
+def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, config: str = "reference",
+                 warmup: int = WARMUP_STEPS, rate_hz: float = RATE_HZ, monitor_cls=None) -> dict:
+    """Fly ``warmup + steps`` steps and return the row of this configuration."""
+    ctrl = _make_controller(mission, horizon, solver, rate_hz)
     reach = ctrl.settings.keepout_reach
     monitor = None
     monitor_error = None
@@ -233,19 +236,13 @@ def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, con
     n_solved = 0
     saturated = 0
     fail0 = ctrl.qp_failures
+    flown = []  # (t, x, plan, info, u_prev) of every step, replayed to the monitor afterwards
     u_prev = None
-    mon_triggered = False
     gc.collect()
+    # the controller alone in the loop with the plant: its own step time, caches as it leaves them
     for k, (t, x, out, ms) in enumerate(fly_model(ctrl, mission, warmup + steps, rate_hz=rate_hz)):
         info = out.info
-        if monitor is not None:
-            try:
-                tic = time.perf_counter()
-                monitor.check(t, x, out.plan, info, u_prev)
-                mon_ms = 1e3 * (time.perf_counter() - tic)
-                mon_triggered = mon_triggered or bool(getattr(monitor, "latched", False))
-            except Exception as exc:  # noqa: BLE001
-                monitor_error, monitor, mon_ms = f"{type(exc).__name__}: {exc}", None, float("nan")
+        flown.append((t, x, out.plan, info, u_prev))
         u_prev = out.u
         if k < warmup:
             fail0 = ctrl.qp_failures  # failures of the untimed steps are not counted
@@ -262,10 +259,39 @@ def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, con
         rec["rows"].append(keepout_rows_in_use(ctrl))
         rec["reach"].append(ellipsoids_in_reach(ctrl.ellipsoids, out.plan.positions[1:], reach))
         rec["slack"].append(max((v for g, v in info.slack.items() if g in ("box", "keep_out", "keep_in")), default=float("nan")))
-        if monitor is not None:
-            rec["mon"].append(mon_ms)
         n_solved += info.result.status is SolveStatus.SOLVED
         saturated += bool(info.slack.get("keep_out_rows_saturated", False))
+    # the monitor on the same steps (it only observes, so replaying the flight gives the same calls)
+    mon_triggered = False
+    if monitor is not None:
+        for k, (t, x, plan, info, up) in enumerate(flown):
+            try:
+                tic = time.perf_counter()
+                monitor.check(t, x, plan, info, up)
+                mon_ms = 1e3 * (time.perf_counter() - tic)
+                mon_triggered = mon_triggered or bool(getattr(monitor, "latched", False))
+            except Exception as exc:  # noqa: BLE001
+                monitor_error, monitor, mon_ms = f"{type(exc).__name__}: {exc}", None, float("nan")
+            if k >= warmup:
+                rec["mon"].append(mon_ms)
+            if monitor is None:
+                break
+    # and the same flight once more with the monitor run between the controller's steps, as on
+    # board: the step then starts with caches the monitor has used (reported separately)
+    inter = []
+    if monitor_cls is not None and monitor_error is None:
+        ctrl2 = _make_controller(mission, horizon, solver, rate_hz)
+        mon2 = _make_monitor(monitor_cls, mission, rate_hz)
+        u_prev = None
+        gc.collect()
+        for k, (t, x, out, ms) in enumerate(fly_model(ctrl2, mission, warmup + steps, rate_hz=rate_hz)):
+            try:
+                mon2.check(t, x, out.plan, out.info, u_prev)
+            except Exception:  # noqa: BLE001 - reported by the replay above
+                break
+            u_prev = out.u
+            if k >= warmup:
+                inter.append(ms)
     n = len(rec["step"])
     # n_keepouts: keep-out rows in the QP on the median step (median of the per-step counts)
     order = np.argsort(rec["step"])
@@ -307,6 +333,8 @@ def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, con
         row["monitor_ms_p50"] = _pct(rec["mon"], 50) if rec["mon"] else None
         row["monitor_ms_p99"] = _pct(rec["mon"], 99) if rec["mon"] else None
         row["monitor_triggered"] = mon_triggered
+        row["step_ms_p50_monitor_interleaved"] = _pct(inter, 50) if inter else None
+        row["step_ms_p99_monitor_interleaved"] = _pct(inter, 99) if inter else None
         if monitor_error:
             row["monitor_error"] = monitor_error
     return row
@@ -381,7 +409,7 @@ def table_markdown(rows: list[dict]) -> str:
     head = ["config", "solver", "N", "keep-outs (rows / in reach)", "step p50 ms", "step p99 ms", "solve p50",
             "linearize p50", "build p50", "outside solve p50", "OSQP update p50", "outside OSQP p50", "iters p50", "converged", "failures", "ratio", "ratio / (h/h0)"]
     if has_mon:
-        head += ["monitor p50 ms", "monitor p99 ms"]
+        head += ["monitor p50 ms", "monitor p99 ms", "step p50 / p99 ms, monitor between steps"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
         conv = _f(r["converged"], 3) + ("" if r["converged"] == 1.0 else " **NOT CONVERGED**")
@@ -391,7 +419,8 @@ def table_markdown(rows: list[dict]) -> str:
                  _f(r.get("outside_osqp_ms_p50")), _f(r["iterations_p50"], 0), conv,
                  str(r["qp_failures"]), _f(r.get("step_ratio")), _f(r.get("step_ratio_per_h"))]
         if has_mon:
-            cells += [_f(r.get("monitor_ms_p50"), 3), _f(r.get("monitor_ms_p99"), 3)]
+            cells += [_f(r.get("monitor_ms_p50"), 3), _f(r.get("monitor_ms_p99"), 3),
+                      f"{_f(r.get('step_ms_p50_monitor_interleaved'))} / {_f(r.get('step_ms_p99_monitor_interleaved'))}"]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
@@ -408,7 +437,10 @@ def write_outputs(rows: list[dict], machine: dict, out: Path, notes: list[str]) 
           "`ratio / (h/h0)` = 1 means linear growth, < 1 sub-linear. `keep-outs`: rows in the QP on the median "
           "step / ellipsoids truly within reach (median). `outside solve` = step minus backend solve; "
           "`OSQP update` = the backend's update() (OSQP copies the values and refactors its KKT matrix); "
-          "`outside OSQP` = the controller's own Python work (step minus solve minus update).", "",
+          "`outside OSQP` = the controller's own Python work (step minus solve minus update). "
+          "The controller is timed alone in the loop with the plant; the monitor is timed on a replay of the "
+          "same steps, and the last column times the same flight flown again with the monitor run between "
+          "the controller's steps (as on board: the step then starts with caches the monitor has used).", "",
           table_markdown(rows), "",
           "Machine: " + ", ".join(f"{k}={v}" for k, v in machine.items()), ""]
     md += [f"- {n}" for n in notes]

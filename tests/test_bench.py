@@ -59,6 +59,10 @@ def test_qpmpc_bench_writes_the_contract_rows(tmp_path):
     if bench.monitor_factory() is not None:
         assert all(r.get("monitor_ms_p50") is not None and r["monitor_ms_p50"] > 0 for r in rows), \
             [r.get("monitor_error") for r in rows]
+        # the flight flown again with the monitor between the steps is timed too
+        assert all(r["step_ms_p50_monitor_interleaved"] > 0 and r["step_ms_p99_monitor_interleaved"]
+                   >= r["step_ms_p50_monitor_interleaved"] for r in rows)
+        assert "monitor between steps" in md
 
 
 @pytest.mark.parametrize("argv, fragment", [
