@@ -298,16 +298,15 @@ class SequentialMPC:
         l[rows["slack"][0]:rows["slack"][1]] = 0.0
         self.qp = QPData(P, np.zeros(n), A, l, u)
         self._A_csc = A.matrix()
-        # warm-start shift maps: variable/row of stage k+1 -> stage k
-        self._z_shift = self._shift_map_vars()
+        # warm-start shift: the slacks move one stage earlier (their columns are 3 per stage, in
+        # stage order), the duals one row block earlier
         self._slack_cols = np.arange(osl, osl + 3 * N)
         self._y_shift = self._shift_map_rows()
-        # rows whose satisfaction is re-checked after each solve (hard constraints)
-        hard = np.zeros(mrows, bool)
-        for name in ("init", "dyn", "thrust", "slack"):
-            hard[rows[name][0]:rows[name][1]] = True
-        self._hard_rows = hard
-        self._hard_eq_end = rows["thrust"][1]  # init, dyn and thrust rows are contiguous from row 0
+        # rows whose satisfaction is re-checked after each solve (hard constraints): init, dyn and
+        # thrust (contiguous from row 0) and the slack signs
+        if not (rows["init"][0] == 0 and rows["dyn"][0] == rows["init"][1] and rows["thrust"][0] == rows["dyn"][1]):
+            raise RuntimeError("layout: the hard rows must come first")  # a layout edit broke _check
+        self._hard_eq_end = rows["thrust"][1]
         self._prepare_buffers()
 
     def _prepare_buffers(self):
@@ -341,7 +340,6 @@ class SequentialMPC:
         src = self._y_shift
         self._y_src = np.maximum(src, 0)
         self._y_valid = (src >= 0).astype(float)
-        self._blk = {name: self.qp.A.blocks[name] for name in self.qp.A.blocks}
 
     def _build_cost_pattern(self, P: SparseBuilder):
         N, nuu, nu = self.N, self.nuu, self.nu
@@ -370,17 +368,6 @@ class SequentialMPC:
         if "du_off" in P.blocks:
             P.values[P.blocks["du_off"]] = -st.r_du
         P.values[P.blocks["slack"]] = st.slack_l2
-
-    def _shift_map_vars(self) -> np.ndarray:
-        N, nuu = self.N, self.nuu
-        src = -np.ones(self.n_var, dtype=int)
-        for k in range(N):
-            if k + 1 <= N - 1:
-                src[self.iu(k):self.iu(k) + nuu] = self.iu(k + 1) + np.arange(nuu)
-        for k in range(1, N):
-            for g in range(3):
-                src[self.isl(k, g)] = self.isl(k + 1, g)
-        return src
 
     def _shift_map_rows(self) -> np.ndarray:
         src = -np.ones(self.n_con, dtype=int)
@@ -587,7 +574,7 @@ class SequentialMPC:
         tl1 = time.perf_counter()
         A = qp.A
         V = A.values
-        blk = self._blk
+        blk = A.blocks
         V[blk["dyn_A"]] = -Ak[:, self._maskA].ravel()
         V[blk["dyn_B"]] = -Bk[:, self._maskB].ravel()
         # initial state and dynamics (equalities): dx_0 = e0, dx_{k+1} - A dx_k - B du_k = d_k
