@@ -228,17 +228,23 @@ class Dynamics:
         g = f[..., _SQ, None] * f[..., None, _FQA]  # y_q (x) (y_q, a)
         return (g.reshape(-1, 28) @ self._CD).reshape(f.shape[:-1] + (3, 7))
 
-    # ---- continuous ------------------------------------------------------------------------
-    def xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        """Time derivative of the 13-state, batched over a leading axis (``x`` and ``u`` alike)."""
+    def _as_batch(self, x, u):
+        """``(x (n, 13), u (n, n_u), leading shape)``; an input without the state's leading axes is
+        shared by every state."""
         x = np.asarray(x, dtype=float)
         u = np.asarray(u, dtype=float)
         lead = x.shape[:-1]
         if u.shape[:-1] != lead:
             u = np.broadcast_to(u, lead + u.shape[-1:])
         x2 = x.reshape(-1, NX)
+        return x2, u.reshape(len(x2), self.n_u), lead
+
+    # ---- continuous ------------------------------------------------------------------------
+    def xdot(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """Time derivative of the 13-state, batched over a leading axis (``x`` and ``u`` alike)."""
+        x2, u2, lead = self._as_batch(x, u)
         n = len(x2)
-        f = self._input_rows(x2, u.reshape(n, self.n_u)) @ self._CF
+        f = self._input_rows(x2, u2) @ self._CF
         k = np.empty((n, 10, 1))  # (w', q', v')
         np.matmul((f @ self._CR).reshape(n, 7, 10), f[:, 0:10, None], out=k[:, 0:7])
         np.matmul(self._translational(f)[:, :, 0:4], f[:, _SQ, None], out=k[:, 7:10])  # R a = D y_q
@@ -322,13 +328,8 @@ class Dynamics:
         The same computation as the ``xn`` of :meth:`linearize` (so the two agree to the bit).
         """
         h = self.dt if dt is None else float(dt)
-        x = np.asarray(x, dtype=float)
-        u = np.asarray(u, dtype=float)
-        lead = x.shape[:-1]
-        if u.shape[:-1] != lead:
-            u = np.broadcast_to(u, lead + u.shape[-1:])
-        x2 = x.reshape(-1, NX)
-        return self._rk4(x2, u.reshape(len(x2), self.n_u), h, h, _step_factors(h))[0].reshape(lead + (NX,))
+        x2, u2, lead = self._as_batch(x, u)
+        return self._rk4(x2, u2, h, h, _step_factors(h))[0].reshape(lead + (NX,))
 
     def rollout(self, x0: np.ndarray, us: np.ndarray) -> np.ndarray:
         """States ``x_0 .. x_N`` from ``x0`` under inputs ``us`` of shape ``(N, n)``."""
