@@ -436,7 +436,7 @@ def write_outputs(rows: list[dict], machine: dict, out: Path, notes: list[str]) 
           "`ratio` = step p50 / step p50 at the smallest horizon of the same config and solver; "
           "`ratio / (h/h0)` = 1 means linear growth, < 1 sub-linear. `keep-outs`: rows in the QP on the median "
           "step / ellipsoids truly within reach (median). `outside solve` = step minus backend solve; "
-          "`OSQP update` = the backend's update() (OSQP copies the values and refactors its KKT matrix); "
+          "`OSQP update` = the backend's update() (OSQP copies the values, re-equilibrates and refactors its KKT matrix); "
           "`outside OSQP` = the controller's own Python work (step minus solve minus update). "
           "The controller is timed alone in the loop with the plant; the monitor is timed on a replay of the "
           "same steps, and the last column times the same flight flown again with the monitor run between "
