@@ -171,6 +171,23 @@ def test_growing_knot_spacing(small_mission, monkeypatch):
     assert off[1] == pytest.approx(0.1) and np.all(np.diff(off) <= 0.5 + 1e-12) and off[-1] > 12 * 0.1 * 1.5
 
 
+def test_extra_sqp_iterations_fly_and_converge(small_mission, monkeypatch):
+    """sqp_iterations = 2: each step solves twice (the second QP from the first's plan, without the
+    health prediction), flies like the single iteration, and the second QP's step is small."""
+    ctrl, recs = closed_loop(small_mission, 60, monkeypatch, horizon=20, sqp_iterations=2)
+    check_closed_loop(ctrl, recs, lateral_max=0.1)
+    assert all(r[2].info.sqp_iterations == 2 for r in recs)
+    # from a cold start, the second QP starts from the first one's plan: its state deviations are
+    # a small fraction of the first QP's (SQP converging), not a repeat of them
+    t, x = recs[30][0], recs[30][1]
+    dz = []
+    for it in (1, 2):
+        c = LingerMPC(small_mission, 10.0, MPCSettings(horizon=20, sqp_iterations=it))
+        c.step(x, t)
+        dz.append(np.abs(c._z_prev[: (c.N + 1) * c.nd]).max())
+    assert dz[0] > 1e-3 and dz[1] < 0.1 * dz[0]
+
+
 def test_known_failed_thrusters_stay_at_zero(small_mission):
     """Thrusters 0 and 5 known failed: never commanded, on solved and on fallback steps alike.
 
