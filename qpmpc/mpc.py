@@ -298,10 +298,6 @@ class SequentialMPC:
         l[rows["slack"][0]:rows["slack"][1]] = 0.0
         self.qp = QPData(P, np.zeros(n), A, l, u)
         self._A_csc = A.matrix()
-        # warm-start shift: the slacks move one stage earlier (their columns are 3 per stage, in
-        # stage order), the duals one row block earlier
-        self._slack_cols = np.arange(osl, osl + 3 * N)
-        self._y_shift = self._shift_map_rows()
         # rows whose satisfaction is re-checked after each solve (hard constraints): init, dyn and
         # thrust (contiguous from row 0) and the slack signs
         if not (rows["init"][0] == 0 and rows["dyn"][0] == rows["init"][1] and rows["thrust"][0] == rows["dyn"][1]):
@@ -327,8 +323,8 @@ class SequentialMPC:
         self._q_x = q[: (N + 1) * nd].reshape(N + 1, nd)
         o = (N + 1) * nd
         self._q_u = q[o: o + N * nuu].reshape(N, nuu)
-        self._q_slack = q[self.isl(1, 0): self.isl(1, 0) + 3 * N]
         self._slack_sl = slice(self.isl(1, 0), self.isl(1, 0) + 3 * N)
+        self._q_slack = q[self._slack_sl]
         self._thr_lo = np.zeros((N, nuu))
         self._thr_hi = np.zeros((N, nuu))
         # one batched linearization per step: the N stages, the plan's extension past its end, and
@@ -336,8 +332,9 @@ class SequentialMPC:
         self._lin_x = np.empty((N + 2, 13))
         self._lin_u = np.empty((N + 2, nu))
         self._lin_h = np.r_[self.knot_dt, self.knot_dt[-1], self.control_dt]
-        # the warm start's shift: slacks move one stage earlier, duals one row block earlier
-        src = self._y_shift
+        # the warm start's shift: slacks (3 columns per stage, in stage order) move one stage
+        # earlier, duals one row block earlier
+        src = self._shift_map_rows()
         self._y_src = np.maximum(src, 0)
         self._y_valid = (src >= 0).astype(float)
 
@@ -474,8 +471,7 @@ class SequentialMPC:
             # the previous deviations are already folded into xbar/ubar: the new QP's
             # solution is near zero except for the slacks, which shift with the stages
             self._z_warm = np.zeros(self.n_var)
-            sc = self._slack_cols
-            self._z_warm[sc[:-3]] = self._z_prev[sc[3:]]
+            self._z_warm[self._slack_sl][:-3] = self._z_prev[self._slack_sl][3:]
             self._y_warm = self._y_prev[self._y_src] * self._y_valid
         else:
             self._z_warm = self._y_warm = None
@@ -836,8 +832,6 @@ class LingerMPC(SequentialMPC):
         return np.where(d_prev < d_leg, prev, leg)
 
     def _stage_cost(self, tk, xb, ub, err):
-        if err is None:
-            err = state_error(xb[1:], self.schedule.states(tk, self._legs(tk)))
         nu = self.nu
         # the knot-0 rows of q stay zero: dx_0 is fixed by the initial-state rows
         np.multiply(self._W, err, out=self._q_x[1:, :NDX])

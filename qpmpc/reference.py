@@ -88,7 +88,7 @@ class LingerSchedule:
         self.arrivals = tuple([pts[0].t] + [leg.t_arr for leg in legs])
         self.departures = tuple(leg.t_dep for leg in legs)
         self.t_end = t_prev_arr + pts[-1].t_l
-        self._arrays = {
+        A = {
             "t_dep": np.array([g.t_dep for g in legs]), "t_arr": np.array([g.t_arr for g in legs]),
             "L": np.array([g.length for g in legs]), "v_c": np.array([g.v_cruise for g in legs]),
             "t_acc": np.array([g.t_acc for g in legs]), "p0": np.array([g.p0 for g in legs]),
@@ -98,7 +98,6 @@ class LingerSchedule:
         self._arrivals = np.array(self.arrivals[1:])
         self._next_dep = np.r_[np.array(self.departures[1:]), np.inf]
         self._departures = np.array(self.departures)
-        A = self._arrays
         acc = np.divide(A["v_c"], A["t_acc"], out=np.zeros_like(A["v_c"]), where=A["t_acc"] > 0)
         # every per-leg number in one row, so a batch of times gathers its legs' data in one take:
         # t_dep, duration T, L, v_c, t_acc, acc, p0 (3), dir (3), q0 (4), rotvec (3)
