@@ -522,6 +522,14 @@ def run_bench(mission: Mission, horizons: list[int], solvers: list[str], steps: 
     return rows
 
 
+def add_arguments(b) -> None:
+    """Arguments of ``qpmpc bench``."""
+    b.add_argument("--out", default="runs/bench")
+    b.add_argument("--horizons", default="10,20,40,80")
+    b.add_argument("--steps", type=int, default=200)
+    b.add_argument("--mission", default=None)
+    b.add_argument("--solvers", default="osqp")
+
 def bench_main(args) -> int:
     from .files import InputError
 
@@ -572,3 +580,6 @@ def bench_main(args) -> int:
         print(n)
     print(f"results in {out}/ (bench.json, bench.md)")
     return 0
+
+
+main = bench_main

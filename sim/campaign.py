@@ -89,6 +89,15 @@ def _fly_one(job):
     return out
 
 
+def add_arguments(m) -> None:
+    """Arguments of ``qpmpc campaign``."""
+    m.add_argument("mission")
+    m.add_argument("--runs", type=int, required=True)
+    m.add_argument("--seed", type=int, default=0)
+    m.add_argument("--workers", type=int, default=1)
+    m.add_argument("--out", default=None)
+    m.add_argument("--mode", choices=["flyby", "linger"], default=None, help="overrides the mission file's mode")
+
 def campaign_main(args) -> int:
     from .files import load_mission
 
@@ -160,3 +169,6 @@ def campaign_main(args) -> int:
               f"(stoppable: {s['keepout_violations_stoppable']}), min clearance {s['min_clearance_m']:.3f} m")
     print(f"results in {out}/ (campaign.csv, campaign.json)")
     return 0
+
+
+main = campaign_main

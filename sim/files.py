@@ -912,6 +912,10 @@ def _summary_mission(m: Mission, path: str, info: _MissionInfo) -> None:
          f"'{m.station.bodies[bk].name}'; > 1 is outside)")
 
 
+def add_arguments(p) -> None:
+    """Arguments of ``qpmpc check``."""
+    p.add_argument("file")
+
 def check_main(args) -> int:
     """``qpmpc check FILE``: 0 and a summary on stdout if valid, 2 and error lines on stderr if not."""
     with _quiet():
@@ -966,3 +970,6 @@ def _check(args) -> int:
     for prob in problems:
         print(prob.format(), file=sys.stderr)
     return 2
+
+
+main = check_main

@@ -325,6 +325,22 @@ def parse_fail(text: str, n: int, problems: list) -> tuple[int, ...]:
     return tuple(out)
 
 
+def add_arguments(r) -> None:
+    """Arguments of ``qpmpc run``."""
+    r.add_argument("mission")
+    r.add_argument("--mode", choices=["flyby", "linger"])
+    r.add_argument("--fail", default="", help="comma-separated thruster indices that fail, e.g. 0,2,7,9")
+    r.add_argument("--fail-at", type=float, default=0.0, help="fault onset [s]")
+    r.add_argument("--fail-kind", choices=["off", "on"], default="off")
+    r.add_argument("--no-monitor", action="store_true")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--max-time", type=float, default=None, help="simulated time limit [s]")
+    r.add_argument("--out", default=None)
+    r.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
+    r.add_argument("--horizon", type=int, default=None)
+    r.add_argument("--wall-clock-deadline", action="store_true",
+                   help="let the monitor judge controller step times against the period (host-dependent)")
+
 def run_main(args) -> int:
     from .files import load_mission
 
@@ -357,3 +373,6 @@ def run_main(args) -> int:
           f"qp_failures={s['qp_failures']} monitor={'triggered: ' + str(s['monitor']['reason']) if s['monitor']['triggered'] else ('on' if s['monitor']['enabled'] else 'off')}")
     print(f"results in {out}/ (summary.json, trajectory.csv, events.json)")
     return 0
+
+
+main = run_main

@@ -50,6 +50,11 @@ def _fly_case(job):
     return name, monitor, res.summary, pos, states
 
 
+def add_arguments(t) -> None:
+    """Arguments of ``qpmpc table``."""
+    t.add_argument("--out", default="runs/table")
+    t.add_argument("--mission", default=None)
+
 def table_main(args) -> int:
     from .files import load_mission
 
@@ -206,3 +211,6 @@ def _hull_patch(ax, pts, color, alpha, edge=False):
         ax.add_patch(Polygon(poly, closed=True, fill=False, ec=color, lw=0.6, alpha=0.7))
     else:
         ax.add_patch(Polygon(poly, closed=True, fc=color, ec="0.3", lw=0.4, alpha=alpha))
+
+
+main = table_main
