@@ -40,7 +40,7 @@ from .geometry import (
 )
 from .mission import Mission
 from .plan import Plan, SolveResult, SolveStatus, StepInfo
-from .qp import QPData, SparseBuilder
+from .qp import QPData, QPRecord, SparseBuilder
 from .rotation import quat_error, quat_exp, quat_mul, quat_normalize
 from .solvers import make_backend
 
@@ -187,6 +187,8 @@ class SequentialMPC:
         self.ellipsoids = EllipsoidSet.from_ellipsoids(mission.station.keep_outs)
         self.qp_failures = 0  #: steps whose QP was not solved to tolerance
         self.qp_inexact = 0  #: of those, budget-terminated plans that passed the re-check and were used
+        #: optional callable given a :class:`~qpmpc.qp.QPRecord` after every solve (benchmarks, C export)
+        self.record_qp = None
         self._build_layout()
         # the QP data the backend was set up with (OSQP's scaling depends on it): reset() restores it
         self._qp0 = (self.qp.P.values.copy(), self.qp.A.values.copy(), self.qp.q.copy(), self.qp.l.copy(), self.qp.u.copy())
@@ -638,6 +640,8 @@ class SequentialMPC:
             z, y = None, None
             res = SolveResult(SolveStatus.ERROR, message=f"{type(exc).__name__}: {exc}")
         t_after = time.perf_counter()
+        if self.record_qp is not None:
+            self._record_qp(t, z, y, res)
         build_ms = 1e3 * (t_after - tl1) - res.solve_ms - update_ms
         res, usable = self._check(z, res, Ax)
         if not usable:
@@ -670,6 +674,18 @@ class SequentialMPC:
         slack["keep_out_inside"] = n_inside
         total = 1e3 * (time.perf_counter() - t_start)
         return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1, update_ms)
+
+    def _record_qp(self, t: float, z, y, res: SolveResult) -> None:
+        """Hand the QP just solved, its warm start and its answer to ``self.record_qp``."""
+        zw = getattr(self, "_z_warm", None)
+        yw = getattr(self, "_y_warm", None)
+        if zw is None and self._z_prev is not None:  # the warm start _iterate gave the backend
+            zw, yw = np.zeros(self.n_var), self._y_prev
+        qp = self.qp
+        self.record_qp(QPRecord(float(t), qp.P.matrix(), qp.q.copy(), qp.A.matrix(), qp.l.copy(), qp.u.copy(),
+                                None if zw is None else np.array(zw), None if yw is None else np.array(yw),
+                                None if z is None else np.array(z), None if y is None else np.array(y),
+                                res.status.value, int(res.iterations)))
 
     def _check(self, z: np.ndarray, res: SolveResult, Ax: np.ndarray) -> tuple[SolveResult, bool]:
         """Re-check what the backend returned: ``(result, usable)``.

@@ -105,6 +105,9 @@ class StepInfo:
             copies the new values and refactors its KKT matrix there), so the controller's own
             Python work is ``total_ms - result.solve_ms - qp_update_ms``.
         sqp_iterations: QP solves done this step.
+        believed_failed: thrusters the controller plans without this step (told with
+            ``set_health`` or inferred by its own estimate), in index order. The monitor reads
+            it: what the controller believes must reach the safety chain.
     """
 
     result: SolveResult
@@ -115,3 +118,4 @@ class StepInfo:
     total_ms: float = 0.0
     sqp_iterations: int = 1
     qp_update_ms: float = 0.0
+    believed_failed: tuple = ()

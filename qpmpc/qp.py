@@ -92,3 +92,29 @@ class QPData:
 
     def objective(self, z: np.ndarray) -> float:
         return float(0.5 * z @ (self.full_P() @ z) + self.q @ z)
+
+
+@dataclass(frozen=True)
+class QPRecord:
+    """One QP exactly as the backend saw it, with the warm start it was given and its answer.
+
+    ``min 1/2 z^T P z + q^T z  s.t.  l <= A z <= u``; ``P`` is the upper triangle (CSC), as OSQP
+    takes it. ``z_warm`` / ``y_warm`` are ``None`` for a cold start. ``z`` / ``y`` are the
+    backend's primal and dual answer (``None`` when it failed), ``status`` its status value
+    before the controller's own checks and ``iterations`` its iteration count. Used by the
+    benchmark suite and the C export (``SequentialMPC.record_qp``); never on the hot path unless
+    asked for.
+    """
+
+    t: float
+    P: sp.csc_matrix
+    q: np.ndarray
+    A: sp.csc_matrix
+    l: np.ndarray
+    u: np.ndarray
+    z_warm: np.ndarray | None
+    y_warm: np.ndarray | None
+    z: np.ndarray | None
+    y: np.ndarray | None
+    status: str
+    iterations: int
