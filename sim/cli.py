@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import importlib.util
 import logging
 import os
 import sys
@@ -25,6 +26,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("sim.bench", "measure controller step times"),
     "table": ("sim.table", "fly the paper's cases and write the comparison table"),
     "campaign": ("sim.campaign", "seeded Monte Carlo of fault-injected flights"),
+    "export-c": ("sim.export_c", "export the controller's QP as C (OSQP code generation) with a demo"),
 }
 
 
@@ -71,9 +73,17 @@ def build_parser(argv: list[str]) -> argparse.ArgumentParser:
     return p
 
 
+#: what the command line needs beyond the core library (the ``[sim]`` extra), by import name
+SIM_MODULES = ("mujoco", "yaml", "pydantic", "fcl")
+MISSING_SIM = "error: qpmpc: the command line needs the simulator: pip install 'freeflyer-qpmpc[sim]'"
+
+
 def main(argv: list[str] | None = None) -> int:
     logging.basicConfig(level=os.environ.get("QPMPC_LOG", "WARNING"), format="%(levelname)s %(name)s: %(message)s")
     argv = sys.argv[1:] if argv is None else list(argv)
+    if any(importlib.util.find_spec(m) is None for m in SIM_MODULES):  # the core install: the library alone
+        print(MISSING_SIM, file=sys.stderr)
+        return 2
     from .files import InputError
 
     try:
