@@ -524,16 +524,39 @@ def run_bench(mission: Mission, horizons: list[int], solvers: list[str], steps: 
 
 def add_arguments(b) -> None:
     """Arguments of ``qpmpc bench``."""
-    b.add_argument("--out", default="runs/bench")
+    b.add_argument("--out", default=None, help="output folder (default runs/bench; with --from: that folder)")
     b.add_argument("--horizons", default="10,20,40,80")
     b.add_argument("--steps", type=int, default=200)
     b.add_argument("--mission", default=None)
     b.add_argument("--solvers", default="osqp")
+    # the problem-set suite (sim/bench_suite.py, sim/bench_solvers.py, docs/bench.md)
+    b.add_argument("--suite", action="store_true",
+                   help="fly every class whole, record its QPs and run every available QP solver on them")
+    b.add_argument("--suite-steps", dest="suite_steps", type=int, default=None,
+                   help="QPs recorded per class, evenly spaced over the flight (default 16)")
+    b.add_argument("--from", dest="from_dir", default=None,
+                   help="with --suite: run the solvers on the problems stored in DIR (no flights)")
+    b.add_argument("--max-time", dest="max_time", type=float, default=None,
+                   help="with --suite: cap every flight at this many seconds (default: whole flights)")
+    b.add_argument("--classes", default=None, help="with --suite: comma-separated classes (default all)")
+    b.add_argument("--suite-solvers", dest="suite_solvers", default=None,
+                   help="with --suite: comma-separated solvers (default every available one, and osqp-native)")
 
 def bench_main(args) -> int:
     from .files import InputError
 
+    if getattr(args, "suite", False) or getattr(args, "from_dir", None) is not None:
+        from .bench_suite import DEFAULT_SUITE_STEPS, suite_main
+
+        if getattr(args, "suite_steps", None) is None:
+            args.suite_steps = DEFAULT_SUITE_STEPS
+        return suite_main(args)
     problems: list[str] = []
+    suite_only = [f for f, v in (("--suite-steps", getattr(args, "suite_steps", None)), ("--max-time", getattr(args, "max_time", None)),
+                                 ("--classes", getattr(args, "classes", None)), ("--suite-solvers", getattr(args, "suite_solvers", None)))
+                  if v is not None]
+    for f in suite_only:
+        problems.append(f"error: (command line): {f}: only with --suite")
     horizons = _parse_horizons(getattr(args, "horizons", "10,20,40,80"), problems)
     solvers = _parse_solvers(getattr(args, "solvers", "osqp"), problems)
     steps = getattr(args, "steps", 200)
