@@ -127,3 +127,94 @@ def world_vertices(shape: MeshShape, center, q) -> np.ndarray:
     from qpmpc.rotation import quat_to_rot
 
     return shape.vertices @ quat_to_rot(np.asarray(q, float)).T + np.asarray(center, float)
+
+
+# --------------------------------------------------------------------------------------------
+# A station body whose true shape is a mesh
+# --------------------------------------------------------------------------------------------
+
+from qpmpc.station import Body, Ellipsoid  # noqa: E402  (after MeshShape, which Body must accept)
+
+
+@dataclass(frozen=True, eq=False)
+class MeshBody(Body):
+    """A :class:`qpmpc.station.Body` whose shape is a :class:`MeshShape`, with one or several
+    keep-out ellipsoids in S (``keep_out`` is the first of ``keep_outs``)."""
+
+    keep_outs: tuple = ()
+
+    def __post_init__(self):
+        from qpmpc._checks import finite_vector, unit_quaternion
+
+        if not isinstance(self.name, str) or not self.name:
+            raise InvalidModelError("name", f"expected a non-empty string, got {self.name!r}")
+        if not isinstance(self.shape, MeshShape):
+            raise InvalidModelError("shape", f"expected a MeshShape, got {type(self.shape).__name__}")
+        kos = tuple(self.keep_outs) or (self.keep_out,)
+        for i, e in enumerate(kos):
+            if not isinstance(e, Ellipsoid):
+                raise InvalidModelError(f"keep_out[{i}]", f"expected an Ellipsoid, got {type(e).__name__}")
+        object.__setattr__(self, "keep_outs", kos)
+        object.__setattr__(self, "keep_out", kos[0])
+        object.__setattr__(self, "center", finite_vector("center", self.center, 3))
+        object.__setattr__(self, "q", unit_quaternion("q", self.q))
+
+    def signed_distance(self, p: np.ndarray) -> np.ndarray:
+        """Distance [m] from points ``p`` (``(..., 3)`` in S) to the mesh surface, negative inside
+        (inside judged by ray parity; meaningful for a closed mesh)."""
+        from .raycast import inside_mesh
+
+        p = np.asarray(p, dtype=float)
+        local = (p.reshape(-1, 3) - self.center) @ self.rotation
+        d = mesh_distance(self.shape, local)
+        if self.shape.watertight:
+            d = np.where(inside_mesh(self.shape, local), -d, d)
+        return d.reshape(p.shape[:-1])
+
+
+def body_keep_outs(body: Body) -> tuple:
+    """Every keep-out ellipsoid of a body (several for a mesh body)."""
+    return tuple(getattr(body, "keep_outs", ())) or (body.keep_out,)
+
+
+def mesh_distance(shape: MeshShape, x: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
+    """Exact unsigned distance [m] from local points ``x`` (``(n, 3)``) to the mesh's triangles
+    (closest point on a triangle by Ericson's region tests, vectorized over points x triangles)."""
+    T = shape.triangles
+    a, b, c = T[:, 0], T[:, 1], T[:, 2]
+    ab, ac = b - a, c - a
+    out = np.empty(len(x))
+    step = max(1, chunk // len(T))
+    for s in range(0, len(x), step):
+        P = x[s:s + step, None, :]
+        ap = P - a
+        d1, d2 = np.sum(ab * ap, -1), np.sum(ac * ap, -1)
+        bp = P - b
+        d3, d4 = np.sum(ab * bp, -1), np.sum(ac * bp, -1)
+        cp = P - c
+        d5, d6 = np.sum(ab * cp, -1), np.sum(ac * cp, -1)
+        va = d3 * d6 - d5 * d4
+        vb = d5 * d2 - d1 * d6
+        vc = d1 * d4 - d3 * d2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            den = 1.0 / (va + vb + vc)
+            v = vb * den
+            w = vc * den
+            # default: interior of the face
+            q = a + ab * v[..., None] + ac * w[..., None]
+            # edges
+            t_ab = d1 / (d1 - d3)
+            e_ab = (vc <= 0) & (d1 >= 0) & (d3 <= 0)
+            t_ac = d2 / (d2 - d6)
+            e_ac = (vb <= 0) & (d2 >= 0) & (d6 <= 0)
+            t_bc = (d4 - d3) / ((d4 - d3) + (d5 - d6))
+            e_bc = (va <= 0) & ((d4 - d3) >= 0) & ((d5 - d6) >= 0)
+        q = np.where(e_bc[..., None], b + (c - b) * t_bc[..., None], q)
+        q = np.where(e_ac[..., None], a + ac * t_ac[..., None], q)
+        q = np.where(e_ab[..., None], a + ab * t_ab[..., None], q)
+        # vertices (tested last so they win)
+        q = np.where(((d6 >= 0) & (d5 <= d6))[..., None], np.broadcast_to(c, q.shape), q)
+        q = np.where(((d3 >= 0) & (d4 <= d3))[..., None], np.broadcast_to(b, q.shape), q)
+        q = np.where(((d1 <= 0) & (d2 <= 0))[..., None], np.broadcast_to(a, q.shape), q)
+        out[s:s + step] = np.sqrt(np.min(np.sum((P - q) ** 2, -1), axis=1))
+    return out
