@@ -9,7 +9,17 @@ One control step (period ``1 / rate``):
 4. ``plant.apply(u); plant.advance()``; one row of ``trajectory.csv``.
 
 The run ends at mission completion, at ``max_time``, or once a latched hold has kept the vehicle
-at rest for ``HOLD_END_S``.
+at rest for ``HOLD_END_S``. A flight whose monitor latched is never "completed" (CONTRACT.md's
+completion rule): it runs on past the schedule's end until the fallback holds it at rest (bounded
+by ``max_time``).
+
+An interrupt (Ctrl-C) is never taken for a solver or vehicle fault: :func:`fly` lets
+``KeyboardInterrupt`` out as it is (``qpmpc run`` exits 130 and writes nothing); a MuJoCo state
+that diverges raises :class:`sim.plant.PlantDiverged` (exit 1, said plainly, nothing written).
+
+Outputs (:func:`write_outputs`) go to a temporary folder beside the target and are moved into
+place at the end, so a folder either holds one whole run or nothing; an earlier run's folder is
+never overwritten (see :func:`prepare_output`).
 """
 
 from __future__ import annotations
@@ -17,7 +27,11 @@ from __future__ import annotations
 import csv
 import json
 import math
+import os
+import shutil
+import signal
 import sys
+import tempfile
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,9 +42,13 @@ from qpmpc.mission import Mission, Mode
 from qpmpc.mpc import LingerMPC, MPCSettings
 
 from . import metrics
-from .plant import FaultSpec, Plant
+from .plant import FaultSpec, Plant, PlantDiverged
 
 HOLD_END_S = 20.0  #: a latched hold at rest this long ends the run [s]
+FAIL_KINDS = ("off", "on", "scale")
+FAIL_SCALE_MAX = 10.0  #: largest --fail-scale accepted (an over-performing thruster) [-]
+#: keys of the monitor's figures that hold wall-clock times (left out with timing=False)
+_WALL_CLOCK_KEYS = frozenset({"check_ms", "step_ms"})
 
 
 @dataclass
@@ -40,14 +58,20 @@ class FlightConfig:
     mode: str | None = None
     fail: tuple[int, ...] = ()
     fail_at: float = 0.0
-    fail_kind: str = "off"
+    fail_kind: str = "off"  # "off" | "on" | "scale" (the failed thrusters' force times fail_scale)
+    fail_scale: float = 1.0  # factor of a "scale" fault
     monitor: bool = True
     seed: int = 0
     max_time: float | None = None
     rate_hz: float = 10.0
     horizon: int | None = None
     progress: bool = False
-    tell_controller: bool = False  # the paper's failures are unknown to the controller
+    # the paper's failures are unknown to the controller; True: at the onset the controller is told
+    # the stuck-off thrusters with set_health (a reference case; only "off" faults can be told)
+    tell_controller: bool = False
+    # False: leave the wall clock out (step_ms column 0, summary timings null) so that identical
+    # runs give byte-identical files
+    timing: bool = True
     # the monitor's wall-clock deadline check makes a flight depend on the host's load; off by
     # default in simulation (the MPC's iteration budget is the deterministic deadline)
     wall_clock_deadline: bool = False
@@ -83,9 +107,15 @@ def make_monitor(mission: Mission, cfg: FlightConfig):
                    check_deadline=cfg.wall_clock_deadline)
 
 
-def default_max_time(mission: Mission, controller) -> float:
+def default_max_time(mission: Mission, controller=None) -> float:
+    """The run's time limit when none is given [s]: the linger schedule's end (or the route at half
+    the speed limit) plus 60 s."""
     if mission.mode is Mode.LINGER:
-        return float(controller.schedule.t_end + 60.0)
+        if controller is not None:
+            return float(controller.schedule.t_end + 60.0)
+        from qpmpc.reference import LingerSchedule
+
+        return float(LingerSchedule(mission).t_end + 60.0)
     return float(mission.route_length / (0.5 * mission.limits.v_max) + 60.0)
 
 
@@ -119,10 +149,19 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         mission = mission.with_mode(cfg.mode)
     veh = mission.vehicle
     n = veh.n_thrusters
+    if cfg.fail_kind not in FAIL_KINDS:
+        raise ValueError(f"FlightConfig.fail_kind: must be one of {FAIL_KINDS}, got {cfg.fail_kind!r}")
+    if cfg.tell_controller and cfg.fail and cfg.fail_kind != "off":
+        raise ValueError("FlightConfig.tell_controller: only stuck-off faults can be told to the controller "
+                         f"(set_health), not {cfg.fail_kind!r}")
     controller = make_controller(mission, cfg)
     faults = ()
     if cfg.fail:
-        faults = (FaultSpec(tuple(cfg.fail), cfg.fail_at, cfg.fail_kind),)
+        if cfg.fail_kind == "scale":
+            faults = (FaultSpec((), cfg.fail_at, "off", scale={int(i): float(cfg.fail_scale) for i in cfg.fail}),)
+        else:
+            faults = (FaultSpec(tuple(cfg.fail), cfg.fail_at, cfg.fail_kind),)
+    told = not (cfg.tell_controller and cfg.fail)  # the controller still has to be told
     plant = Plant(veh, mission.station, control_rate_hz=cfg.rate_hz, faults=faults, seed=cfg.seed)
     p0 = mission.points[0]
     x0 = np.r_[p0.r, p0.q, np.zeros(6)]
@@ -148,17 +187,24 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     for k in range(n_steps + 1):
         t = plant.t
         x = plant.state()
+        if not told and t >= cfg.fail_at - 1e-9:
+            health = np.ones(n, dtype=bool)
+            health[list(cfg.fail)] = False
+            controller.set_health(health)
+            told = True
         latched = monitor is not None and monitor.latched
         state_label = "hold" if latched else "nominal"
         qp_status = ""
         ms = float("nan")
         if not latched:
             tic = time.perf_counter()
-            out = controller.step(x, t)
+            out = _step_holding_sigint(controller, x, t)  # an interrupt raises KeyboardInterrupt: let it out
             ms = 1e3 * (time.perf_counter() - tic)
             step_ms.append(ms)
             u, plan, info = out.u, out.plan, out.info
             qp_status = info.result.status.value
+            if _interrupted(info):  # a solver that caught the SIGINT itself: still an interrupt
+                raise KeyboardInterrupt
             if info.used_previous_plan:
                 state_label = "degraded"
         if monitor is not None:
@@ -177,7 +223,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         pos = x[None, 0:3]
         clr = float(metrics.sphere_clearance(mission, pos)[0])
         lat = float(metrics.polyline_distance(P, radii, pos)[0][0])
-        rows.append([t, *x.tolist(), *applied.tolist(), clr, lat, state_label, qp_status, ms])
+        rows.append([t, *x.tolist(), *applied.tolist(), clr, lat, state_label, qp_status, ms if cfg.timing else 0.0])
         times.append(t)
         states.append(x)
         u_prev = sent
@@ -186,12 +232,14 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         while summ_pass < len(P) and np.linalg.norm(x[0:3] - P[summ_pass]) <= min(0.25, radii[summ_pass]):
             summ_pass += 1
         speed = float(np.linalg.norm(x[7:10]))
+        latched = monitor is not None and monitor.latched
         if completed_at is None and summ_pass == len(P) and speed < 0.01 and np.linalg.norm(x[0:3] - P[-1]) <= 0.1:
             completed_at = t
-        # linger mode keeps holding the last point for its t_l (the hold is part of the mission)
-        if completed_at is not None and (mission.mode is not Mode.LINGER or t >= controller.schedule.t_end):
+        # linger mode keeps holding the last point for its t_l (the hold is part of the mission); a
+        # latched flight is never complete: it runs on until the fallback holds it (or max_time)
+        if completed_at is not None and not latched and (mission.mode is not Mode.LINGER or t >= controller.schedule.t_end):
             break
-        if monitor is not None and monitor.latched:
+        if latched:
             if speed < 0.01 and monitor.state == "hold":
                 held_since = t if held_since is None else held_since
                 if t - held_since >= HOLD_END_S:
@@ -202,11 +250,13 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     times = np.array(times)
     states = np.array(states)
     s = metrics.summarize(mission, times, states)
+    if trig is not None:
+        completed_at = None  # the completion rule: a flight the monitor took over is never completed
     t_end = completed_at if completed_at is not None else float(times[-1])
     upto = times <= t_end + 1e-9
     clear = np.array([r[cols.index("clearance")] for r in rows])
     ko = metrics.keepout_depth(mission, states[:, 0:3])
-    arr = np.array(step_ms) if step_ms else np.array([np.nan])
+    arr = np.array(step_ms) if (step_ms and cfg.timing) else np.array([np.nan])
     summary = {
         "mission": mission.name,
         "mode": mission.mode.value,
@@ -222,7 +272,8 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         "keepin_violation_m": float(np.max(s["keepin_excess"])),
         "speed_max_mps": float(np.max(s["speed"])),
         "control_rate_hz": float(cfg.rate_hz),
-        "step_ms": {"p50": float(np.nanpercentile(arr, 50)), "p99": float(np.nanpercentile(arr, 99)), "max": float(np.nanmax(arr))},
+        "step_ms": _step_stats(arr),
+        "timing": bool(cfg.timing),
         "qp_failures": int(controller.qp_failures),
         "qp_inexact_used": int(getattr(controller, "qp_inexact", 0)),
         "monitor": {
@@ -235,6 +286,9 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         "controller_inferred_failed": [int(i) for i in np.nonzero(getattr(controller, "inferred_failed", np.zeros(0, bool)))[0]],
         "fail_at_s": float(cfg.fail_at) if cfg.fail else None,
         "fail_kind": cfg.fail_kind if cfg.fail else None,
+        "fail_scale": float(cfg.fail_scale) if (cfg.fail and cfg.fail_kind == "scale") else None,
+        "controller_told": bool(cfg.tell_controller and cfg.fail),
+        "interrupted": False,
         "points_passed": len(s["passed_at"]),
         "passed_at_s": s["passed_at"],
         "route_length_m": mission.route_length,
@@ -242,19 +296,65 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         "sim_time_s": float(times[-1]),
     }
     if trig is not None:
-        summary["monitor"]["figures"] = _jsonable(trig[1].figures)
+        summary["monitor"]["figures"] = _jsonable(_untimed(trig[1].figures) if not cfg.timing else trig[1].figures)
     if monitor is not None:
-        summary["monitor"]["check_ms"] = monitor.cost()
+        summary["monitor"]["check_ms"] = monitor.cost() if cfg.timing else None
         summary["monitor"]["suspected"] = {str(k): v for k, v in monitor.suspected.items()}
     if mission.mode is Mode.LINGER:
         summary["holds"] = _holds(mission, controller, times, states)
         summary["schedule_delay_s"] = float(controller.schedule.total_delay)
+        # per leg: how much later than the file's arrival time the schedule reaches the leg's end
+        # (a linger longer than the time to the next arrival, or a leg too short in time)
+        summary["schedule_delays_s"] = [float(d) for d in controller.schedule.delays]
     else:
         floor = metrics.route_floor_impulse(mission, t_end)
         summary["impulse_floor_Ns"] = floor
         summary["impulse_over_floor"] = float(plant.impulse_Ns / floor)
     events = [] if monitor is None else _jsonable(list(getattr(monitor, "events", [])))
+    if not cfg.timing:
+        events = _untimed(events)
     return FlightResult(summary, cols, rows, events)
+
+
+def _step_holding_sigint(controller, x, t):
+    """``controller.step(x, t)`` with SIGINT held back (blocked) until the step returns.
+
+    OSQP installs its own SIGINT handler while it solves: a Ctrl-C then either ends the solve as
+    "interrupted" (which a controller could take for a solver fault) or, when the solve ends
+    before OSQP looks at its flag, is lost altogether. Blocked, the signal stays pending whatever
+    handler is installed, and is delivered to Python's own handler the moment the step returns,
+    which raises ``KeyboardInterrupt`` there: every Ctrl-C stops the run, none becomes a fault.
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        return controller.step(x, t)
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        return controller.step(x, t)
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def _interrupted(info) -> bool:
+    """The step's solve says the solver itself caught an interrupt (OSQP's "interrupted")."""
+    res = getattr(info, "result", None)
+    status = str(getattr(getattr(res, "status", None), "value", "")).lower()
+    message = str(getattr(res, "message", "") or "").lower()
+    return "interrupt" in status or "interrupt" in message
+
+
+def _step_stats(arr: np.ndarray) -> dict:
+    if not np.any(np.isfinite(arr)):
+        return {"p50": None, "p99": None, "max": None}
+    return {"p50": float(np.nanpercentile(arr, 50)), "p99": float(np.nanpercentile(arr, 99)), "max": float(np.nanmax(arr))}
+
+
+def _untimed(v):
+    """``v`` without the wall-clock entries (see :data:`_WALL_CLOCK_KEYS`)."""
+    if isinstance(v, dict):
+        return {k: _untimed(x) for k, x in v.items() if k not in _WALL_CLOCK_KEYS}
+    if isinstance(v, (list, tuple)):
+        return [_untimed(x) for x in v]
+    return v
 
 
 def _holds(mission, controller, times, states):
@@ -291,17 +391,105 @@ def _jsonable(v):
     return v
 
 
+class OutputError(Exception):
+    """The output folder cannot be used (exit 2, ``error: (command line): --out: ...``)."""
+
+
+def _nonempty_dir(p: Path) -> bool:
+    return p.is_dir() and any(p.iterdir())
+
+
+def prepare_output(out, *, fresh: bool = False) -> Path:
+    """Check the output folder before flying; returns the folder the run will be moved to.
+
+    A folder that already holds files is never overwritten: with ``fresh=False`` (an ``--out``
+    the user named) that is an :class:`OutputError`; with ``fresh=True`` (the default
+    ``runs/<mission name>``) the first free ``<name>-2``, ``<name>-3``, ... is used instead. An
+    empty string, an existing file or device, a path under a file, or a folder that cannot be
+    created or written to is an :class:`OutputError`. The check writes and removes a probe
+    folder beside the target (and the parents it had to create, when they stay empty).
+    """
+    if out is None or str(out).strip() == "":
+        raise OutputError("is empty (give a folder, e.g. --out runs/my-flight)")
+    target = Path(out)
+    if fresh:
+        base, k = target, 2
+        while target.exists() and (not target.is_dir() or _nonempty_dir(target)):
+            target = base.with_name(f"{base.name}-{k}")
+            k += 1
+    if target.exists() or target.is_symlink():
+        if not target.is_dir():
+            raise OutputError(f"{target} exists and is not a folder")
+        if _nonempty_dir(target):
+            raise OutputError(f"{target} already holds files (an earlier run's results are never overwritten; "
+                              "remove it or choose another folder)")
+    created = []
+    try:
+        parent = target.parent
+        missing = []
+        while not parent.exists():
+            missing.append(parent)
+            if parent.parent == parent:
+                break
+            parent = parent.parent
+        if parent.exists() and not parent.is_dir():
+            raise OutputError(f"{parent} is not a folder, so {target} cannot be created under it")
+        for d in reversed(missing):
+            d.mkdir()
+            created.append(d)
+        probe = Path(tempfile.mkdtemp(prefix=f".{target.name}.check-", dir=target.parent))
+        try:
+            (probe / "probe").write_bytes(b"ok")
+        finally:
+            shutil.rmtree(probe, ignore_errors=True)
+    except OutputError:
+        _remove_empty(created)
+        raise
+    except OSError as exc:
+        _remove_empty(created)
+        raise OutputError(f"{target} cannot be written: {exc.strerror or exc}") from None
+    _remove_empty(created)  # made again when the results are written
+    return target
+
+
+def _remove_empty(dirs) -> None:
+    for d in reversed(list(dirs)):
+        try:
+            d.rmdir()
+        except OSError:
+            pass
+
+
 def write_outputs(result: FlightResult, out: Path):
-    out.mkdir(parents=True, exist_ok=True)
-    with open(out / "summary.json", "w") as f:
-        json.dump(_jsonable(result.summary), f, indent=2)
-    with open(out / "trajectory.csv", "w", newline="") as f:
-        w = csv.writer(f)
-        w.writerow(result.columns)
-        for r in result.rows:
-            w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in r])
-    with open(out / "events.json", "w") as f:
-        json.dump(_jsonable(result.events), f, indent=2)
+    """Write ``summary.json``, ``trajectory.csv`` and ``events.json`` into the folder ``out``.
+
+    Everything goes into a temporary folder beside ``out`` first, moved into place at the end
+    (one rename), so ``out`` holds either the whole run or nothing, even when interrupted.
+    ``out`` may exist only as an empty folder: an earlier run's results are never overwritten
+    (:class:`OutputError`).
+    """
+    out = Path(out)
+    if out.exists() and (not out.is_dir() or _nonempty_dir(out)):
+        raise OutputError(f"{out} already holds files (an earlier run's results are never overwritten)")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
+    try:
+        with open(tmp / "summary.json", "w") as f:
+            json.dump(_jsonable(result.summary), f, indent=2)
+        with open(tmp / "trajectory.csv", "w", newline="") as f:
+            w = csv.writer(f)
+            w.writerow(result.columns)
+            for r in result.rows:
+                w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in r])
+        with open(tmp / "events.json", "w") as f:
+            json.dump(_jsonable(result.events), f, indent=2)
+        os.chmod(tmp, 0o755)  # mkdtemp makes it private; a results folder is an ordinary one
+        if out.is_dir():
+            out.rmdir()  # empty (checked above); fails if something appeared meanwhile
+        os.rename(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
 
 
 def parse_fail(text: str, n: int, problems: list) -> tuple[int, ...]:
@@ -325,21 +513,45 @@ def parse_fail(text: str, n: int, problems: list) -> tuple[int, ...]:
     return tuple(out)
 
 
+RATE_RANGE_HZ = (1.0, 200.0)  #: accepted --rate [Hz]
+
+
 def add_arguments(r) -> None:
     """Arguments of ``qpmpc run``."""
+    r.description = ("Fly MISSION closed-loop in the MuJoCo plant and write summary.json, trajectory.csv and "
+                     "events.json. Results are written to a temporary folder and moved into place at the end; "
+                     "an earlier run's folder is never overwritten.")
     r.add_argument("mission")
     r.add_argument("--mode", choices=["flyby", "linger"])
     r.add_argument("--fail", default="", help="comma-separated thruster indices that fail, e.g. 0,2,7,9")
-    r.add_argument("--fail-at", type=float, default=0.0, help="fault onset [s]")
-    r.add_argument("--fail-kind", choices=["off", "on"], default="off")
+    r.add_argument("--fail-at", type=float, default=None, help="fault onset [s] (default 0; needs --fail and must "
+                   "lie before the run's end)")
+    r.add_argument("--fail-kind", choices=list(FAIL_KINDS), default="off",
+                   help="off: stuck off (0 N, default); on: stuck on (full thrust); scale: force times --fail-scale")
+    r.add_argument("--fail-scale", type=float, default=None,
+                   help=f"factor of a --fail-kind scale fault, in [0, {FAIL_SCALE_MAX:g}]")
+    r.add_argument("--tell-controller", action="store_true",
+                   help="tell the controller the injected stuck-off thrusters at the onset (a reference case)")
     r.add_argument("--no-monitor", action="store_true")
-    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--seed", type=int, default=0, help="seed (an integer >= 0)")
     r.add_argument("--max-time", type=float, default=None, help="simulated time limit [s]")
-    r.add_argument("--out", default=None)
-    r.add_argument("--rate", type=float, default=None, help="control rate [Hz] (default 10)")
+    r.add_argument("--out", default=None,
+                   help="output folder (default runs/<mission name>; when that holds an earlier run, the first "
+                   "free runs/<mission name>-2, -3, ... is used and named). A named --out that already holds "
+                   "files is refused (exit 2): runs are never overwritten")
+    r.add_argument("--no-timing", action="store_true",
+                   help="leave the wall clock out: trajectory.csv's step_ms column is 0 and the summary's "
+                   "timings are null, so identical runs give byte-identical files")
+    r.add_argument("--rate", type=float, default=None,
+                   help=f"control rate [Hz] (default 10, within [{RATE_RANGE_HZ[0]:g}, {RATE_RANGE_HZ[1]:g}])")
     r.add_argument("--horizon", type=int, default=None)
     r.add_argument("--wall-clock-deadline", action="store_true",
                    help="let the monitor judge controller step times against the period (host-dependent)")
+
+
+def _cmd(flag: str, message: str) -> str:
+    return f"error: (command line): {flag}: {message}"
+
 
 def run_main(args) -> int:
     from .files import load_mission
@@ -347,30 +559,80 @@ def run_main(args) -> int:
     mission = load_mission(args.mission, mode=args.mode)  # InputError -> exit 2 in sim.cli
     problems = []
     fail = parse_fail(args.fail, mission.vehicle.n_thrusters, problems)
-    if not (math.isfinite(args.fail_at) and args.fail_at >= 0):
-        problems.append(f"error: (command line): --fail-at: must be a finite time >= 0 [s], got {args.fail_at}")
+    given_fail = bool(args.fail.strip()) if isinstance(args.fail, str) else bool(args.fail)
+    fail_at = 0.0 if args.fail_at is None else args.fail_at
+    if args.fail_at is not None:
+        if not given_fail:
+            problems.append(_cmd("--fail-at", "given without --fail (there is no fault to start)"))
+        elif not (math.isfinite(fail_at) and fail_at >= 0):
+            problems.append(_cmd("--fail-at", f"must be a finite time >= 0 [s], got {fail_at}"))
+    if args.fail_kind != "off" and not given_fail:
+        problems.append(_cmd("--fail-kind", "given without --fail (there is no fault)"))
+    fail_scale = 1.0
+    if args.fail_scale is not None:
+        if args.fail_kind != "scale":
+            problems.append(_cmd("--fail-scale", "needs --fail-kind scale"))
+        elif not (math.isfinite(args.fail_scale) and 0.0 <= args.fail_scale <= FAIL_SCALE_MAX):
+            problems.append(_cmd("--fail-scale", f"must be a factor within [0, {FAIL_SCALE_MAX:g}], got {args.fail_scale}"))
+        else:
+            fail_scale = float(args.fail_scale)
+    elif args.fail_kind == "scale":
+        problems.append(_cmd("--fail-kind", "scale needs --fail-scale F (the factor of the failed thrusters' force)"))
+    if getattr(args, "tell_controller", False):
+        if not given_fail:
+            problems.append(_cmd("--tell-controller", "given without --fail (there is no fault to tell)"))
+        elif args.fail_kind != "off":
+            problems.append(_cmd("--tell-controller", "only stuck-off faults can be told to the controller "
+                                 f"(it plans without them), not --fail-kind {args.fail_kind}"))
+    if args.seed < 0:
+        problems.append(_cmd("--seed", f"must be an integer >= 0, got {args.seed}"))
     if args.max_time is not None and not (math.isfinite(args.max_time) and args.max_time > 0):
-        problems.append(f"error: (command line): --max-time: must be a finite time > 0 [s], got {args.max_time}")
-    if args.rate is not None and not (math.isfinite(args.rate) and 1.0 <= args.rate <= 200.0):
-        problems.append(f"error: (command line): --rate: must be within [1, 200] Hz, got {args.rate}")
+        problems.append(_cmd("--max-time", f"must be a finite time > 0 [s], got {args.max_time}"))
+    if args.rate is not None and not (math.isfinite(args.rate) and RATE_RANGE_HZ[0] <= args.rate <= RATE_RANGE_HZ[1]):
+        problems.append(_cmd("--rate", f"must be within [{RATE_RANGE_HZ[0]:g}, {RATE_RANGE_HZ[1]:g}] Hz, got {args.rate}"))
     if args.horizon is not None and not 2 <= args.horizon <= 400:
-        problems.append(f"error: (command line): --horizon: must be within [2, 400], got {args.horizon}")
+        problems.append(_cmd("--horizon", f"must be within [2, 400], got {args.horizon}"))
+    if not problems and given_fail and fail and args.fail_at is not None:
+        t_end = args.max_time if args.max_time is not None else default_max_time(mission)
+        if fail_at >= t_end:
+            src = "--max-time" if args.max_time is not None else "the default time limit"
+            problems.append(_cmd("--fail-at", f"the onset {fail_at:g} s is not before the run's end ({t_end:g} s, {src}): "
+                                 "the fault would never act"))
+    out = None
+    if not problems:
+        try:
+            if args.out is not None:
+                out = prepare_output(args.out)
+            else:
+                out = prepare_output(Path("runs") / mission.name, fresh=True)
+        except OutputError as exc:
+            problems.append(_cmd("--out", str(exc)))
     if problems:
         print("\n".join(problems), file=sys.stderr)
         return 2
-    cfg = FlightConfig(mode=args.mode, fail=fail, fail_at=args.fail_at, fail_kind=args.fail_kind,
+    cfg = FlightConfig(mode=args.mode, fail=fail, fail_at=fail_at, fail_kind=args.fail_kind, fail_scale=fail_scale,
                        monitor=not args.no_monitor, seed=args.seed, max_time=args.max_time,
                        rate_hz=args.rate or 10.0, horizon=args.horizon, progress=True,
+                       tell_controller=bool(getattr(args, "tell_controller", False)), timing=not args.no_timing,
                        wall_clock_deadline=args.wall_clock_deadline)
-    result = fly(mission, cfg)
-    out = Path(args.out) if args.out else Path("runs") / mission.name
+    try:
+        result = fly(mission, cfg)
+    except PlantDiverged as exc:
+        print(f"error: simulation: {exc}; the flight is not physical, no results written", file=sys.stderr)
+        return 1
     write_outputs(result, out)
     s = result.summary
+
+    def ms(v):
+        return "-" if v is None else f"{v:.2f}ms"
+
     print(f"{s['mission']} ({s['mode']}): completed={s['completed']} collided={s['collided']} "
           f"time={s['inspect_time_s']:.1f}s lateral mean={s['lateral_dev_mean_m']:.4f}m max={s['lateral_dev_max_m']:.4f}m "
           f"impulse={s['impulse_Ns']:.2f}Ns clearance={s['min_clearance_m']:.3f}m keep-out={s['keepout_violation_m']:.3g}m "
-          f"keep-in={s['keepin_violation_m']:.3g}m step p50={s['step_ms']['p50']:.2f}ms p99={s['step_ms']['p99']:.2f}ms "
+          f"keep-in={s['keepin_violation_m']:.3g}m step p50={ms(s['step_ms']['p50'])} p99={ms(s['step_ms']['p99'])} "
           f"qp_failures={s['qp_failures']} monitor={'triggered: ' + str(s['monitor']['reason']) if s['monitor']['triggered'] else ('on' if s['monitor']['enabled'] else 'off')}")
+    if args.out is None and out != Path("runs") / mission.name:
+        print(f"runs/{mission.name} holds an earlier run (never overwritten): writing to {out} instead")
     print(f"results in {out}/ (summary.json, trajectory.csv, events.json)")
     return 0
 

@@ -46,7 +46,7 @@ from qpmpc.vehicle import G0, Vehicle
 
 from .quat import from_mujoco, to_mujoco
 
-__all__ = ["FaultSpec", "Plant", "build_mjcf"]
+__all__ = ["FaultSpec", "Plant", "PlantDiverged", "build_mjcf"]
 
 log = logging.getLogger(__name__)
 
@@ -54,6 +54,22 @@ FAULT_KINDS = ("off", "on")
 #: a command this far outside ``[0, f_max]`` [N] is counted as clipped (it is always clipped);
 #: QP solvers routinely overshoot their bounds by their tolerance, which is not worth counting
 CLIP_COUNT_TOL = 1e-6
+#: a position [m], velocity [m/s] or body rate [rad/s] beyond this is no longer physical for an
+#: inspector near a station: the integration has diverged (MuJoCo's own test is 1e10)
+DIVERGED_STATE = 1e6
+
+#: MuJoCo warnings that mean it found a NaN, inf or huge value and (unless disabled) silently
+#: reset its data to the model's initial state
+_DIVERGENCE_WARNINGS = {
+    mujoco.mjtWarning.mjWARN_BADQPOS: "QPOS",
+    mujoco.mjtWarning.mjWARN_BADQVEL: "QVEL",
+    mujoco.mjtWarning.mjWARN_BADQACC: "QACC",
+    mujoco.mjtWarning.mjWARN_BADCTRL: "CTRL",
+}
+
+
+class PlantDiverged(RuntimeError):
+    """The simulated state became NaN, infinite or huge (the flight is no longer physical)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -415,6 +431,10 @@ class Plant:
 
         The thrust is re-evaluated at the start of each physics step (so a fault's onset takes
         effect to within one ``physics_dt``) and held over it; the impulse sums ``f * physics_dt``.
+
+        Raises:
+            PlantDiverged: the state went NaN, infinite or huge (MuJoCo's warnings are read, since
+                it would otherwise reset the vehicle silently).
         """
         m, d = self.model, self.data
         total = np.zeros(self.n_thrusters)
@@ -425,13 +445,28 @@ class Plant:
             self._k += 1
             total += f
             self._impulse += float(f.sum()) * self.physics_dt
-        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
-            raise RuntimeError(f"the MuJoCo state became non-finite at t = {self.t:.3f} s")
-        if d.warning[mujoco.mjtWarning.mjWARN_BADQACC].number > 0:
-            raise RuntimeError(f"MuJoCo reported a bad acceleration (and reset its data) before t = {self.t:.3f} s")
+        self._check_diverged()
         self._mean = total / self.n_substeps
         self._applied = self._thrust(self._k)
         d.ctrl[:] = self._applied
+
+    def _check_diverged(self) -> None:
+        """Raise :class:`PlantDiverged` when MuJoCo met a NaN, inf or huge value in this run
+        (its warning counters; it then resets its data silently) or the state is non-finite or
+        beyond :data:`DIVERGED_STATE`."""
+        d = self.data
+        t0 = self.t - self.control_dt
+        for w, name in _DIVERGENCE_WARNINGS.items():
+            if d.warning[int(w)].number > 0:
+                raise PlantDiverged(f"the plant diverged between t = {t0:.3f} and {self.t:.3f} s: MuJoCo found a NaN, "
+                                    f"inf or huge value in {name} (and reset its state)")
+        qpos, qvel = d.qpos, d.qvel
+        if not (np.all(np.isfinite(qpos)) and np.all(np.isfinite(qvel))):
+            raise PlantDiverged(f"the plant diverged between t = {t0:.3f} and {self.t:.3f} s: the state is not finite")
+        big = max(float(np.max(np.abs(qpos[0:3]))), float(np.max(np.abs(qvel))))
+        if big > DIVERGED_STATE:
+            raise PlantDiverged(f"the plant diverged between t = {t0:.3f} and {self.t:.3f} s: a state component reached "
+                                f"{big:.3g} (> {DIVERGED_STATE:g} m or m/s or rad/s)")
 
     def step(self, u) -> np.ndarray:
         """:meth:`apply` ``u``, :meth:`advance`, and return the new :meth:`state`."""

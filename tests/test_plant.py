@@ -465,3 +465,32 @@ def test_station_geoms_have_true_shapes_and_no_contacts(vehicle):
         assert d.ncon == 0
     np.testing.assert_allclose(plant.state()[7:10], [0.0, 0.0, 0.2], atol=1e-15)
     assert Station("four", bodies).signed_distance(plant.state()[0:3]) < 0  # it is inside the shape
+
+
+# ---- divergence (issue 9: MuJoCo warns "Nan, Inf or huge value in QVEL" and silently resets) ----
+
+@pytest.mark.parametrize("where, value", [("qvel", 1e300), ("qvel", np.nan), ("qpos", 1e300), ("qvel", 5e7)])
+def test_a_diverging_state_is_reported_not_reset(plant, tmp_path, monkeypatch, where, value):
+    from sim.plant import PlantDiverged
+
+    monkeypatch.chdir(tmp_path)  # MuJoCo logs its warning to MUJOCO_LOG.TXT in the working folder
+    plant.reset(np.r_[1.0, 2.0, 3.0, 0, 0, 0, 1, 0.1, 0, 0, 0, 0, 0])
+    plant.step(np.zeros(plant.n_thrusters))  # a healthy step first
+    getattr(plant.data, where)[0] = value
+    with pytest.raises(PlantDiverged, match="diverged"):
+        plant.advance()
+    # MuJoCo would have put the vehicle back at the origin (and the flight would have gone on)
+    if value != 5e7:
+        assert np.allclose(plant.data.qpos[0:3], 0.0)
+
+
+def test_divergence_warnings_are_cleared_by_reset(plant, tmp_path, monkeypatch):
+    from sim.plant import PlantDiverged
+
+    monkeypatch.chdir(tmp_path)
+    plant.data.qvel[0] = np.inf
+    with pytest.raises(PlantDiverged):
+        plant.advance()
+    plant.reset(np.r_[0.0, 0, 0, 0, 0, 0, 1, np.zeros(6)])
+    x = plant.step(np.zeros(plant.n_thrusters))
+    assert np.all(np.isfinite(x))
