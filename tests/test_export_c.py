@@ -122,3 +122,15 @@ def test_export_checks_its_arguments(tmp_path, capsys):
     assert main(["export-c", str(MISSION), "--out", str(tmp_path / "o"), "--steps", "0"]) == 2
     assert "--steps" in capsys.readouterr().err
     assert not (tmp_path / "o").exists()
+
+
+def test_flyby_export_agrees_too(tmp_path):
+    """Flyby mode writes the values of P every step as well (the contouring cost): the same agreement."""
+    out = tmp_path / "flyby"
+    assert main(["export-c", str(MISSION), "--mode", "flyby", "--out", str(out), "--steps", "8"]) == 0
+    assert json.loads((out / "export.json").read_text())["controller"] == "FlybyMPC"
+    build = subprocess.run([str(out / "build.sh")], capture_output=True, text=True, timeout=300, env={"CC": _cc(), "PATH": "/usr/bin:/bin"})
+    assert build.returncode == 0, build.stderr
+    r = _run(out)
+    assert r.returncode == 0, r.stdout + r.stderr
+    assert _last_diff(r.stdout) <= 1e-6
