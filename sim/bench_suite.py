@@ -62,7 +62,7 @@ class FlightClass:
     """One class of the problem set: a mission, a mode and a fault."""
 
     name: str
-    mission: str  # a mission file relative to the repository, or "corridor" (sim.bench.corridor_mission)
+    mission: str  # a mission file relative to the repository, "corridor" (sim.bench.corridor_mission) or "corridor-binding"
     mode: str
     fail: tuple[int, ...] = ()
     fail_kind: str = "off"
@@ -81,6 +81,9 @@ CLASSES: tuple[FlightClass, ...] = (
                 description="flyby, thruster 0 stuck on (full thrust) from t = 0"),
     FlightClass("corridor-8-keepouts", "corridor", "linger",
                 description="straight 12 m route lined with small spheres: 8 keep-out rows in the QP at every stage"),
+    FlightClass("corridor-8-binding", "corridor-binding", "linger",
+                description="the same corridor shifted 1.35 m sideways: every other ring's keep-out cuts 0.25 m into the "
+                            "straight route, so the plan bends round it with keep-out rows active"),
     FlightClass("outpost-linger", "missions/outpost.yaml", "linger",
                 description="a different station (missions/outpost-station.yaml), linger, no fault"),
     FlightClass("small-vehicle-linger", "missions/gateway-small-vehicle.yaml", "linger",
@@ -94,13 +97,33 @@ CLASS_NAMES = tuple(c.name for c in CLASSES)
 # --------------------------------------------------------------------------------------------
 def class_mission(fc: FlightClass) -> Mission:
     """The mission of a class, in the class's mode (raises ``sim.files.InputError``)."""
-    if fc.mission == "corridor":
+    if fc.mission in ("corridor", "corridor-binding"):
         from .files import load_vehicle
 
         m = corridor_mission(load_vehicle("default"))
+        if fc.mission == "corridor-binding":
+            m = binding_corridor_mission(m)
     else:
         m, _ = load_bench_mission(str(REPO / fc.mission))
     return m if m.mode.value == fc.mode else m.with_mode(fc.mode)
+
+
+def binding_corridor_mission(corridor: Mission, offset: float = 1.35) -> Mission:
+    """``corridor`` (sim.bench.corridor_mission) with every body moved ``offset`` [m] along -y.
+
+    With the defaults (rings of radius 1.7 m, keep-out radius 0.5 m, margin 0.1 m) the spheres at
+    +y of every other ring then sit 0.35 m from the straight route: their keep-outs cut 0.25 m
+    into it, and the plan has to bend round them (inside the 1 m keep-in tube), keep-out rows
+    active; the route's points stay clear of every keep-out.
+    """
+    from qpmpc import Body, Ellipsoid, Station
+
+    shift = np.array([0.0, -float(offset), 0.0])
+    bodies = tuple(Body(b.name, b.shape, b.center + shift, b.q,
+                        Ellipsoid(b.keep_out.center + shift, b.keep_out.semi_axes, b.keep_out.q))
+                   for b in corridor.station.bodies)
+    return Mission("corridor-8-binding", corridor.mode, corridor.points, Station("corridor-binding", bodies),
+                   corridor.vehicle, corridor.limits)
 
 
 class FaultyModelPlant:

@@ -236,3 +236,21 @@ def test_bad_suite_options_exit_2_without_output(tmp_path, capsys, argv, fragmen
     err = capsys.readouterr().err
     assert fragment in err and "Traceback" not in err
     assert not out.exists()
+
+
+def test_binding_corridor_cuts_into_the_straight_route_but_not_the_points(ref_vehicle):
+    from qpmpc.geometry import EllipsoidSet
+
+    m = bs.binding_corridor_mission(bench.corridor_mission(ref_vehicle))
+    ell = EllipsoidSet.from_ellipsoids(m.station.keep_outs)
+    xs = np.linspace(0.0, 12.0, 241)
+    line = np.c_[xs, np.zeros((xs.size, 2))]
+    # distance of the route from each keep-out surface: some are cut into (with the 0.1 m margin)
+    c = ell.centers
+    d = np.min(np.linalg.norm(line[:, None, :] - c[None], axis=2) - ell.semi_axes[None, :, 0], axis=1)
+    assert d.min() == pytest.approx(0.35 - 0.5, abs=1e-3)  # 0.15 m inside a keep-out, 0.25 m inside its margin
+    assert (d < 0.1).mean() > 0.15  # about a sixth of the route must bend (near x = 3 and 9 m)
+    # the points themselves are outside every keep-out and its margin
+    assert ell.level(m.positions).min() > 1.0
+    dp = np.min(np.linalg.norm(m.positions[:, None, :] - c[None], axis=2) - ell.semi_axes[None, :, 0], axis=1)
+    assert dp.min() > 0.1
