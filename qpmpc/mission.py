@@ -7,8 +7,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._checks import finite_number, finite_vector, positive, unit_quaternion
+from . import ranges
+from ._checks import finite_vector, unit_quaternion
 from .errors import InvalidModelError
+from .ranges import ranged, ranged_vector
 from .station import Station
 from .vehicle import Vehicle
 
@@ -22,14 +24,15 @@ class Mode(str, enum.Enum):
 
 @dataclass(frozen=True)
 class Limits:
-    """Box bounds: each component of the velocity in S [m/s] and of the body rate [rad/s]."""
+    """Box bounds: each component of the velocity in S [m/s] and of the body rate [rad/s], both in
+    (0, 10]."""
 
     v_max: float
     w_max: float
 
     def __post_init__(self):
-        object.__setattr__(self, "v_max", positive("v_max", self.v_max))
-        object.__setattr__(self, "w_max", positive("w_max", self.w_max))
+        object.__setattr__(self, "v_max", ranged("v_max", self.v_max, ranges.SPEED))
+        object.__setattr__(self, "w_max", ranged("w_max", self.w_max, ranges.RATE))
 
 
 @dataclass(frozen=True)
@@ -42,6 +45,9 @@ class InspectionPoint:
         r: position in S [m].
         q: attitude B -> S, scalar last.
         r_in: keep-in tube radius here [m], linearly interpolated to the next point.
+
+    Ranges (:mod:`qpmpc.ranges`): ``t`` and ``t_l`` in [0, 1e6] s, each coordinate of ``r`` in
+    [-1e4, 1e4] m, ``r_in`` in [1e-3, 1e4] m.
     """
 
     t: float
@@ -51,16 +57,20 @@ class InspectionPoint:
     r_in: float
 
     def __post_init__(self):
-        object.__setattr__(self, "t", finite_number("t", self.t))
-        object.__setattr__(self, "t_l", positive("t_l", self.t_l, allow_zero=True))
-        object.__setattr__(self, "r", finite_vector("r", self.r, 3))
+        object.__setattr__(self, "t", ranged("t", self.t, ranges.TIME))
+        object.__setattr__(self, "t_l", ranged("t_l", self.t_l, ranges.DURATION))
+        object.__setattr__(self, "r", ranged_vector("r", finite_vector("r", self.r, 3), ranges.COORDINATE))
         object.__setattr__(self, "q", unit_quaternion("q", self.q))
-        object.__setattr__(self, "r_in", positive("r_in", self.r_in))
+        object.__setattr__(self, "r_in", ranged("r_in", self.r_in, ranges.SIZE))
 
 
 @dataclass(frozen=True)
 class Mission:
-    """A checked mission: points in order, the station, the vehicle, the mode and the limits."""
+    """A checked mission: points in order, the station, the vehicle, the mode and the limits.
+
+    ``targets`` names the station bodies this mission inspects (for camera coverage); empty by
+    default.
+    """
 
     name: str
     mode: Mode
@@ -68,11 +78,32 @@ class Mission:
     station: Station
     vehicle: Vehicle
     limits: Limits
+    targets: tuple[str, ...] = ()
 
     def __post_init__(self):
-        object.__setattr__(self, "mode", Mode(self.mode))
+        try:
+            object.__setattr__(self, "mode", Mode(self.mode))
+        except ValueError:
+            raise InvalidModelError("mode", f"expected flyby or linger, got {self.mode!r}") from None
+        for f, cls in (("station", Station), ("vehicle", Vehicle), ("limits", Limits)):
+            if not isinstance(getattr(self, f), cls):
+                raise InvalidModelError(f, f"expected a {cls.__name__}, got {type(getattr(self, f)).__name__}")
+        if isinstance(self.targets, str):
+            raise InvalidModelError("targets", f"expected a list of body names, got the string {self.targets!r}")
+        targets = tuple(self.targets)
+        names = {b.name for b in self.station.bodies}
+        for i, t in enumerate(targets):
+            if not isinstance(t, str) or t not in names:
+                raise InvalidModelError(f"targets[{i}]", f"{t!r} is not a body of station '{self.station.name}' "
+                                                         f"(bodies: {', '.join(sorted(names))})")
+            if t in targets[:i]:
+                raise InvalidModelError(f"targets[{i}]", f"{t!r} is named twice")
+        object.__setattr__(self, "targets", targets)
         pts = tuple(self.points)
         object.__setattr__(self, "points", pts)
+        for i, p in enumerate(pts):
+            if not isinstance(p, InspectionPoint):
+                raise InvalidModelError(f"inspection_points[{i}]", f"expected an InspectionPoint, got {type(p).__name__}")
         if len(pts) < 2:
             raise InvalidModelError("inspection_points", f"at least two inspection points are needed, got {len(pts)}")
         for i in range(1, len(pts)):
@@ -109,5 +140,5 @@ class Mission:
     def route_length(self) -> float:
         return float(np.sum(np.linalg.norm(np.diff(self.positions, axis=0), axis=1)))
 
-    def with_mode(self, mode: Mode | str) -> "Mission":
-        return Mission(self.name, Mode(mode), self.points, self.station, self.vehicle, self.limits)
+    def with_mode(self, mode: Mode | str) -> Mission:
+        return Mission(self.name, Mode(mode), self.points, self.station, self.vehicle, self.limits, self.targets)

@@ -15,8 +15,10 @@ from typing import Union
 import numpy as np
 from scipy.optimize import minimize, minimize_scalar
 
-from ._checks import finite_vector, positive, unit_quaternion
+from . import ranges
+from ._checks import finite_vector, unit_quaternion
 from .errors import InvalidModelError
+from .ranges import ranged, ranged_vector
 from .rotation import quat_to_rot
 
 
@@ -25,7 +27,7 @@ class Sphere:
     radius: float
 
     def __post_init__(self):
-        object.__setattr__(self, "radius", positive("radius", self.radius))
+        object.__setattr__(self, "radius", ranged("radius", self.radius, ranges.SIZE))
 
 
 @dataclass(frozen=True)
@@ -34,8 +36,8 @@ class _RadiusLength:
     length: float
 
     def __post_init__(self):
-        object.__setattr__(self, "radius", positive("radius", self.radius))
-        object.__setattr__(self, "length", positive("length", self.length))
+        object.__setattr__(self, "radius", ranged("radius", self.radius, ranges.SIZE))
+        object.__setattr__(self, "length", ranged("length", self.length, ranges.SIZE))
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,7 @@ class Box:
         s = finite_vector("size", self.size, 3)
         if np.any(s <= 0):
             raise InvalidModelError("size", f"every edge length must be > 0, got {s.tolist()}")
-        object.__setattr__(self, "size", s)
+        object.__setattr__(self, "size", ranged_vector("size", s, ranges.SIZE))
 
 
 Shape = Union[Sphere, Cylinder, Capsule, Box]
@@ -79,11 +81,12 @@ class Ellipsoid:
     q: np.ndarray
 
     def __post_init__(self):
-        object.__setattr__(self, "center", finite_vector("center", self.center, 3))
+        object.__setattr__(self, "center", ranged_vector("center", finite_vector("center", self.center, 3),
+                                                         ranges.COORDINATE))
         a = finite_vector("semi_axes", self.semi_axes, 3)
         if np.any(a <= 0):
             raise InvalidModelError("semi_axes", f"every semi-axis must be > 0, got {a.tolist()}")
-        object.__setattr__(self, "semi_axes", a)
+        object.__setattr__(self, "semi_axes", ranged_vector("semi_axes", a, ranges.SEMI_AXIS))
         object.__setattr__(self, "q", unit_quaternion("q", self.q))
 
     @property
@@ -113,7 +116,14 @@ class Body:
     keep_out: Ellipsoid
 
     def __post_init__(self):
-        object.__setattr__(self, "center", finite_vector("center", self.center, 3))
+        if not isinstance(self.name, str) or not self.name:
+            raise InvalidModelError("name", f"expected a non-empty string, got {self.name!r}")
+        if not isinstance(self.shape, (Sphere, Cylinder, Capsule, Box)):
+            raise InvalidModelError("shape", f"expected a Sphere, Cylinder, Capsule or Box, got {type(self.shape).__name__}")
+        if not isinstance(self.keep_out, Ellipsoid):
+            raise InvalidModelError("keep_out", f"expected an Ellipsoid, got {type(self.keep_out).__name__}")
+        object.__setattr__(self, "center", ranged_vector("center", finite_vector("center", self.center, 3),
+                                                         ranges.COORDINATE))
         object.__setattr__(self, "q", unit_quaternion("q", self.q))
 
     @property
@@ -135,6 +145,9 @@ class Station:
         object.__setattr__(self, "bodies", tuple(self.bodies))
         if not self.bodies:
             raise InvalidModelError("bodies", "a station needs at least one body")
+        for i, b in enumerate(self.bodies):
+            if not isinstance(b, Body):
+                raise InvalidModelError(f"bodies[{i}]", f"expected a Body, got {type(b).__name__}")
         names = [b.name for b in self.bodies]
         dup = sorted({n for n in names if names.count(n) > 1})
         if dup:
@@ -294,3 +307,100 @@ def _ball_fit_scale(a, p, rho: float) -> float:
         else:
             lo = mid
     return hi * (1 + 1e-12)
+
+
+# --------------------------------------------------------------------------------------------
+# Checking a given keep-out
+# --------------------------------------------------------------------------------------------
+
+def ellipsoid_inner_distance(y: np.ndarray, a) -> np.ndarray:
+    """Signed distance from points ``y`` (``(n, 3)``, in the ellipsoid's own frame) to the surface of
+    the axis-aligned ellipsoid with semi-axes ``a``: positive inside, negative outside.
+
+    Eberly's method: the nearest surface point is ``x_i = a_i^2 y_i / (a_i^2 + t)`` at the root of
+    ``F(t) = sum (a_i y_i / (a_i^2 + t))^2 - 1``, which decreases in ``t``; the root lies in
+    ``(-min a_i^2, 0]`` for points inside (bisected on ``log(t + min a_i^2)``) and in
+    ``[0, max a_i |y| + max a_i^2]`` outside; 200 vectorized bisection steps give it to rounding. Coordinates on the axis planes are nudged by ``1e-12 max a``
+    (where the root is not unique), which moves the result by at most that much.
+    """
+    a = np.asarray(a, dtype=float)
+    a2 = a * a
+    y = np.abs(np.atleast_2d(np.asarray(y, dtype=float)))
+    y = np.maximum(y, 1e-12 * a.max())
+    inside = np.sum((y / a) ** 2, axis=1) <= 1.0
+    # inside, t = u - min a^2 with u in (0, min a^2], bisected on log u (the root can lie within
+    # rounding of -min a^2, where t itself would lose every digit); outside, t in [0, T] directly
+    i_min = int(np.argmin(a2))
+    shift = np.where(inside[:, None], a2 - a2[i_min], a2)        # a_i^2 + t = shift_i + v
+    v_lo = np.where(inside, np.log(np.maximum(a[i_min] * y[:, i_min], 1e-300)), 0.0)
+    v_hi = np.where(inside, np.log(a2[i_min]), a.max() * np.linalg.norm(y, axis=1) + a2.max())
+
+    def value(v):
+        return np.where(inside, np.exp(v), v)
+
+    for _ in range(200):
+        mid = 0.5 * (v_lo + v_hi)
+        f = np.sum((a * y / (shift + value(mid)[:, None])) ** 2, axis=1) - 1.0
+        up = f > 0.0
+        v_lo = np.where(up, mid, v_lo)
+        v_hi = np.where(up, v_hi, mid)
+    # inside: the upper end under-states the distance; outside: the lower end does
+    w = value(np.where(inside, v_hi, v_lo))
+    t = np.where(inside, w - a2[i_min], w)
+    dist = np.abs(t) * np.linalg.norm(y / (shift + w[:, None]), axis=1)
+    return np.where(inside, dist, -dist)
+
+
+def keep_out_shortfall(shape: Shape, center, q, keep_out: Ellipsoid, grow: float) -> tuple[float, np.ndarray]:
+    r"""How far [m] the shape grown by a ball of radius ``grow`` reaches outside ``keep_out``
+    (``<= 0``: the ellipsoid encloses it), and the point of the shape (in S) where it reaches
+    farthest.
+
+    Exact, through extreme points: ``-d`` (the signed distance to the ellipsoid's surface,
+    positive inside) is convex, so its largest value over a convex shape is at an extreme point,
+    and a ball of radius ``rho`` about a point at signed depth ``d`` reaches ``rho - d`` beyond the
+    surface. The extreme points are the centre (sphere, with ``rho = grow + radius``), the two
+    segment ends (capsule, likewise), the eight corners (box) and the two rim circles (cylinder,
+    searched on 720 angles and refined by a bounded scalar search about the worst ones).
+    """
+    g = float(grow)
+    R_b = quat_to_rot(np.asarray(q, dtype=float))
+    c_b = np.asarray(center, dtype=float)
+    R_e = keep_out.rotation
+    a = keep_out.semi_axes
+
+    def to_e(local: np.ndarray) -> np.ndarray:
+        return (c_b + local @ R_b.T - keep_out.center) @ R_e
+
+    if isinstance(shape, Sphere):
+        pts, rho = np.zeros((1, 3)), g + shape.radius
+    elif isinstance(shape, Capsule):
+        h = 0.5 * shape.length
+        pts, rho = np.array([[0.0, 0.0, h], [0.0, 0.0, -h]]), g + shape.radius
+    elif isinstance(shape, Box):
+        half = 0.5 * shape.size
+        signs = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=float)
+        pts, rho = signs * half, g
+    elif isinstance(shape, Cylinder):
+        rc, h, rho = shape.radius, 0.5 * shape.length, g
+
+        def rim(phi, z):
+            phi = np.atleast_1d(phi)
+            return np.stack([rc * np.cos(phi), rc * np.sin(phi), np.full(phi.shape, z)], -1)
+
+        pts_list = []
+        step = 2 * np.pi / 720
+        for z in (h, -h):
+            phi = np.arange(720) * step
+            d = ellipsoid_inner_distance(to_e(rim(phi, z)), a)
+            for k in np.argsort(d)[:4]:
+                res = minimize_scalar(lambda x, z=z: float(ellipsoid_inner_distance(to_e(rim(x, z)), a)[0]),
+                                      bounds=(phi[k] - step, phi[k] + step), method="bounded",
+                                      options={"xatol": 1e-12})
+                pts_list.append(rim(res.x if res.fun < d[k] else phi[k], z)[0])
+        pts = np.array(pts_list)
+    else:
+        raise TypeError(f"unknown shape {type(shape).__name__}")
+    short = rho - ellipsoid_inner_distance(to_e(pts), a)
+    k = int(np.argmax(short))
+    return float(short[k]), c_b + R_b @ pts[k]

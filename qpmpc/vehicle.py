@@ -7,8 +7,10 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
-from ._checks import finite_matrix, finite_vector, positive
+from . import ranges
+from ._checks import finite_matrix, finite_vector
 from .errors import InvalidModelError
+from .ranges import ranged, ranged_vector
 
 G0 = 9.80665  # standard gravity [m/s^2], for Isp bookkeeping
 
@@ -28,16 +30,64 @@ class Thruster:
     f_max: float
 
     def __post_init__(self):
-        object.__setattr__(self, "position", finite_vector("position", self.position, 3))
-        d = finite_vector("direction", self.direction, 3)
-        n = float(np.linalg.norm(d))
-        if n < 1e-9:
-            raise InvalidModelError("direction", f"must be a non-zero vector, got {d.tolist()}")
-        if abs(n - 1.0) > 1e-6:
-            d = d / n  # a direction, not a quaternion: its length carries no meaning
-            d.setflags(write=False)
-        object.__setattr__(self, "direction", d)
-        object.__setattr__(self, "f_max", positive("f_max", self.f_max))
+        p = ranged_vector("position", finite_vector("position", self.position, 3), ranges.COORDINATE)
+        object.__setattr__(self, "position", p)
+        object.__setattr__(self, "direction", direction("direction", self.direction))
+        object.__setattr__(self, "f_max", ranged("f_max", self.f_max, ranges.FORCE))
+
+
+def direction(field: str, value) -> np.ndarray:
+    """A read-only unit 3-vector from any non-zero finite 3-vector (a direction: its length carries
+    no meaning, so it is normalized), or :class:`InvalidModelError`."""
+    d = finite_vector(field, value, 3)
+    scale = float(np.max(np.abs(d)))
+    if not scale >= 1e-9:
+        raise InvalidModelError(field, f"must be a non-zero vector, got {d.tolist()}")
+    if abs(float(np.linalg.norm(d / scale)) * scale - 1.0) > 1e-6:
+        d = d / scale  # scaled first, so that no square overflows
+        d = d / np.linalg.norm(d)
+        d.setflags(write=False)
+    return d
+
+
+@dataclass(frozen=True)
+class Camera:
+    """The inspection sensor: a cone of full angle ``fov_deg`` about ``boresight``, useful between
+    ``range[0]`` and ``range[1]`` metres.
+
+    Attributes:
+        boresight: unit vector in B (any non-zero vector is normalized: it is a direction).
+        fov_deg: full cone angle [deg], in (0, 180).
+        range: ``(near, far)`` [m], ``0 < near < far <= 1e4``.
+    """
+
+    boresight: np.ndarray
+    fov_deg: float
+    range: tuple[float, float]
+
+    def __post_init__(self):
+        object.__setattr__(self, "boresight", direction("boresight", self.boresight))
+        object.__setattr__(self, "fov_deg", ranged("fov_deg", self.fov_deg, ranges.FOV_DEG))
+        r = finite_vector("range", self.range, 2)
+        ranged_vector("range", r, ranges.CAMERA_RANGE)
+        if not r[0] < r[1]:
+            raise InvalidModelError("range", f"must be [near, far] with near < far, got {r.tolist()}")
+        object.__setattr__(self, "range", (float(r[0]), float(r[1])))
+
+
+def inertia_problem(J: np.ndarray) -> str | None:
+    """What is wrong with a finite 3x3 inertia matrix on its own (None if nothing): it must be
+    symmetric and positive definite, and its principal moments obey the triangle inequality."""
+    if not np.allclose(J, J.T, rtol=0, atol=1e-9 * max(1.0, np.abs(J).max())):
+        return "must be symmetric"
+    ev = np.linalg.eigvalsh(0.5 * (J + J.T))
+    if ev[0] <= 0:
+        return f"must be positive definite, eigenvalues {[float(f'{e:.6g}') for e in ev]}"
+    tol = 1e-9 * ev.sum()
+    if ev[0] + ev[1] < ev[2] - tol:
+        return (f"principal moments {[float(f'{e:.6g}') for e in ev]} break the triangle inequality "
+                "(I1 + I2 >= I3)")
+    return None
 
 
 @dataclass(frozen=True)
@@ -53,6 +103,12 @@ class Vehicle:
         thrusters: in file order; thruster ``i`` is input ``u[i]``.
         v_max: default bound on each component of the velocity in S [m/s].
         w_max: default bound on each component of the body rate [rad/s].
+        propellant_mass: propellant in the tank [kg], part of ``mass``; None: not modelled.
+        camera: the inspection sensor, or None.
+
+    Every number has a physical range (:mod:`qpmpc.ranges`); the principal moments of inertia lie
+    in ``[1e-3, 1] * mass * radius^2`` with ``I1 + I2 + I3 <= 2 mass radius^2`` (the enclosing
+    sphere is centred on the centre of mass), and every thruster lies inside that sphere.
     """
 
     name: str
@@ -63,31 +119,51 @@ class Vehicle:
     thrusters: tuple[Thruster, ...]
     v_max: float
     w_max: float
+    propellant_mass: float | None = None
+    camera: Camera | None = None
     allocation: np.ndarray = field(init=False, repr=False, compare=False)
 
     def __post_init__(self):
-        object.__setattr__(self, "mass", positive("mass", self.mass))
+        if not isinstance(self.name, str):
+            raise InvalidModelError("name", f"expected a string, got {type(self.name).__name__}")
+        mass = ranged("mass", self.mass, ranges.MASS)
+        object.__setattr__(self, "mass", mass)
+        radius = ranged("radius", self.radius, ranges.VEHICLE_RADIUS)
+        object.__setattr__(self, "radius", radius)
         J = finite_matrix("inertia", self.inertia, (3, 3))
-        if not np.allclose(J, J.T, rtol=0, atol=1e-9 * max(1.0, np.abs(J).max())):
-            raise InvalidModelError("inertia", "must be symmetric")
+        why = inertia_problem(J)
+        if why is not None:
+            raise InvalidModelError("inertia", why)
         ev = np.linalg.eigvalsh(J)
-        if ev[0] <= 0:
-            raise InvalidModelError("inertia", f"must be positive definite, eigenvalues {np.round(ev, 9).tolist()}")
-        # principal moments of a real body obey the triangle inequality
-        tol = 1e-9 * ev.sum()
-        if ev[0] + ev[1] < ev[2] - tol:
-            raise InvalidModelError("inertia", f"principal moments {np.round(ev, 6).tolist()} break the triangle inequality (I1 + I2 >= I3)")
+        mr2 = mass * radius * radius
+        lo, hi = ranges.INERTIA_FRACTION.lo * mr2, ranges.INERTIA_FRACTION.hi * mr2
+        if ev[0] < lo or ev[2] > hi * (1 + 1e-9) or ev.sum() > 2.0 * mr2 * (1 + 1e-9):
+            raise InvalidModelError(
+                "inertia", f"principal moments {[float(f'{e:.6g}') for e in ev]} kg m^2 are not those of a "
+                           f"{mass:g} kg body inside its {radius:g} m sphere: each must lie in "
+                           f"[{lo:.4g}, {hi:.4g}] (1e-3..1 x mass radius^2) and their sum be <= {2 * mr2:.4g}")
         object.__setattr__(self, "inertia", J)
-        object.__setattr__(self, "radius", positive("radius", self.radius))
-        object.__setattr__(self, "isp", positive("isp", self.isp))
-        object.__setattr__(self, "v_max", positive("limits.v_max", self.v_max))
-        object.__setattr__(self, "w_max", positive("limits.w_max", self.w_max))
+        object.__setattr__(self, "isp", ranged("isp", self.isp, ranges.ISP))
+        object.__setattr__(self, "v_max", ranged("limits.v_max", self.v_max, ranges.SPEED))
+        object.__setattr__(self, "w_max", ranged("limits.w_max", self.w_max, ranges.RATE))
+        if self.propellant_mass is not None:
+            pm = ranged("propellant_mass", self.propellant_mass, ranges.PROPELLANT)
+            if pm >= mass:
+                raise InvalidModelError("propellant_mass", f"must be less than the vehicle's mass {mass:g} kg "
+                                                           f"(which includes it), got {pm:g}")
+            object.__setattr__(self, "propellant_mass", pm)
+        if self.camera is not None and not isinstance(self.camera, Camera):
+            raise InvalidModelError("camera", f"expected a Camera, got {type(self.camera).__name__}")
         thr = tuple(self.thrusters)
         if len(thr) == 0:
             raise InvalidModelError("thrusters", "at least one thruster is needed")
         for i, t in enumerate(thr):
             if not isinstance(t, Thruster):
                 raise InvalidModelError(f"thrusters[{i}]", f"expected a Thruster, got {type(t).__name__}")
+            d = float(np.linalg.norm(t.position))
+            if d > radius * (1 + 1e-9):
+                raise InvalidModelError(f"thrusters[{i}].position", f"is {d:.4g} m from the centre of mass, outside "
+                                                                   f"the vehicle's {radius:g} m sphere")
         object.__setattr__(self, "thrusters", thr)
         M = allocation_matrix(thr)
         rank = np.linalg.matrix_rank(M, tol=1e-9)
@@ -107,9 +183,10 @@ class Vehicle:
         """Largest force of each thruster [N], shape ``(n,)``."""
         return np.array([t.f_max for t in self.thrusters])
 
-    def with_mass_properties(self, mass: float, inertia: np.ndarray) -> "Vehicle":
+    def with_mass_properties(self, mass: float, inertia: np.ndarray) -> Vehicle:
         """A copy with other mass and inertia (for plant/model mismatch studies)."""
-        return Vehicle(self.name, mass, inertia, self.radius, self.isp, self.thrusters, self.v_max, self.w_max)
+        return Vehicle(self.name, mass, inertia, self.radius, self.isp, self.thrusters, self.v_max, self.w_max,
+                       self.propellant_mass, self.camera)
 
 
 def allocation_matrix(thrusters) -> np.ndarray:

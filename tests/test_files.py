@@ -17,9 +17,17 @@ from pathlib import Path
 import pytest
 import yaml
 
-import sim.files as files
+from sim import files
 from sim.cli import main
-from sim.files import InputError, Problem, StrictLoader, load_mission, load_station, load_vehicle, read_yaml
+from sim.files import (
+    InputError,
+    Problem,
+    StrictLoader,
+    load_mission,
+    load_station,
+    load_vehicle,
+    read_yaml,
+)
 
 REPO = Path(__file__).resolve().parents[1]
 MISSION = REPO / "missions" / "gateway.yaml"
@@ -214,13 +222,47 @@ def test_billion_laughs_is_rejected_fast(capsys, tmp_path):
     lines.append("thrusters: *j")
     p = write(tmp_path, "lol.yaml", "\n".join(lines) + "\n")
     t0 = time.perf_counter()
-    assert_rejected(capsys, p, "a", "anchors (&a) are not allowed")
+    # 1 + 9 * 10 nodes for a, ~9x more per level: g (9^7 ~ 4.8 M nodes) is the first past 1 M
+    lines = assert_rejected(capsys, p, "g[0]", f"expands (through its aliases) to more than {files.MAX_NODES} nodes")
+    assert "(line 7," in lines[0]
     assert time.perf_counter() - t0 < 2.0
 
 
-def test_alias_without_anchor_on_the_same_line_is_rejected(capsys, tmp_path):
-    p = write(tmp_path, "alias.yaml", "base: &b {f_max: 1}\nthrusters: [*b]\n")
-    assert_rejected(capsys, p, "base", "anchors")
+def test_aliases_are_expanded(tmp_path):
+    p = write(tmp_path, "alias.yaml", "base: &b {f_max: 1}\nthrusters: [*b, *b]\nv: &v [1, 2]\nw: *v\n")
+    d = read_yaml(p)
+    assert d["thrusters"] == [{"f_max": 1}, {"f_max": 1}] and d["w"] == [1, 2]
+
+
+def test_alias_node_limit_is_exact(tmp_path, monkeypatch):
+    monkeypatch.setattr(files._yaml, "MAX_NODES", 10)
+    # root mapping 1, key a 1, list 1 + 2 items, key b 1, alias 3 nodes: 9 nodes
+    assert read_yaml(write(tmp_path, "ok.yaml", "a: &x [1, 2]\nb: *x\n")) == {"a": [1, 2], "b": [1, 2]}
+    with pytest.raises(InputError) as ei:
+        read_yaml(write(tmp_path, "over.yaml", "a: &x [1, 2]\nb: *x\nc: *x\n"))  # 13 nodes
+    assert ei.value.problems[0].field == "c" and "more than 10 nodes" in ei.value.problems[0].message
+
+
+def test_recursive_and_undefined_aliases(capsys, tmp_path):
+    assert_rejected(capsys, write(tmp_path, "rec.yaml", "thrusters: &a [1, *a]\n"), "thrusters[1]", "contains it")
+    assert_rejected(capsys, write(tmp_path, "undef.yaml", "thrusters: *nope\n"), "thrusters", "no anchor")
+
+
+def test_alias_cannot_smuggle_depth(capsys, tmp_path):
+    deep = "[" * 15 + "]" * 15
+    p = write(tmp_path, "deep_alias.yaml", f"a: &d {deep}\nthrusters: [[[[[[[*d]]]]]]]\n")
+    assert_rejected(capsys, p, "thrusters[0][0][0][0][0][0][0]", "nested more than")
+
+
+def test_pyyaml_dump_with_shared_lists_is_accepted(tmp_path):
+    station = yaml.safe_load((REPO / "sim" / "data" / "gateway.yaml").read_text())
+    shared = [0.0, 0.0, 0.0, 1.0]
+    for b in station["bodies"]:
+        b["q"] = shared if b["shape"] == "box" and b["q"] == shared else b["q"]
+    text = yaml.safe_dump(station, sort_keys=False)
+    assert "&id001" in text and "*id001" in text
+    p = write(tmp_path, "dumped.yaml", text)
+    assert len(load_station(str(p)).bodies) == 26
 
 
 def test_duplicate_keys(capsys, tmp_path):
@@ -253,7 +295,9 @@ def test_huge_integer(capsys, tmp_path):
     text = VEHICLE_TEXT.replace("mass: 10.0", "mass: " + "9" * 5000)
     assert_rejected(capsys, write(tmp_path, "int.yaml", text), "mass", "cannot read the int")
     text = VEHICLE_TEXT.replace("mass: 10.0", "mass: " + "9" * 400)
-    assert_rejected(capsys, write(tmp_path, "int2.yaml", text), "mass", "must be finite")
+    assert_rejected(capsys, write(tmp_path, "int2.yaml", text), "mass", "more than 300 digits")
+    text = VEHICLE_TEXT.replace("mass: 10.0", "mass: 2e308")
+    assert_rejected(capsys, write(tmp_path, "float.yaml", text), "mass", "must be finite")
 
 
 def test_newlines_in_keys_stay_on_one_line(capsys, tmp_path):
@@ -277,27 +321,31 @@ def test_check_writes_nothing(capsys, tmp_path, monkeypatch):
 # --------------------------------------------------------------------------------------------
 
 def test_scalars_resolve_as_documented(tmp_path):
-    p = write(tmp_path, "s.yaml", "a: 1e-3\nb: 2E5\nc: 2001-01-01\nd: '1.5'\ne: .inf\nf: yes\ng: ~\nh: 0.5\ni: 12\nj: =\n")
+    p = write(tmp_path, "s.yaml", "a: 1e-3\nb: 2E5\nc: 2001-01-01\nd: '1.5'\ne: .inf\nf: yes\ng: ~\nh: 0.5\ni: 12\nj: =\n"
+                                  "k: true\nl: off\nm: '0x10'\nn: -0\no: +.5\n")
     d = read_yaml(p)
-    assert d == {"a": 1e-3, "b": 2e5, "c": "2001-01-01", "d": "1.5", "e": float("inf"), "f": True, "g": None,
-                 "h": 0.5, "i": 12, "j": "="}
+    # YAML 1.2 core: yes/off are strings, quoted numbers are strings
+    assert d == {"a": 1e-3, "b": 2e5, "c": "2001-01-01", "d": "1.5", "e": float("inf"), "f": "yes", "g": None,
+                 "h": 0.5, "i": 12, "j": "=", "k": True, "l": "off", "m": "0x10", "n": 0, "o": 0.5}
     assert type(d["i"]) is int and type(d["a"]) is float
 
 
 def test_strict_loader_with_yaml_load():
     assert yaml.load("a: [1, 2.5, x]\n", Loader=StrictLoader) == {"a": [1, 2.5, "x"]}
-    for text in ("a: &x 1\nb: *x\n", "a: !!str 1\n", "a: 1\na: 2\n", "1: 2\n"):
+    assert yaml.load("a: &x [1]\nb: *x\n", Loader=StrictLoader) == {"a": [1], "b": [1]}
+    for text in ("a: !!str 1\n", "a: 1\na: 2\n", "1: 2\n", "a: 0x10\n"):
         with pytest.raises(yaml.YAMLError):
             yaml.load(text, Loader=StrictLoader)
 
 
 def test_pure_python_parser_fallback_gives_the_same(monkeypatch, capsys, tmp_path):
     fast = read_yaml(MISSION)
-    monkeypatch.setattr(files, "_CParser", None)
+    monkeypatch.setattr(files._yaml, "_CParser", None)
     assert read_yaml(MISSION) == fast
     assert load_mission(MISSION).route_length == pytest.approx(41.305, abs=0.01)
-    assert_rejected(capsys, write(tmp_path, "a.yaml", "a: &x 1\nb: *x\n"), "a", "anchors")
+    assert_rejected(capsys, write(tmp_path, "a.yaml", "a: !x 1\n"), "a", "explicit YAML tags")
     assert_rejected(capsys, write(tmp_path, "d.yaml", "a: 1\na: 2\n"), "a", "duplicate key")
+    assert read_yaml(write(tmp_path, "al.yaml", "a: &x [1]\nb: *x\n")) == {"a": [1], "b": [1]}
 
 
 def test_input_error_format():

@@ -135,16 +135,15 @@ def test_limits_default_from_the_vehicle(tmp_path):
 
 def test_station_and_vehicle_paths_relative_to_the_mission(tmp_path, monkeypatch):
     (tmp_path / "craft").mkdir()
-    (tmp_path / "plans").mkdir()
     shutil.copy(REPO / "sim" / "data" / "gateway.yaml", tmp_path / "craft" / "gw.yaml")
     v = yaml.safe_load((REPO / "sim" / "data" / "default.yaml").read_text())
     v["radius"] = 0.25
     v["name"] = "smaller"
     write(tmp_path / "craft", v, "small.yaml")
     d = base()
-    d["station"] = "../craft/gw.yaml"
-    d["vehicle"] = "../craft/small.yaml"
-    p = write(tmp_path / "plans", d)
+    d["station"] = "craft/gw.yaml"
+    d["vehicle"] = "craft/../craft/small.yaml"      # '..' that stays inside the folder is fine
+    p = write(tmp_path, d)
     monkeypatch.chdir(REPO)  # resolution must not depend on the working directory
     m = load_mission(p)
     assert m.vehicle.name == "smaller"
@@ -255,16 +254,26 @@ def test_point_inside_a_keep_out_ellipsoid(capsys, tmp_path):
     assert_rejected(capsys, write(tmp_path, d), "inspection_points[2].r", "inside the keep-out ellipsoid of body 'HALO'")
 
 
-def test_point_closer_than_the_vehicle_radius_to_a_body(capsys, tmp_path):
-    # only reachable with an explicit keep-out tighter than the grown shape
-    station = {"name": "tight", "bodies": [{"name": "ball", "shape": "sphere", "center": [0, 0, 0], "radius": 1.0,
-                                            "keep_out": {"center": [0, 0, 0], "semi_axes": [1.01, 1.01, 1.01]}}]}
-    write(tmp_path, station, "tight.yaml")
-    d = base()
-    d["station"] = "tight.yaml"
-    d["inspection_points"] = d["inspection_points"][:3]
-    d["inspection_points"][1]["r"] = [1.2, 0.0, 0.0]
-    assert_rejected(capsys, write(tmp_path, d), "inspection_points[1].r", "closer than the vehicle radius 0.3")
+def test_point_closer_than_the_vehicle_radius_to_a_body():
+    # a file's keep-out must enclose the grown shape (tests/test_files_hardening.py), so this check
+    # of the value object is reached only through the Python API, with a keep-out taken as given
+    from qpmpc import (
+        Body,
+        Ellipsoid,
+        InspectionPoint,
+        InvalidModelError,
+        Limits,
+        Mission,
+        Sphere,
+        Station,
+    )
+    ident = [0.0, 0.0, 0.0, 1.0]
+    ball = Body("ball", Sphere(1.0), [0, 0, 0], ident, Ellipsoid([0, 0, 0], [1.01] * 3, ident))
+    v = load_vehicle("default")
+    pts = (InspectionPoint(0, 0, [3.0, 0, 0], ident, 1.0), InspectionPoint(10, 0, [1.2, 0, 0], ident, 1.0))
+    with pytest.raises(InvalidModelError) as ei:
+        Mission("m", "linger", pts, Station("tight", (ball,)), v, Limits(0.3, 0.15))
+    assert ei.value.field == "inspection_points[1].r" and "closer than the vehicle radius 0.3" in ei.value.problem
 
 
 @pytest.mark.parametrize("key, value, frag", [

@@ -10,7 +10,7 @@ import pytest
 import yaml
 from _helpers import shared_reference, write_yaml
 
-from qpmpc import Body, Box, Capsule, Cylinder, Sphere
+from qpmpc import Body, Box, Capsule, Cylinder, InvalidModelError, Sphere
 from qpmpc.rotation import quat_exp, quat_to_rot
 from qpmpc.station import enclosing_ellipsoid, shape_signed_distance
 from sim.cli import main
@@ -358,7 +358,20 @@ def test_too_many_distinct_derived_shapes(capsys, tmp_path):
     assert load_station(str(write(tmp_path, {"name": "s", "bodies": bodies}, "ok.yaml"))).bodies[19].name == "b19"
 
 
-def test_underivable_keep_out_is_an_input_error(capsys, tmp_path):
+def test_underivable_keep_out_is_an_input_error(capsys, tmp_path, monkeypatch):
+    import sim.files._load as load
+
+    def fail(*a, **k):
+        raise InvalidModelError("semi_axes", "every semi-axis must be > 0, got [0.0, 1.0, 1.0]")
+
+    d = small_station()
+    d["bodies"][3]["size"] = [1e-3, 1e4, 1.0]     # extreme but in range: derivable
+    assert load_station(str(write(tmp_path, d))).bodies[3].keep_out.semi_axes.max() > 5e3
+    monkeypatch.setattr(load, "derive_keep_out", fail)
+    assert_rejected(capsys, write(tmp_path, d, "s2.yaml"), "bodies[3].keep_out", "cannot derive")
+
+
+def test_sizes_out_of_range(capsys, tmp_path):
     d = small_station()
     d["bodies"][3]["size"] = [1e-300, 1e300, 1.0]
-    assert_rejected(capsys, write(tmp_path, d), "bodies[3].keep_out", "cannot derive")
+    assert_rejected(capsys, write(tmp_path, d), "bodies[3].size", "[0.001, 10000] m")

@@ -16,6 +16,11 @@ inertia: [[0.1989, 0.0, 0.0], [0.0, 0.185, 0.0], [0.0, 0.0, 0.2104]]   # kg m^2,
 radius: 0.3
 isp: 40.0
 limits: {v_max: 0.3, w_max: 0.15}
+# Propellant and camera as shared/CONTRACT.md ("Additions") gives them for the built-in vehicle:
+# a 0.5 kg tank (part of the 10 kg), the inspection camera along body +x (the attitudes of the
+# reference route point +x at the target), 60 deg full field of view, useful from 0.5 to 5.0 m.
+propellant_mass: 0.5
+camera: {boresight: [1.0, 0.0, 0.0], fov_deg: 60.0, range: [0.5, 5.0]}
 thrusters:
   - {position: [-0.17, 0.0, 0.12], direction: [1.0, 0.0, 0.0], f_max: 0.5}   # T0
   - {position: [-0.17, 0.0, -0.12], direction: [1.0, 0.0, 0.0], f_max: 0.5}   # T1
