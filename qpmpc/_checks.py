@@ -72,3 +72,27 @@ def unit_quaternion(field: str, value, tol: float = 1e-6) -> np.ndarray:
     if abs(norm - 1.0) > tol:
         raise InvalidModelError(field, f"quaternion [qx, qy, qz, qw] must have unit norm (|norm - 1| <= {tol:g}), got norm {norm:.9g}")
     return q
+
+
+def argument_number(name: str, value, *, low: float | None = None, high: float | None = None,
+                    low_open: bool = False, integer: bool = False) -> float:
+    """A finite real number (an integral one if ``integer``) within ``[low, high]`` (``low``
+    excluded if ``low_open``), or :class:`~qpmpc.errors.InvalidArgumentError` naming ``name``.
+    Bools and strings are not numbers."""
+    from .errors import InvalidArgumentError
+
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, _REAL):
+        raise InvalidArgumentError(name, f"expected {'an integer' if integer else 'a number'}, got {value!r}")
+    try:
+        v = float(value)
+    except OverflowError:
+        raise InvalidArgumentError(name, "must be finite, got an integer too large for a float") from None
+    if not math.isfinite(v):
+        raise InvalidArgumentError(name, f"must be finite, got {v}")
+    if integer and v != int(v):
+        raise InvalidArgumentError(name, f"expected an integer, got {value!r}")
+    if low is not None and (v < low or (low_open and v == low)):
+        raise InvalidArgumentError(name, f"must be {'>' if low_open else '>='} {low:g}, got {value!r}")
+    if high is not None and v > high:
+        raise InvalidArgumentError(name, f"must be <= {high:g}, got {value!r}")
+    return v

@@ -67,10 +67,6 @@ class RigidBodyModel:
     def n_u(self) -> int:
         return self.allocation.shape[1]
 
-    @property
-    def inertia_inv(self) -> np.ndarray:
-        return np.linalg.inv(self.inertia)
-
 
 def make_state(r, q, v=(0.0, 0.0, 0.0), w=(0.0, 0.0, 0.0)) -> np.ndarray:
     """Pack a 13-vector ``[r, q, v, w]``."""
@@ -253,32 +249,6 @@ class Dynamics:
         out[:, 3:10] = k[:, 3:10, 0]  # q', v'
         out[:, W_] = k[:, 0:3, 0]
         return out.reshape(lead + (NX,))
-
-    def jac_continuous(self, x: np.ndarray, u: np.ndarray):
-        """``(Fx, Fu)``: Jacobians of ``xdot`` w.r.t. the 13-state and the input, batched.
-
-        Explicit formulas, independent of the stage evaluation (``linearize`` does not use them).
-        """
-        batch = x.shape[:-1]
-        q = x[..., Q_]
-        w = x[..., W_]
-        Fx = np.zeros(batch + (NX, NX))
-        Fu = np.zeros(batch + (NX, self.n_u))
-        Fx[..., R_, V_] = np.eye(3)
-        wq = np.concatenate([w, np.zeros(batch + (1,))], axis=-1)
-        Fx[..., Q_, Q_] = 0.5 * quat_right(wq)
-        Fx[..., Q_, W_] = 0.5 * quat_left(q)[..., :, :3]
-        fb = u @ self.MF_m.T
-        fq = np.concatenate([fb, np.zeros(batch + (1,))], axis=-1)
-        # d/dq of vec(q * f * q^*) = Rm(f * q^*) + L(q * f) C
-        dq = quat_right(quat_mul(fq, quat_conj(q))) + quat_left(quat_mul(q, fq)) @ _CONJ
-        Fx[..., V_, Q_] = dq[..., :3, :]
-        Fu[..., V_, :] = quat_to_rot(q) @ self.MF_m
-        Jw = w @ self.J.T
-        # d/dw of -J^-1 (w x J w) = J^-1 ([J w]x - [w]x J)
-        Fx[..., W_, W_] = self.Jinv @ (skew(Jw) - skew(w) @ self.J)
-        Fu[..., W_, :] = self.JinvMt
-        return Fx, Fu
 
     # ---- discrete ---------------------------------------------------------------------------
     def _rk4(self, x: np.ndarray, u: np.ndarray, h, h3, hfac):

@@ -40,3 +40,18 @@ class ShapeError(QpmpcError, ValueError):
 
 class SolverError(QpmpcError, RuntimeError):
     """A QP backend could not be set up (not raised for an unsolved QP: see SolveStatus)."""
+
+
+class InvalidArgumentError(QpmpcError, ValueError):
+    """A public function or method of the library was called with a bad argument (wrong type,
+    shape, non-finite or out-of-range value, time going backwards, ...).
+
+    Attributes:
+        argument: the argument's name, e.g. ``"t"``, ``"x"`` or ``"MPCSettings.horizon"``.
+        problem: what is wrong, in words, quoting the value.
+    """
+
+    def __init__(self, argument: str, problem: str):
+        self.argument = argument
+        self.problem = problem
+        super().__init__(f"{argument}: {problem}")

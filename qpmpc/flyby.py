@@ -25,8 +25,15 @@ from dataclasses import dataclass
 import numpy as np
 
 from .dynamics import NDX
+from .errors import InvalidArgumentError
 from .mission import Mission
-from .mpc import MPCSettings, SequentialMPC
+from .mpc import (
+    _SETTINGS_RANGES,
+    MPCSettings,
+    SequentialMPC,
+    _check_mission,
+    _check_settings,
+)
 from .path import BlendedPath
 from .qp import SparseBuilder
 from .rotation import quat_error
@@ -65,6 +72,23 @@ class FlybySettings(MPCSettings):
     end_zone: float = 0.02
     osqp_rho: float = 0.1
 
+    def __post_init__(self):
+        _check_settings(self, _FLYBY_RANGES)
+        if self.a_accel is not None:
+            _check_settings_value(self, "a_accel")
+
+
+_FLYBY_RANGES = {**_SETTINGS_RANGES, "q_contour": (0.0, False, False), "q_lag": (0.0, False, False),
+                 "q_prog": (0.0, False, False), "r_vs": (0.0, False, False), "max_cut": (0.0, True, False),
+                 "a_brake": (0.0, True, False), "a_lat": (0.0, True, False), "v_cruise": (0.0, True, False),
+                 "end_zone": (0.0, False, False)}
+
+
+def _check_settings_value(st, name: str) -> None:
+    from ._checks import argument_number
+
+    argument_number(f"{type(st).__name__}.{name}", getattr(st, name), low=0.0, low_open=True)
+
 
 class FlybyMPC(SequentialMPC):
     """Flyby controller: contouring and lag errors versus progress, no stops until the last point."""
@@ -73,6 +97,9 @@ class FlybyMPC(SequentialMPC):
     n_vs = 1
 
     def __init__(self, mission: Mission, control_rate_hz: float = 10.0, settings: FlybySettings | None = None, **kw):
+        _check_mission(mission)
+        if settings is not None and not isinstance(settings, FlybySettings):
+            raise InvalidArgumentError("settings", f"expected FlybySettings (or None), got {type(settings).__name__}")
         settings = settings or FlybySettings()
         self.bpath = BlendedPath(mission.positions, np.array([p.q for p in mission.points]),
                                  np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,

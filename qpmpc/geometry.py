@@ -8,20 +8,30 @@ r"""Convex, conservative linear constraints from the planner's geometry.
   ``E`` is convex and lies in ``{n^T (p - p*) <= 0}``, so any ``p`` satisfying the row is outside
   ``E`` by at least ``margin`` along ``n``. This holds for *any* boundary point with its true
   normal; nearness only decides how conservative the row is. :func:`keepout_halfspaces` therefore
-  takes a fixed number of Newton steps towards the nearest point (within 1e-6 m of the exact
-  distance for aspect ratios up to 10, see :data:`KEEPOUT_NEWTON_STEPS`), then puts the point
-  exactly on the boundary (radial rescale) and uses the true normal there.
+  iterates Newton's method towards the nearest point until the step is below
+  :data:`KEEPOUT_NEWTON_TOL` (at most :data:`KEEPOUT_NEWTON_MAX` steps; the row's distance is then
+  within 1e-6 m of the exact one, tested up to aspect ratio 100), then puts the point exactly on
+  the boundary (radial rescale) and uses the true normal there.
   :func:`nearest_boundary_points` is the exact (converged) nearest point. If ``pbar`` is inside
   ``E`` (a bad prediction) the boundary point on the ray from ``c`` through ``pbar`` is used
   instead (still a tangent plane).
 
-* Keep-in: around a segment ``a -> b`` with unit axis ``t`` and normals ``e1, e2``, the regular
-  m-gon inscribed in the circle of radius ``r``:
+* Keep-in: the tube of the contract is the union over segments ``a -> b`` of the points whose
+  distance to the (clamped) segment is at most the radius interpolated at the clamped
+  projection, so past an end it is the ball of the end radius. Each stage gets the rows of one
+  segment (axis ``t``, normals ``d_j``), valid over an axial window ``[lo, hi]`` around its
+  prediction's projection (``+-reach``, clipped to ``[-f r_a, L + f r_b]``, ``f`` =
+  :data:`TUBE_END_REACH`):
 
-  .. math:: d_j^T (p - a) \le r \cos(\pi/m), \quad d_j = \cos(2\pi j/m) e_1 + \sin(2\pi j/m) e_2
+  .. math:: d_j^T (p - a) \le \rho \cos(\pi/m), \qquad lo \le t^T (p - a) \le hi
 
-  Every point satisfying all ``m`` rows is within ``r`` of the segment's line (the polygon is
-  inside the circle), so the rows are a restriction of the tube, never a relaxation.
+  with ``rho`` the smallest radius allowed anywhere in the window: the interpolated radius
+  at the window's ends inside ``[0, L]`` and ``sqrt(r_b^2 - (hi - L)^2)`` past ``b`` (the end ball;
+  likewise before ``a``), less ``shrink``. A point satisfying all ``m + 2`` rows is laterally within
+  ``rho`` of the axis (the polygon is inside its circumscribed circle) at an axial position in the
+  window, hence inside that segment's tube: the rows are a restriction of the tube, never a
+  relaxation, also past the ends, at the last point, around corners and on tapers; and ``rho``
+  is never negative, so the polygon is never empty (at worst the axis itself).
 
 Everything is vectorized over stages and ellipsoids (the arrays are tiny, so the cost is the
 number of numpy calls, not their size).
@@ -38,10 +48,20 @@ from .station import Ellipsoid
 _add = np.add.reduce
 _min = np.minimum.reduce
 
-#: Newton steps on the secular equation in :func:`keepout_halfspaces` (the first, from
-#: ``lambda = 0``, costs little). Four leave up to ~1e-4 m of extra conservativeness near the rim
-#: of a flat ellipsoid (aspect 10); five bring the worst case seen to ~1e-8 m.
-KEEPOUT_NEWTON_STEPS = 5
+#: Newton on the secular equation in :func:`keepout_halfspaces` stops when every row's step in
+#: ``lambda`` is below this fraction of its smallest ``a_i^2 + lambda`` (the iterates rise
+#: monotonically to the root, see there, so the step bounds the remaining error) ...
+KEEPOUT_NEWTON_TOL = 1e-10
+#: ... or after this many steps (a cap that slender ellipsoids, aspect 100, stay well below).
+KEEPOUT_NEWTON_MAX = 40
+
+#: half-width [m] of the axial window a stage's keep-in rows cover around its prediction's
+#: projection (the knot moves much less than this within one step)
+TUBE_REACH = 0.5
+#: the keep-in rows may reach past a segment's ends into the end balls by this fraction of the
+#: end radius (the lateral bound there is ``sqrt(1 - f^2) = 0.968`` of it), so that a stage at a
+#: point (holding at the last one, turning at a corner) is not pressed against an end plane
+TUBE_END_REACH = 0.25
 
 # rows of EllipsoidSet._pack (one column per ellipsoid)
 _C, _R, _A2, _IA2, _CL = slice(0, 3), slice(3, 12), slice(12, 15), slice(15, 18), slice(18, 21)
@@ -76,6 +96,7 @@ class EllipsoidSet:
         object.__setattr__(self, "_last_gather", [None])
         # level(): local coordinates scaled by the semi-axes, z = (p - c) @ (R / a)
         object.__setattr__(self, "_scaled_rot", R / a[:, None, :])
+        object.__setattr__(self, "_a_min", a.min(axis=1) if E else np.zeros(0))
 
     @classmethod
     def from_ellipsoids(cls, ellipsoids: list[Ellipsoid] | tuple[Ellipsoid, ...]) -> EllipsoidSet:
@@ -101,9 +122,6 @@ class EllipsoidSet:
         z = np.matmul(p[None, :, :] - self.centers[:, None, :], self._scaled_rot)    # (K, M, 3)
         z *= z
         return _add(z, axis=2).T
-
-    def subset(self, idx: np.ndarray) -> EllipsoidSet:
-        return EllipsoidSet(self.centers[idx], self.rotations[idx], self.semi_axes[idx])
 
 
 def nearest_boundary_points(p: np.ndarray, centers: np.ndarray, rotations: np.ndarray, semi_axes: np.ndarray,
@@ -169,10 +187,15 @@ def keepout_halfspaces(p: np.ndarray, ell: EllipsoidSet, idx: np.ndarray, margin
         position was inside the ellipsoid.
 
     Every row is the tangent plane at a point exactly on the boundary (to rounding) with the true
-    normal there, so it is safe whatever the point. The point is the nearest one up to
-    :data:`KEEPOUT_NEWTON_STEPS` Newton steps (a fixed count, no convergence test): the row's
-    distance from ``p`` is within 1e-6 m of the exact distance for points at least 1e-3 m
-    outside ellipsoids of aspect ratio up to 10. Inside points get the radial projection.
+    normal there, so it is safe whatever the point. The point is the nearest one to within
+    Newton's tolerance: ``phi(lam) = S(lam)^(-1/2)`` is concave and increasing (a power mean of
+    exponent -2 of the affine ``(a_i^2 + lam) / b_i``), so from ``lam = 0`` the iterates rise
+    monotonically to the root, never overshoot (``a^2 + lam`` stays positive) and converge
+    quadratically; they stop when every row's step is below :data:`KEEPOUT_NEWTON_TOL` of its
+    smallest ``a_i^2 + lam`` (at most :data:`KEEPOUT_NEWTON_MAX` steps; the test is one bound for
+    the whole grid, from the fifth step on). The row's distance from ``p`` is then within 1e-6 m of the exact distance (tested for
+    points at least 1e-3 m outside ellipsoids of aspect ratio up to 100). Inside points get the
+    radial projection.
 
     The whole ``(N, K)`` grid is computed at once, in a ``(3, N K)`` layout (components first;
     unused rows on ellipsoid 0, zeroed afterwards).
@@ -237,7 +260,7 @@ def keepout_halfspaces(p: np.ndarray, ell: EllipsoidSet, idx: np.ndarray, margin
         np.copyto(b, a2, where=inside)
     den = a2 + step
     w, wq = buf[0], buf[1]
-    for _ in range(KEEPOUT_NEWTON_STEPS - 1):
+    for i in range(KEEPOUT_NEWTON_MAX - 1):
         np.divide(b, den, out=w)
         w *= w
         np.divide(w, den, out=wq)
@@ -248,6 +271,10 @@ def keepout_halfspaces(p: np.ndarray, ell: EllipsoidSet, idx: np.ndarray, margin
         step *= S
         step /= SU[1]
         den += step
+        # tested from the fifth step on (fewer never meet the tolerance far from a sphere); one
+        # bound for the whole grid: the largest step against the smallest a_i^2 + lam
+        if i >= 3 and step.max() <= KEEPOUT_NEWTON_TOL * den.min():
+            break
     if any_inside:
         np.copyto(den, a2, where=inside)                 # lam = 0: radial projection below
     # y* = a^2 m with m = y / den, the (unnormalized) normal there; its level is sum a^2 m^2.
@@ -278,31 +305,49 @@ def keepout_halfspaces(p: np.ndarray, ell: EllipsoidSet, idx: np.ndarray, margin
     return G, h, active, inside
 
 
-def select_keepouts(p: np.ndarray, ell: EllipsoidSet, k_max: int, reach: float) -> np.ndarray:
-    """For each stage position, the indices of the ``k_max`` nearest ellipsoids within ``reach``.
+def select_keepouts(p: np.ndarray, ell: EllipsoidSet, k_max: int, reach: float) -> tuple[np.ndarray, bool]:
+    """For each stage position, the ellipsoids within ``reach`` of it, at most ``k_max``.
 
-    A cheap conservative bound (the centre distance minus the largest semi-axis never exceeds
-    the true distance) discards the far ones; the survivors are ranked by their exact distance,
-    so no ellipsoid within ``reach`` is missed when there are at most ``k_max`` of them. Returns
-    ``(N, k_max)`` with ``-1`` for unused rows.
+    The cheap bound ``(sqrt(level) - 1) a_min`` (a point at level ``L >= 1`` is at least that far
+    from the boundary: scale the ellipsoid about its centre) keeps every ellipsoid whose true
+    distance is within ``reach`` (and a few beyond, harmless: their rows are valid). Only a stage
+    with more than ``k_max`` candidates has its candidates' exact distances computed (nearest
+    boundary points); those beyond ``reach`` are dropped and the ``k_max`` nearest kept, so no
+    ellipsoid within ``reach`` is missed unless more than ``k_max`` are.
+
+    Returns:
+        ``(idx, saturated)``: ``(N, k_max)`` ellipsoid indices per stage in increasing order (so a
+        row keeps its ellipsoid from one stage to the next, as the warm start's dual shift
+        expects), ``-1`` for unused rows; ``saturated`` is True when some stage had more than
+        ``k_max`` ellipsoids truly within ``reach`` (the farthest were left out).
     """
+    p = np.asarray(p, dtype=float)
     N = len(p)
-    out = -np.ones((N, k_max), dtype=int)
+    idx = -np.ones((N, k_max), dtype=int)
     if len(ell) == 0 or k_max == 0:
-        return out
-    # cheap conservative bound first; the exact distance only ranks the survivors
-    d = np.linalg.norm(p[:, None, :] - ell.centers[None], axis=-1) - ell.bounding_radius[None]
-    for k in range(N):
-        cand = np.nonzero(d[k] <= reach)[0]
-        if cand.size == 0:
-            continue
-        ps, _, inside = nearest_boundary_points(np.repeat(p[k][None], cand.size, 0), ell.centers[cand],
-                                                ell.rotations[cand], ell.semi_axes[cand])
-        true = np.where(inside, 0.0, np.linalg.norm(ps - p[k], axis=1))
-        keep = cand[np.argsort(true)][: k_max]
-        keep = keep[np.sort(true)[: k_max] <= reach]
-        out[k, : keep.size] = keep
-    return out
+        return idx, False
+    lvl = ell.level(p)                                               # (N, E)
+    lower = (np.sqrt(lvl) - 1.0) * ell._a_min[None]
+    cand = lower <= reach
+    saturated = False
+    over = np.nonzero(cand.sum(axis=1) > k_max)[0]
+    if over.size:
+        ks, es = np.nonzero(cand[over])
+        ks = over[ks]
+        ps, _, inside = nearest_boundary_points(p[ks], ell.centers[es], ell.rotations[es], ell.semi_axes[es])
+        dist = np.full(cand.shape, np.inf)
+        dist[ks, es] = np.where(inside, 0.0, np.linalg.norm(ps - p[ks], axis=1))
+        within = dist[over] <= reach
+        saturated = bool((within.sum(axis=1) > k_max).any())
+        # the k_max nearest of those within reach
+        rank = np.argsort(np.where(within, dist[over], np.inf), axis=1, kind="stable")[:, :k_max]
+        keep = np.zeros_like(within)
+        np.put_along_axis(keep, rank, np.take_along_axis(within, rank, axis=1), axis=1)
+        cand[over] = keep
+    order = np.argsort(~cand, axis=1, kind="stable")[:, :k_max]      # candidates first, by index
+    used = np.take_along_axis(cand, order, axis=1)
+    idx[:, : order.shape[1]] = np.where(used, order, -1)
+    return idx, saturated
 
 
 def tube_directions(axis: np.ndarray, m: int) -> np.ndarray:
@@ -330,14 +375,16 @@ class Polyline:
     def __post_init__(self):
         pts = np.asarray(self.points, dtype=float)
         seg = np.diff(pts, axis=0)                                  # b - a per segment
-        radii = np.asarray(self.radii, dtype=float)
+        object.__setattr__(self, "radii", np.asarray(self.radii, dtype=float))
         lengths = np.linalg.norm(seg, axis=1)
         object.__setattr__(self, "_lengths", lengths)
         object.__setattr__(self, "_starts", pts[:-1])
         object.__setattr__(self, "_seg", seg)
         object.__setattr__(self, "_seg_sq", np.einsum("ni,ni->n", seg, seg))
         with np.errstate(divide="ignore", invalid="ignore"):
-            object.__setattr__(self, "_slope", np.abs(radii[1:] - radii[:-1]) / lengths)
+            axes = seg / lengths[:, None]
+        object.__setattr__(self, "_axes", axes)                     # unit axes
+        object.__setattr__(self, "_axis_off", np.einsum("ni,ni->n", axes, pts[:-1]))   # t . a
         object.__setattr__(self, "_dirs_cache", {})
         object.__setattr__(self, "_tube_cache", {})
 
@@ -413,20 +460,51 @@ class Polyline:
         return (1.0 - tau) * self.radii[seg] + tau * self.radii[seg + 1]
 
 
-def tube_rows(p: np.ndarray, seg: np.ndarray, path: Polyline, m: int, shrink: float = 0.0):
-    """Inscribed m-gon rows ``D p <= e`` around segment ``seg[k]`` for each stage position.
+def tube_rows(p: np.ndarray, seg: np.ndarray, path: Polyline, m: int, shrink: float = 0.0,
+              reach: float = TUBE_REACH):
+    """Keep-in rows ``D p <= e`` of segment ``seg[k]`` for each stage position ``p[k]`` (module doc).
 
-    The radius is the keep-in radius at the projection of ``p`` on the segment, less ``shrink``
-    (a guard for motion between knots, and for a radius that changes along the segment).
+    Each stage gets ``m`` polygon rows and two axial rows bounding ``t^T (p - a)`` to the window
+    ``[lo, hi]``: ``p``'s axial coordinate ``+-reach``, clipped to ``[-f r_a, L + f r_b]`` with
+    ``f`` = :data:`TUBE_END_REACH`. The polygon's circumradius is the smallest radius allowed in
+    the window (the interpolated radius inside the segment, the end ball's section past an end)
+    less ``shrink`` (a guard for motion between knots), never below 0.
 
     Returns:
-        ``(D, e)``: ``(N, m, 3)`` unit directions and ``(N, m)`` offsets [m].
+        ``(D, e)``: ``(N, m + 2, 3)`` unit row normals (the ``m`` polygon directions, then ``t`` and
+        ``-t``) and ``(N, m + 2)`` offsets [m].
     """
     seg = np.asarray(seg)
-    _, _, tau = path._fraction(p, seg)
-    r = path.radius_at(seg, tau) - shrink
-    r = r - path._slope.take(seg) * 0.5   # the radius may shrink by up to this within 0.5 m of the projection
+    a = path._starts.take(seg, axis=0)
+    tax = path._axes.take(seg, axis=0)
+    L = path._lengths.take(seg)
+    r0 = path.radii.take(seg)
+    r1 = path.radii.take(seg + 1)
+    s = _add((p - a) * tax, axis=1)                                  # axial coordinate [m]
+    d0, d1 = TUBE_END_REACH * r0, L + TUBE_END_REACH * r1
+    lo = np.minimum(np.maximum(s - reach, -d0), d1)
+    hi = np.minimum(np.maximum(s + reach, -d0), d1)
+    # the smallest radius allowed over [lo, hi]: the linear radius at the window's ends clamped to
+    # [0, L], and the end balls' sections at the window's ends past a or b
+    slope = (r1 - r0) / L
+    c_lo = np.minimum(np.maximum(lo, 0.0), L)
+    c_hi = np.minimum(np.maximum(hi, 0.0), L)
+    rad = np.minimum(r0 + slope * c_lo, r0 + slope * c_hi)
+    past = np.maximum(hi - L, 0.0)
+    before = np.maximum(-lo, 0.0)
+    rad = np.minimum(rad, np.sqrt(np.maximum(r1 * r1 - past * past, 0.0)))
+    rad = np.minimum(rad, np.sqrt(np.maximum(r0 * r0 - before * before, 0.0)))
+    rho = np.maximum(rad - shrink, 0.0)
     dirs, off = path.tube(m)
-    e = off.take(seg, axis=0)
-    e += (r * np.cos(np.pi / m))[:, None]
-    return dirs.take(seg, axis=0), e
+    n = len(seg)
+    D = np.empty((n, m + 2, 3))
+    e = np.empty((n, m + 2))
+    D[:, :m] = dirs.take(seg, axis=0)
+    e[:, :m] = off.take(seg, axis=0)
+    e[:, :m] += (rho * np.cos(np.pi / m))[:, None]
+    ta = path._axis_off.take(seg)
+    D[:, m] = tax
+    e[:, m] = ta + hi
+    D[:, m + 1] = -tax
+    e[:, m + 1] = -(ta + lo)
+    return D, e

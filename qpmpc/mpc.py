@@ -19,7 +19,17 @@ hold the plan the next step shifts from.
 
 Soft constraints use one non-negative slack per group (``box``, ``keep_out``, ``keep_in``) and
 stage with a large linear weight (exact penalty: zero slack whenever the hard problem is
-feasible) and a small quadratic one for conditioning.
+feasible) and a strong quadratic one (``slack_l2 = 1e5``) that conditions OSQP's iterations
+(docs/architecture.md, "Soft constraints").
+
+Public API contract (every misuse raises :class:`~qpmpc.errors.InvalidArgumentError`, naming the
+argument): ``t`` must be a finite real number, never decreasing from one step to the next (a
+repeated ``t`` re-solves at the same time); ``x`` must be 13 real numbers. A measured state that is
+not usable (non-finite entries, or a quaternion whose norm is off 1 by more than
+:data:`QUAT_NORM_TOL`) is treated as a sensor fault, not a misuse: a failed step
+(``SolveStatus.NON_FINITE``) that sends the shifted previous plan's command (zero thrust before
+any plan). A forward jump longer than the horizon's span re-initializes the plan from the mode's
+reference (as on the first step), so a step's work is bounded whatever ``t``.
 """
 
 from __future__ import annotations
@@ -30,12 +40,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ._checks import argument_number
 from .dynamics import NDX, Dynamics, RigidBodyModel, state_error, state_retract
+from .errors import InvalidArgumentError
 from .geometry import (
+    TUBE_REACH,
     EllipsoidSet,
     Polyline,
     keepout_halfspaces,
-    nearest_boundary_points,
+    select_keepouts,
     tube_rows,
 )
 from .mission import Mission
@@ -47,6 +60,17 @@ from .solvers import make_backend
 INF = np.inf
 GROUPS = ("box", "keep_out", "keep_in")
 _CHECKABLE = (SolveStatus.SOLVED, SolveStatus.MAX_ITER, SolveStatus.TIME_LIMIT, SolveStatus.SOLVED_INACCURATE)
+#: knot spacing [s] when ``MPCSettings.dt`` is None (the horizon's length is N times this)
+DEFAULT_KNOT_DT = 0.1
+#: the control rates the controller accepts [Hz] (each tested on a model flight,
+#: tests/test_mpc_api.py); the knots keep their spacing, the rate only sets how often it solves
+MIN_RATE_HZ = 1.0
+MAX_RATE_HZ = 200.0
+#: a measured quaternion whose norm is off 1 by more than this is refused (a failed step)
+QUAT_NORM_TOL = 1e-3
+#: tolerance of the re-check of the soft rows (velocity/rate boxes [m/s, rad/s], keep-out and
+#: keep-in rows [m]) on a returned solution, their slack included: absolute, no relative part
+SOFT_ROW_TOL = 1e-3
 
 
 @dataclass(frozen=True)
@@ -54,8 +78,11 @@ class MPCSettings:
     """Tuning of the controller. Units: s, m, N, rad.
 
     Attributes:
-        horizon: number of knots ``N``.
-        dt: spacing of the first knots [s] (defaults to the control period when None).
+        horizon: number of knots ``N`` (2 .. 500).
+        dt: spacing of the first knots [s]; None: :data:`DEFAULT_KNOT_DT` (0.1 s), so the horizon
+            keeps its length in seconds whatever the control rate (the rate only sets how often
+            the QP is solved; knots finer than the control period are never used: the spacing is
+            at least the control period, the time a command is held).
         dt_growth, dt_max: knot ``k`` spans ``min(dt * dt_growth**k, dt_max)`` [s]; a growth above
             1 gives fine knots where the command is decided and coarse ones far ahead, so a
             horizon of 20 knots can see the next corner (non-uniform knots are resampled by
@@ -67,10 +94,14 @@ class MPCSettings:
             below this [m].
         tube_sides: ``m`` of the inscribed polygon of the keep-in tube.
         tube_guard: the polygon's radius is reduced by this [m] to cover motion between knots.
+        tube_reach: half-width [m] of the axial window over which a stage's keep-in rows hold
+            (around its prediction; qpmpc/geometry.py ``tube_rows``): the polygon's radius is
+            the smallest keep-in radius over the window, so steep tapers stay non-empty.
         q_pos, q_att, q_vel, q_rate: diagonal state weights; ``terminal_factor`` scales Q_N.
         r_u: quadratic input weight; c_u: linear input weight (rewards low impulse: u >= 0, so
             sum(u) is the thrust magnitude); r_du: input-rate weight.
-        slack_l1, slack_l2: exact-penalty weight and conditioning weight of the slacks. The
+        Every weight must be finite and >= 0 (a negative one would make the QP non-convex).
+        slack_l1, slack_l2: exact-penalty weight (> 0) and conditioning weight of the slacks. The
             strong quadratic term matters for OSQP: with a large L1 weight alone the slack-bound
             duals make ADMM crawl (~800 iterations a step here); with it, ~25.
         hold_speed: velocity bound at stages where the reference is at rest [m/s]. A guard, not
@@ -98,6 +129,7 @@ class MPCSettings:
     keepout_reach: float = 3.0
     tube_sides: int = 8
     tube_guard: float = 0.02
+    tube_reach: float = TUBE_REACH
     q_pos: float = 200.0
     q_att: float = 20.0
     q_vel: float = 40.0
@@ -118,18 +150,45 @@ class MPCSettings:
     estimate_health: bool = True
 
     def __post_init__(self):
-        if int(self.horizon) < 2:
-            raise ValueError(f"horizon must be >= 2, got {self.horizon}")
-        if self.dt is not None and not self.dt > 0:
-            raise ValueError(f"dt must be > 0 [s], got {self.dt}")
-        if not (self.dt_growth >= 1.0 and self.dt_max > 0):
-            raise ValueError(f"dt_growth must be >= 1 and dt_max > 0, got {self.dt_growth}, {self.dt_max}")
-        if self.keepout_rows < 0 or self.tube_sides < 3:
-            raise ValueError("keepout_rows must be >= 0 and tube_sides >= 3")
-        if self.sqp_iterations < 1:
-            raise ValueError("sqp_iterations must be >= 1")
-        if not self.osqp_rho > 0:
-            raise ValueError(f"osqp_rho must be > 0, got {self.osqp_rho}")
+        _check_settings(self, _SETTINGS_RANGES)
+
+
+#: every numeric setting of :class:`MPCSettings`: (low, low excluded, integer); no upper bounds
+#: but the horizon's (its memory grows as N^2 in the pattern)
+_SETTINGS_RANGES = {
+    "horizon": (2, False, True), "dt_growth": (1.0, False, False), "dt_max": (0.0, True, False),
+    "keepout_margin": (0.0, False, False), "keepout_rows": (0, False, True), "keepout_reach": (0.0, False, False),
+    "tube_sides": (3, False, True), "tube_guard": (0.0, False, False), "tube_reach": (0.0, True, False),
+    "q_pos": (0.0, False, False), "q_att": (0.0, False, False), "q_vel": (0.0, False, False),
+    "q_rate": (0.0, False, False), "terminal_factor": (0.0, False, False), "r_u": (0.0, False, False),
+    "c_u": (0.0, False, False), "r_du": (0.0, False, False), "slack_l1": (0.0, True, False),
+    "slack_l2": (0.0, False, False), "hold_speed": (0.0, True, False), "sqp_iterations": (1, False, True),
+    "max_iter": (0, False, True), "time_limit": (0.0, False, False), "osqp_rho": (0.0, True, False),
+}
+MAX_HORIZON = 500
+
+
+def _check_mission(mission) -> None:
+    if not isinstance(mission, Mission):
+        raise InvalidArgumentError("mission", f"expected a qpmpc.Mission, got {type(mission).__name__}")
+
+
+def _check_settings(st, ranges: dict) -> None:
+    """Refuse bad settings with :class:`InvalidArgumentError` naming the field (weights must be
+    finite and non-negative: a negative one makes the QP non-convex, which OSQP reports only as an
+    exception code and a C-level factorization error)."""
+    name = type(st).__name__
+    for f, (low, low_open, integer) in ranges.items():
+        argument_number(f"{name}.{f}", getattr(st, f), low=low, low_open=low_open, integer=integer,
+                        high=MAX_HORIZON if f == "horizon" else None)
+    if st.dt is not None:
+        argument_number(f"{name}.dt", st.dt, low=0.0, low_open=True)
+    if st.solver not in ("osqp", "clarabel"):
+        raise InvalidArgumentError(f"{name}.solver", f"expected 'osqp' or 'clarabel', got {st.solver!r}")
+    if not isinstance(st.solver_settings, dict):
+        raise InvalidArgumentError(f"{name}.solver_settings", f"expected a dict, got {st.solver_settings!r}")
+    if not isinstance(st.estimate_health, (bool, np.bool_)):
+        raise InvalidArgumentError(f"{name}.estimate_health", f"expected True or False, got {st.estimate_health!r}")
 
 
 @dataclass(frozen=True)
@@ -141,17 +200,48 @@ class ControlOutput:
     info: StepInfo
 
 
-def _structural_mask(dyn: Dynamics, rng: np.random.Generator):
-    """Entries of A, B that can be non-zero for some state and input (union over random draws)."""
+def _structural_mask(dyn: Dynamics) -> tuple[np.ndarray, np.ndarray]:
+    """Entries of ``A``, ``B`` (error state, one RK4 step) that the model's structure lets be non-zero.
+
+    From the equations (docs/architecture.md, "The model"): the rotational part ``(dtheta, dw)``
+    depends on neither position nor velocity, and the input reaches it only through
+    ``b = J^-1 M_tau u``; the velocity depends on the attitude, the rate (through the attitude
+    within the step) and both ``a = M_F u / m`` and ``b``; ``dr+/dr = I``, ``dr+/dv = h I`` and
+    ``dv+/dv = I`` exactly (diagonal). Column ``i`` of ``B`` is therefore zero in the rotational
+    rows iff thruster ``i`` makes no torque, and in the translational rows iff it makes neither
+    force nor torque. Every other entry of a block is taken as non-zero (a superset: an entry
+    that happens to vanish keeps its place, which costs nothing but a stored zero).
+    """
+    I3 = np.eye(3, dtype=bool)
+    F3 = np.ones((3, 3), dtype=bool)
     mA = np.zeros((NDX, NDX), bool)
+    # rows (dr, dth, dv, dw) x columns (dr, dth, dv, dw)
+    layout = {(0, 0): I3, (0, 1): F3, (0, 2): I3, (0, 3): F3,
+              (1, 1): F3, (1, 3): F3,
+              (2, 1): F3, (2, 2): I3, (2, 3): F3,
+              (3, 3): F3}
+    for (bi, bj), blk in layout.items():
+        mA[3 * bi:3 * bi + 3, 3 * bj:3 * bj + 3] = blk
+    torque = np.any(dyn.JinvMt != 0.0, axis=0)
+    force = np.any(dyn.MF_m != 0.0, axis=0)
     mB = np.zeros((NDX, dyn.n_u), bool)
-    for _ in range(3):
-        x = np.concatenate([rng.normal(size=3), quat_normalize(rng.normal(size=4)), rng.normal(size=3), rng.normal(size=3)])
-        u = rng.uniform(0.1, 1.0, dyn.n_u)
-        _, A, B = dyn.linearize(x, u)
-        mA |= A != 0.0
-        mB |= B != 0.0
+    mB[np.r_[0:3, 6:9]] = (force | torque)[None]
+    mB[np.r_[3:6, 9:12]] = torque[None]
     return mA, mB
+
+
+def _check_mask(dyn: Dynamics, mA: np.ndarray, mB: np.ndarray, rng: np.random.Generator, draws: int = 4) -> None:
+    """Raise if a linearization at random states and inputs has a non-zero outside the mask
+    (values outside the pattern would otherwise be dropped without a word)."""
+    x = np.concatenate([rng.normal(size=(draws, 3)), quat_normalize(rng.normal(size=(draws, 4))),
+                        rng.normal(size=(draws, 3)), rng.normal(scale=0.3, size=(draws, 3))], axis=1)
+    u = rng.uniform(0.1, 1.0, (draws, dyn.n_u))
+    _, A, B = dyn.linearize(x, u)
+    out_a = np.any(A[:, ~mA] != 0.0)
+    out_b = np.any(B[:, ~mB] != 0.0)
+    if out_a or out_b:
+        raise RuntimeError("the model's Jacobians have non-zeros outside the structural mask "
+                           f"({'A' if out_a else ''}{'B' if out_b else ''}): the mask is out of date with qpmpc/dynamics.py")
 
 
 class SequentialMPC:
@@ -166,11 +256,21 @@ class SequentialMPC:
 
     def __init__(self, mission: Mission, control_rate_hz: float = 10.0, settings: MPCSettings | None = None,
                  *, model_vehicle=None):
+        from .vehicle import Vehicle
+
+        _check_mission(mission)
+        rate = argument_number("control_rate_hz", control_rate_hz, low=MIN_RATE_HZ, high=MAX_RATE_HZ)
+        if settings is not None and not isinstance(settings, MPCSettings):
+            raise InvalidArgumentError("settings", f"expected MPCSettings (or None), got {type(settings).__name__}")
+        if model_vehicle is not None and not isinstance(model_vehicle, Vehicle):
+            raise InvalidArgumentError("model_vehicle", f"expected a qpmpc.Vehicle (or None), got {type(model_vehicle).__name__}")
         self.mission = mission
         self.settings = settings or MPCSettings()
         st = self.settings
-        self.control_dt = 1.0 / float(control_rate_hz)
-        self.dt = st.dt if st.dt is not None else self.control_dt
+        self.control_dt = 1.0 / rate
+        # the knots keep their length in seconds whatever the rate, and are never finer than the
+        # control period (the time a command is held)
+        self.dt = max(float(st.dt) if st.dt is not None else DEFAULT_KNOT_DT, self.control_dt)
         self.N = int(st.horizon)
         self.knot_dt = np.minimum(self.dt * st.dt_growth ** np.arange(self.N), max(st.dt_max, self.dt))
         self.uniform = bool(np.all(self.knot_dt == self.dt))
@@ -180,6 +280,9 @@ class SequentialMPC:
         self.dyn = Dynamics(RigidBodyModel.from_vehicle(veh), self.dt)
         self.nu = veh.n_thrusters
         self.f_max = veh.f_max.copy()
+        #: what set_health was told (True = usable); kept by reset()
+        self.told_healthy = np.ones(self.nu, dtype=bool)
+        #: the mask the QP plans with: told and not inferred failed
         self.health = np.ones(self.nu, dtype=bool)
         self.v_max = mission.limits.v_max
         self.w_max = mission.limits.w_max
@@ -202,8 +305,11 @@ class SequentialMPC:
         self._t_plan: float | None = None
         self._z_prev: np.ndarray | None = None
         self._y_prev: np.ndarray | None = None
+        self._z_warm: np.ndarray | None = None
+        self._y_warm: np.ndarray | None = None
         self._u_prev = np.zeros(self.nu)
         self._x_prev: np.ndarray | None = None
+        self._last_fail: ControlOutput | None = None
         self.estimator = None
         if self.settings.estimate_health:
             from .health import ThrusterHealthEstimator
@@ -218,7 +324,9 @@ class SequentialMPC:
         st, N, nu = self.settings, self.N, self.nu
         nd = NDX + self.n_s
         nuu = nu + self.n_vs
-        K, m = st.keepout_rows, st.tube_sides
+        # keep-in rows per stage: the polygon's sides and the two axial rows (geometry.tube_rows)
+        K, m = st.keepout_rows, st.tube_sides + 2
+        self.n_tube = m
         self.nd, self.nuu = nd, nuu
         # variable offsets
         self.ix = lambda k: k * nd
@@ -238,7 +346,8 @@ class SequentialMPC:
         mrows = r
         self.n_var, self.n_con = n, mrows
         A = SparseBuilder((mrows, n))
-        mA, mB = _structural_mask(self.dyn, np.random.default_rng(12345))
+        mA, mB = _structural_mask(self.dyn)
+        _check_mask(self.dyn, mA, mB, np.random.default_rng(12345))
         self._maskA, self._maskB = mA, mB
         ai, aj = np.nonzero(mA)
         bi, bj = np.nonzero(mB)
@@ -305,6 +414,9 @@ class SequentialMPC:
         if not (rows["init"][0] == 0 and rows["dyn"][0] == rows["init"][1] and rows["thrust"][0] == rows["dyn"][1]):
             raise RuntimeError("layout: the hard rows must come first")  # a layout edit broke _check
         self._hard_eq_end = rows["thrust"][1]
+        if not (rows["box"][0] == rows["thrust"][1] and rows["ko"][0] == rows["box"][1] and rows["tube"][0] == rows["ko"][1]):
+            raise RuntimeError("layout: the soft rows must follow the hard rows")
+        self._soft_end = rows["tube"][1]
         self._prepare_buffers()
 
     def _prepare_buffers(self):
@@ -371,7 +483,7 @@ class SequentialMPC:
     def _shift_map_rows(self) -> np.ndarray:
         src = -np.ones(self.n_con, dtype=int)
         for name, per in (("dyn", self.nd), ("thrust", self.nuu), ("box", 12), ("ko", self.settings.keepout_rows),
-                          ("tube", self.settings.tube_sides), ("slack", 3), ("prog", self.n_s)):
+                          ("tube", self.n_tube), ("slack", 3), ("prog", self.n_s)):
             r0, r1 = self.rows[name]
             if per == 0:
                 continue
@@ -388,12 +500,22 @@ class SequentialMPC:
     # ------------------------------------------------------------------------------------------
     # public API
     # ------------------------------------------------------------------------------------------
-    def set_health(self, healthy: np.ndarray):
-        """Tell the controller which thrusters work (``False`` = known failed, forced to 0 N)."""
-        h = np.asarray(healthy, dtype=bool)
-        if h.shape != (self.nu,):
-            raise ValueError(f"health mask must have shape ({self.nu},), got {h.shape}")
-        self.health = h.copy()
+    def set_health(self, healthy) -> None:
+        """Tell the controller which thrusters work (``False`` = known failed, forced to 0 N).
+
+        What it is told is kept (also by :meth:`reset`); the QP plans with the told mask less the
+        thrusters its own estimate has inferred failed.
+        """
+        h = np.asarray(healthy)
+        if h.shape != (self.nu,) or h.dtype.kind not in "bui" or not np.all((h == 0) | (h == 1)):
+            raise InvalidArgumentError("healthy", f"expected {self.nu} booleans (True = usable), got {np.asarray(healthy).tolist()!r}")
+        self.told_healthy = h.astype(bool)
+        self.health = self.told_healthy & ~self.inferred_failed
+
+    @property
+    def believed_failed(self) -> tuple:
+        """Indices of the thrusters the controller plans without (told or inferred), ascending."""
+        return tuple(int(i) for i in np.flatnonzero(~self.health))
 
     @property
     def knot_times(self) -> np.ndarray:
@@ -403,9 +525,10 @@ class SequentialMPC:
     def reset(self):
         """Forget the plan, the warm start, the solver's internal state and the health estimate.
 
-        The backend is set up afresh (its last iterate and adapted rho would otherwise make the
-        first solves differ from a new controller's); this is the only ``setup()`` after
-        construction and never happens inside ``step``.
+        What :meth:`set_health` was told is kept (a thruster told failed stays failed); what the
+        estimate inferred is forgotten. The backend is set up afresh (its last iterate and adapted
+        rho would otherwise make the first solves differ from a new controller's); this is the
+        only ``setup()`` after construction and never happens inside ``step``.
         """
         st = self.settings
         qp = self.qp
@@ -414,27 +537,41 @@ class SequentialMPC:
         self.backend = make_backend(st.solver, self.qp, **self._backend_settings())
         if st.time_limit or st.max_iter:
             self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)
-        self.health = np.ones(self.nu, dtype=bool)
         self._xbar = self._ubar = self._sbar = None
         self._x_ext = None
         self._t_plan = None
         self._z_prev = self._y_prev = None
+        self._z_warm = self._y_warm = None
         self._u_prev = np.zeros(self.nu)
         self._x_prev = None
+        self._last_fail = None
         self.qp_failures = 0
         self.qp_inexact = 0
         if self.estimator is not None:
             self.estimator.reset()
         self.inferred_failed[:] = False
+        self.health = self.told_healthy.copy()
 
-    def step(self, x: np.ndarray, t: float) -> ControlOutput:
-        """One control step from the measured 13-state ``x`` at time ``t`` [s]."""
+    def step(self, x, t) -> ControlOutput:
+        """One control step from the measured 13-state ``x`` at time ``t`` [s].
+
+        Raises :class:`~qpmpc.errors.InvalidArgumentError` for a ``t`` that is not a finite real
+        number or is earlier than the previous step's, and for an ``x`` that is not 13 real
+        numbers. Non-finite entries or a quaternion norm off 1 by more than
+        :data:`QUAT_NORM_TOL` make a failed step instead (a sensor fault: the shifted previous
+        plan's command, status ``NON_FINITE``). A jump forward by more than the horizon's span
+        re-initializes the plan from the reference (the work per step stays bounded).
+        An interrupt (SIGINT) during the solve is raised as ``KeyboardInterrupt``.
+        """
         t_start = time.perf_counter()
-        x = np.asarray(x, dtype=float)
-        if x.shape != (13,) or not np.all(np.isfinite(x)):
+        t = self._check_time(t)
+        x = self._check_state_shape(x)
+        problem = self._state_problem(x)
+        if problem:
             if self._xbar is not None:
                 self._shift_blind(t)
-            return self._fail_step(t, t_start, SolveResult(SolveStatus.NON_FINITE, message="measured state is not a finite 13-vector"))
+            self._x_prev = None  # no residual across an unusable measurement
+            return self._fail_step(t, t_start, SolveResult(SolveStatus.NON_FINITE, message=problem))
         self._shift(x, t)
         info = None
         for it in range(self.settings.sqp_iterations):
@@ -449,6 +586,34 @@ class SequentialMPC:
         plan = self._current_plan(t)
         return ControlOutput(u0.copy(), plan, info)
 
+    def _check_time(self, t) -> float:
+        t = argument_number("t", t)
+        if self._t_plan is not None and t < self._t_plan:
+            raise InvalidArgumentError("t", f"time went backwards: {t!r} s after a step at {self._t_plan!r} s "
+                                            "(call reset() to start again)")
+        return t
+
+    def _check_state_shape(self, x) -> np.ndarray:
+        try:
+            if isinstance(x, (str, bytes)):
+                raise TypeError
+            arr = np.asarray(x, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raise InvalidArgumentError("x", f"expected 13 numbers [r, q, v, w], got {x!r}") from None
+        if arr.shape != (13,):
+            raise InvalidArgumentError("x", f"expected 13 numbers [r, q, v, w], got shape {arr.shape}")
+        return arr
+
+    @staticmethod
+    def _state_problem(x: np.ndarray) -> str | None:
+        """Why a measured state cannot be used (None if it can)."""
+        if not math.isfinite(float(x.sum())):
+            return "measured state has non-finite entries"
+        nq = math.sqrt(float(x[3:7] @ x[3:7]))
+        if abs(nq - 1.0) > QUAT_NORM_TOL:
+            return f"measured quaternion has norm {nq:.6g} (off 1 by more than {QUAT_NORM_TOL:g})"
+        return None
+
     # ------------------------------------------------------------------------------------------
     # internals
     # ------------------------------------------------------------------------------------------
@@ -462,6 +627,13 @@ class SequentialMPC:
         return xs, np.zeros((self.N, self.nuu)), None
 
     def _shift(self, x: np.ndarray, t: float):
+        if self._xbar is not None and t - self._t_plan > self._knot_times[-1]:
+            # a jump past the plan's end: nothing of the old plan is left to shift (and shifting
+            # would integrate once per knot of the gap). Start again from the reference, keeping
+            # the health estimate; no residual across the gap.
+            self._xbar = None
+            self._z_prev = self._y_prev = None
+            self._x_prev = None
         if self._xbar is None:
             self._xbar, self._ubar, self._sbar = self._initial_guess(x, t)
             self._x_ext = None
@@ -608,14 +780,14 @@ class SequentialMPC:
         n_inside = 0
         ko_saturated = False
         if K:
-            idx, ko_saturated = self._select_keepouts(pbar)
+            idx, ko_saturated = select_keepouts(pbar, self.ellipsoids, K, st.keepout_reach)
             G, h, active, inside = keepout_halfspaces(pbar, self.ellipsoids, idx, st.keepout_margin)
             n_inside = int(inside.sum())
             V[blk["ko_x"]] = G.ravel()
             self._l_ko[:] = np.where(active, h - np.einsum("nki,ni->nk", G, pbar), -INF).ravel()
         # keep-in tube (soft)
         seg = self._tube_segments(tk, pbar)
-        D, e = tube_rows(pbar, seg, self.path, st.tube_sides, shrink=st.tube_guard)
+        D, e = tube_rows(pbar, seg, self.path, st.tube_sides, shrink=st.tube_guard, reach=st.tube_reach)
         V[blk["tube_x"]] = D.ravel()
         self._u_tube[:] = (e - np.einsum("nki,ni->nk", D, pbar)).ravel()
         # progress bounds (flyby)
@@ -629,8 +801,8 @@ class SequentialMPC:
         problem = self.backend.update(Px=Px, Ax=Ax)
         update_ms = 1e3 * (time.perf_counter() - tu0)  # OSQP's own work: copying and refactoring the KKT
         if problem is not None:
-            return self._record_fail(t, t_start, SolveResult(SolveStatus.ERROR, message=problem), tl1 - tl0, time.perf_counter() - tl1)
-        if getattr(self, "_z_warm", None) is not None:
+            return self._record_fail(x, t, t_start, SolveResult(SolveStatus.ERROR, message=problem), tl1 - tl0, time.perf_counter() - tl1)
+        if self._z_warm is not None:
             self.backend.warm_start(self._z_warm, self._y_warm)
         elif self._z_prev is not None:
             self.backend.warm_start(np.zeros(self.n_var), self._y_prev)
@@ -645,7 +817,7 @@ class SequentialMPC:
         build_ms = 1e3 * (t_after - tl1) - res.solve_ms - update_ms
         res, usable = self._check(z, res, Ax)
         if not usable:
-            return self._record_fail(t, t_start, res, tl1 - tl0, build_ms / 1e3)
+            return self._record_fail(x, t, t_start, res, tl1 - tl0, build_ms / 1e3)
         if not res.status.ok:
             # stopped by the iteration budget (or inaccurate) but finite and within the hard
             # rows: a usable, suboptimal plan. Not solved to tolerance, so it still counts.
@@ -673,12 +845,11 @@ class SequentialMPC:
         slack["keep_out_rows_saturated"] = bool(ko_saturated)
         slack["keep_out_inside"] = n_inside
         total = 1e3 * (time.perf_counter() - t_start)
-        return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1, update_ms)
+        return StepInfo(res, False, slack, 1e3 * (tl1 - tl0), build_ms, total, it + 1, update_ms, self.believed_failed)
 
     def _record_qp(self, t: float, z, y, res: SolveResult) -> None:
         """Hand the QP just solved, its warm start and its answer to ``self.record_qp``."""
-        zw = getattr(self, "_z_warm", None)
-        yw = getattr(self, "_y_warm", None)
+        zw, yw = self._z_warm, self._y_warm
         if zw is None and self._z_prev is not None:  # the warm start _iterate gave the backend
             zw, yw = np.zeros(self.n_var), self._y_prev
         qp = self.qp
@@ -691,8 +862,15 @@ class SequentialMPC:
         """Re-check what the backend returned: ``(result, usable)``.
 
         SOLVED results and budget-terminated ones (MAX_ITER, TIME_LIMIT, SOLVED_INACCURATE) are
-        usable only if finite and within tolerance on every hard row (initial state, dynamics,
-        thrust bounds, slack signs); anything else is not.
+        usable only if finite and within tolerance on every row that is flown:
+
+        * the hard rows (initial state, dynamics, thrust bounds; 1e-3 absolute plus 1e-3 relative
+          to the bound) and the slack signs (1e-3);
+        * the soft rows, slack included: velocity and rate boxes, keep-out half-spaces and keep-in
+          rows, within :data:`SOFT_ROW_TOL` (1e-3 m or m/s, absolute). The slack a plan used is
+          reported in ``StepInfo.slack`` for the monitor to judge.
+
+        Anything else is not usable (a failed step: the shifted previous plan is flown).
         """
         if res.status not in _CHECKABLE:
             return res, False
@@ -701,80 +879,69 @@ class SequentialMPC:
         self._A_csc.data[:] = Ax
         Az = self._A_csc @ z
         l, u = self.qp.l, self.qp.u
-        # the hard rows: init, dynamics and thrust (contiguous from row 0, finite bounds), and the
-        # slack signs (l = 0, u = +inf); tolerance 1e-3 absolute plus 1e-3 relative to the bound
         h1 = self._hard_eq_end
         a, lo, hi = Az[:h1], l[:h1], u[:h1]
         viol = np.maximum(lo - a, a - hi)
         tol = 1e-3 + 1e-3 * np.maximum(np.abs(lo), np.abs(hi))
         s0, s1 = self.rows["slack"]
         vs = -Az[s0:s1]
-        worst = max(float((viol - tol).max()), float(vs.max()) - 1e-3)
+        # soft rows (box .. tube, contiguous after the hard rows): one side is infinite
+        r1 = self._soft_end
+        sa = Az[h1:r1]
+        sv = np.maximum(l[h1:r1] - sa, sa - u[h1:r1])
+        worst = max(float((viol - tol).max()), float(vs.max()) - 1e-3, float(sv.max()) - SOFT_ROW_TOL)
         if not worst > 0.0 and math.isfinite(worst):
             return res, True
-        bad = int((viol > tol).sum() + (vs > 1e-3).sum())
-        worst_v = max(float(viol.max()), float(vs.max()))
+        bad_hard = int((viol > tol).sum() + (vs > 1e-3).sum())
+        bad_soft = int((sv > SOFT_ROW_TOL).sum())
+        worst_v = max(float(viol.max()), float(vs.max()), float(sv.max()))
         return SolveResult(SolveStatus.CONSTRAINT_VIOLATION, res.iterations, res.primal_residual, res.dual_residual,
-                           res.objective, res.solve_ms, f"{bad} hard rows violated, worst {worst_v:.3g}"), False
+                           res.objective, res.solve_ms,
+                           f"{bad_hard} hard and {bad_soft} soft rows violated, worst {worst_v:.3g}"), False
 
-    def _record_fail(self, t, t_start, res: SolveResult, lin_s: float, build_s: float):
+    def _record_fail(self, x: np.ndarray | None, t, t_start, res: SolveResult, lin_s: float, build_s: float):
+        """A failed step: keep the shifted previous plan (already in ``_xbar``/``_ubar``), drop the
+        warm start and send the plan's first command. ``x`` is the step's measurement (None if it
+        was unusable): the next step's health residual pairs it with this command."""
         self.qp_failures += 1
-        # keep the shifted previous plan (already in _xbar/_ubar); drop the warm start
         self._z_prev = self._y_prev = None
-        self._z_warm = None
+        self._z_warm = self._y_warm = None
         total = 1e3 * (time.perf_counter() - t_start)
-        info = StepInfo(res, True, {g: float("nan") for g in GROUPS}, 1e3 * lin_s, 1e3 * build_s, total, 1)
+        info = StepInfo(res, True, {g: float("nan") for g in GROUPS}, 1e3 * lin_s, 1e3 * build_s, total, 1,
+                        believed_failed=self.believed_failed)
         u0 = np.clip(np.nan_to_num(self._ubar[0, :self.nu], nan=0.0), 0.0, self.f_max * self.health)
         self._u_prev = u0
+        self._x_prev = None if x is None else x.copy()
         self._last_fail = ControlOutput(u0.copy(), self._current_plan(t), info)
 
     def _fail_step(self, t, t_start, res):
+        """A step whose measured state is unusable (never a residual from it)."""
         if self._xbar is None:  # nothing to fall back on yet: no thrust
             self.qp_failures += 1
-            info = StepInfo(res, True, {g: float("nan") for g in GROUPS}, 0.0, 0.0, 1e3 * (time.perf_counter() - t_start), 1)
+            self._u_prev = np.zeros(self.nu)
+            self._x_prev = None
+            info = StepInfo(res, True, {g: float("nan") for g in GROUPS}, 0.0, 0.0, 1e3 * (time.perf_counter() - t_start), 1,
+                            believed_failed=self.believed_failed)
             return ControlOutput(np.zeros(self.nu), Plan(t, self.dt, np.full((self.N + 1, 13), np.nan),
                                                          np.zeros((self.N, self.nu)), offsets=self._knot_times.copy()), info)
-        self._record_fail(t, t_start, res, 0.0, 0.0)
+        self._record_fail(None, t, t_start, res, 0.0, 0.0)
         return self._last_fail
 
     def _shift_blind(self, t: float):
-        """Shift the previous plan to ``t`` without a measurement (a bad state was given)."""
+        """Shift the previous plan to ``t`` without a measurement (a bad state was given).
+
+        Past the plan's end there is nothing to shift: the plan is dropped (zero thrust until a
+        usable state re-initializes it)."""
+        if t - self._t_plan > self._knot_times[-1]:
+            self._xbar = self._ubar = self._sbar = None
+            self._t_plan = t
+            self._x_ext = None
+            self._z_prev = self._y_prev = None
+            self._z_warm = self._y_warm = None
+            return
         self._shift_plan(t)
         self._x_ext = None
         self._z_warm = self._y_warm = None
-
-    def _select_keepouts(self, pbar: np.ndarray):
-        """The same ellipsoids for every stage: those within reach of the horizon's span.
-
-        Distance lower bound ``(sqrt(level) - 1) * a_min`` (exact scaling argument: the point at
-        level L is at least that far from the boundary) measured from the centre of the ball
-        enclosing the predicted positions, less its radius.
-        """
-        K = self.settings.keepout_rows
-        ell = self.ellipsoids
-        N = len(pbar)
-        idx = -np.ones((N, K), dtype=int)
-        if len(ell) == 0:
-            return idx, False
-        c = 0.5 * (pbar.min(axis=0) + pbar.max(axis=0))
-        rad = 0.5 * float(np.linalg.norm(pbar.max(axis=0) - pbar.min(axis=0)))
-        lvl = ell.level(c[None])[0]
-        lower = (np.sqrt(lvl) - 1.0) * ell.semi_axes.min(axis=1) - rad
-        cand = np.nonzero(lower <= self.settings.keepout_reach)[0]
-        if len(cand) > K:
-            # too many by the cheap bound: rank the candidates by their true distance from the
-            # span's centre (exact nearest boundary points), so none truly within reach is lost
-            # while at most K are
-            ps, _, inside = nearest_boundary_points(np.repeat(c[None], len(cand), 0), ell.centers[cand],
-                                                    ell.rotations[cand], ell.semi_axes[cand])
-            dist = np.where(inside, 0.0, np.linalg.norm(ps - c, axis=1)) - rad
-            order = np.argsort(dist)
-            saturated = bool(np.sum(dist <= self.settings.keepout_reach) > K)
-            cand = cand[order][:K]
-        else:
-            saturated = False
-        idx[:, : len(cand)] = cand[None, :]
-        return idx, saturated
 
     # ---- hooks ---------------------------------------------------------------------------------
     def _box_limits(self, tk: np.ndarray):
@@ -815,6 +982,7 @@ class LingerMPC(SequentialMPC):
     def __init__(self, mission: Mission, control_rate_hz: float = 10.0, settings: MPCSettings | None = None, **kw):
         from .reference import LingerSchedule
 
+        _check_mission(mission)
         self.schedule = LingerSchedule(mission)
         self._leg_cache: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
         super().__init__(mission, control_rate_hz, settings, **kw)

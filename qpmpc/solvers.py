@@ -32,6 +32,9 @@ _OSQP_STATUS = {
     7: SolveStatus.MAX_ITER,
     8: SolveStatus.TIME_LIMIT,
 }
+#: OSQP's status when it caught SIGINT itself during the solve ("interrupted"): never a solver
+#: failure, always re-raised as KeyboardInterrupt (osqp 1.x: ``OSQP_SIGINT`` = 10)
+OSQP_SIGINT = 10
 
 DEFAULT_OSQP_SETTINGS = dict(
     eps_abs=1e-4,
@@ -155,9 +158,22 @@ class OsqpBackend:
             return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, message=str(exc),
                                                                                   solve_ms=1e3 * (time.perf_counter() - t0))
         ms = 1e3 * (time.perf_counter() - t0)
-        status = _OSQP_STATUS.get(int(info.status_val), SolveStatus.ERROR)
-        return x, y, SolveResult(status, int(info.iter), float(info.prim_res), float(info.dual_res),
-                                 float(info.obj_val), ms, str(info.status))
+        return x, y, _osqp_result(info, ms)
+
+
+def _osqp_result(info, ms: float) -> SolveResult:
+    """OSQP's info as a :class:`SolveResult`; OSQP's "interrupted" status raises KeyboardInterrupt.
+
+    OSQP installs its own SIGINT handler for the length of a solve and, on Ctrl-C, returns with
+    the status "interrupted" instead of letting Python see the signal. That is the user stopping
+    the program, not a solver fault, so it leaves ``step()`` as the interrupt it was.
+    """
+    code = int(info.status_val)
+    if code == OSQP_SIGINT:
+        raise KeyboardInterrupt(f"OSQP was interrupted ({info.status})")
+    status = _OSQP_STATUS.get(code, SolveStatus.ERROR)
+    return SolveResult(status, int(info.iter), float(info.prim_res), float(info.dual_res), float(info.obj_val), ms,
+                       str(info.status))
 
 
 class ClarabelBackend:

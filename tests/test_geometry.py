@@ -204,18 +204,24 @@ def test_select_keepouts_keeps_every_ellipsoid_within_reach_when_few_spheres(see
     r = rng.uniform(0.2, 1.5, E)
     ell = EllipsoidSet(rng.uniform(-6, 6, (E, 3)), np.repeat(np.eye(3)[None], E, 0), np.repeat(r[:, None], 3, 1))
     p = rng.uniform(-7, 7, (400, 3))
-    idx = select_keepouts(p, ell, K, reach)
+    idx, saturated = select_keepouts(p, ell, K, reach)
     d = true_distances(p, ell)
     checked = 0
+    over = 0
     for k in range(len(p)):
         within = set(np.nonzero(d[k] <= reach)[0].tolist())
         chosen = set(idx[k][idx[k] >= 0].tolist())
+        used = idx[k][idx[k] >= 0]
+        assert np.all(np.diff(used) > 0)                 # in index order
         if len(within) <= K:
             checked += 1
             assert within <= chosen, (k, within, chosen)
         else:
-            assert len(chosen) == K
+            over += 1
+            # the K nearest
+            assert chosen == set(np.argsort(d[k])[:K].tolist())
     assert checked > 100
+    assert saturated == (over > 0)
 
 
 def test_select_keepouts_never_misses_an_ellipsoid_within_reach():
@@ -229,36 +235,61 @@ def test_select_keepouts_never_misses_an_ellipsoid_within_reach():
     p = np.zeros((1, 3))
     d = true_distances(p, ell)[0]
     assert d[0] == pytest.approx(0.8) and d[1] == pytest.approx(10.4)
-    idx = select_keepouts(p, ell, 1, 1.0)
+    idx, saturated = select_keepouts(p, ell, 1, 1.0)
     assert 0 in idx[0], f"the only ellipsoid within reach (A) was dropped for {idx[0]}"
+    assert not saturated
 
 
 def test_controller_selection_keeps_every_ellipsoid_within_reach_on_the_reference_route(reference_mission):
     """Along the reference schedule (every 0.5 s, the horizon's reference positions as the
-    predictions), whenever at most K ellipsoids are truly within reach they are all in the QP.
-    Regression: truncating the candidates by the loose level bound dropped ellipsoids 1.4-3 m
-    away (55 of the 0.5 s windows)."""
+    predictions), at every stage, whenever at most K ellipsoids are truly within reach of that
+    stage's position they are all in that stage's rows (issue 9, item 5: one set ranked from the
+    span's centre was used for every stage)."""
     from qpmpc.mpc import LingerMPC, MPCSettings
 
     ctrl = LingerMPC(reference_mission, 10.0, MPCSettings(horizon=20))
     K, reach = ctrl.settings.keepout_rows, ctrl.settings.keepout_reach
     missed = []
+    n_stages = 0
     for t in np.arange(0.0, ctrl.schedule.t_end, 0.5):
         pbar = ctrl.schedule.states(t + ctrl.knot_times[1:])[:, 0:3]
-        idx, _ = ctrl._select_keepouts(pbar)
-        d = true_distances(pbar, ctrl.ellipsoids).min(axis=0)
-        within = set(np.nonzero(d <= reach)[0].tolist())
-        chosen = set(idx[0][idx[0] >= 0].tolist())
-        if len(within) <= K and not within <= chosen:
-            missed.append((float(t), sorted(within - chosen), float(d[list(within - chosen)].min())))
-    assert not missed, f"{len(missed)} windows drop an ellipsoid within reach; first {missed[:3]}"
+        idx, saturated = select_keepouts(pbar, ctrl.ellipsoids, K, reach)
+        d = true_distances(pbar, ctrl.ellipsoids)
+        for k in range(len(pbar)):
+            within = set(np.nonzero(d[k] <= reach)[0].tolist())
+            chosen = set(idx[k][idx[k] >= 0].tolist())
+            if len(within) <= K:
+                n_stages += 1
+                if not within <= chosen:
+                    missed.append((float(t), k, sorted(within - chosen)))
+            else:
+                assert saturated
+    assert n_stages > 1000
+    assert not missed, f"{len(missed)} stages drop an ellipsoid within reach; first {missed[:3]}"
+
+
+def test_selection_is_per_stage_across_a_long_horizon():
+    """Two spheres at the two ends of a 10 m horizon, one row: each stage gets the sphere near it
+    (a single set for the whole span would give one stage a sphere 10 m away, and leave the other
+    sphere out)."""
+    ell = EllipsoidSet(np.array([[0.0, 1.0, 0.0], [10.0, 1.0, 0.0]]), np.repeat(np.eye(3)[None], 2, 0), np.full((2, 3), 0.5))
+    p = np.c_[np.linspace(0.0, 10.0, 11), np.zeros(11), np.zeros(11)]
+    idx, saturated = select_keepouts(p, ell, 1, 2.0)
+    assert idx[0, 0] == 0 and idx[-1, 0] == 1
+    assert np.all(idx[4:7, 0] == -1)        # nothing within 2 m of the middle
+    assert not saturated
+    # with both within reach of one stage and one row, that stage saturates and keeps the nearer
+    idx, saturated = select_keepouts(np.array([[4.0, 0.0, 0.0]]), ell, 1, 10.0)
+    assert saturated and idx[0, 0] == 0
 
 
 def test_select_keepouts_marks_unused_rows():
     ell = EllipsoidSet(np.array([[0.0, 0.0, 0.0]]), np.eye(3)[None], np.ones((1, 3)))
-    idx = select_keepouts(np.array([[1.5, 0, 0], [9.0, 0, 0]]), ell, 3, 1.0)
+    idx, saturated = select_keepouts(np.array([[1.5, 0, 0], [9.0, 0, 0]]), ell, 3, 1.0)
     np.testing.assert_array_equal(idx, [[0, -1, -1], [-1, -1, -1]])
-    assert select_keepouts(np.zeros((2, 3)), EllipsoidSet.from_ellipsoids([]), 2, 1.0).tolist() == [[-1, -1]] * 2
+    assert not saturated
+    idx, saturated = select_keepouts(np.zeros((2, 3)), EllipsoidSet.from_ellipsoids([]), 2, 1.0)
+    assert idx.tolist() == [[-1, -1]] * 2 and not saturated
 
 
 # ---------------------------------------------------------------------------------------------
@@ -284,18 +315,31 @@ def test_tube_rows_are_inside_the_tube_constant_radius(m, seed):
     pbar = a + rng.uniform(-0.5, 1.5, (20, 1)) * (b - a) + rng.normal(scale=0.7, size=(20, 3))
     for shrink in (0.0, 0.05):
         D, e = tube_rows(pbar, np.zeros(20, dtype=int), path, m, shrink=shrink)
-        np.testing.assert_allclose(D @ tax, 0.0, atol=1e-12)
+        assert D.shape == (20, m + 2, 3) and e.shape == (20, m + 2)
+        np.testing.assert_allclose(D[:, :m] @ tax, 0.0, atol=1e-12)
+        np.testing.assert_allclose(D[:, m] @ tax, 1.0)
+        np.testing.assert_allclose(D[:, m + 1] @ tax, -1.0)
         np.testing.assert_allclose(np.linalg.norm(D, axis=-1), 1.0, rtol=1e-12)
-        # 10,000 points in a box around the segment: those satisfying all m rows (of any stage)
+        # 10,000 points in a box around the segment: those satisfying all rows (of any stage) are
+        # within the radius of the segment (clamped: past an end, of its end point)
         pts = a + rng.uniform(-0.3, 1.3, (N_SAMPLES, 1)) * (b - a) + rng.uniform(-1.6 * r, 1.6 * r, (N_SAMPLES, 3))
-        dist, _ = line_distance(pts, a, b)
-        for k in range(0, 20, 5):
+        dist, s = line_distance(pts, a, b)
+        seg_dist = np.linalg.norm(pts - (a + np.clip(s / L, 0, 1)[:, None] * (b - a)), axis=1)
+        s_bar = (pbar - a) @ tax
+        n_sat = 0
+        for k in range(20):
             sat = np.all(pts @ D[k].T <= e[k][None], axis=1)
-            assert sat.sum() > 300
-            assert dist[sat].max() <= r - shrink + 1e-12
-            # tightness: the polygon contains its inscribed disc (of radius (r - shrink) cos(pi/m))
-            inner = dist <= (r - shrink) * np.cos(np.pi / m) - 1e-9
-            assert np.all(sat[inner])
+            n_sat += int(sat.sum())
+            if not sat.any():     # a prediction far past an end: the window is the end plane
+                assert not -0.25 - 0.5 < s_bar[k] < L + 0.25 + 0.5
+                continue
+            assert seg_dist[sat].max() <= r - shrink + 1e-12
+            # tightness: a stage wholly inside the segment contains the inscribed disc of radius
+            # (r - shrink) cos(pi/m) over its axial window
+            if 0.5 <= s_bar[k] <= L - 0.5:
+                inner = (dist <= (r - shrink) * np.cos(np.pi / m) - 1e-9) & (np.abs(s - s_bar[k]) <= 0.5 - 1e-9)
+                assert inner.sum() > 50 and np.all(sat[inner])
+        assert n_sat > 2000
 
 
 def test_tube_rows_with_a_changing_radius_stay_within_the_local_radius(rng):
@@ -325,10 +369,14 @@ def test_tube_rows_pick_each_stage_segment():
     p = np.array([[1.0, 0.1, 0.0], [2.1, 1.0, 0.0]])
     D, e = tube_rows(p, np.array([0, 1]), path, 6)
     # stage 0 around the x axis, stage 1 around the line x = 2 (along y)
-    assert np.allclose(D[0][:, 0], 0) and np.allclose(D[1][:, 1], 0)
-    # the axis points satisfy their stage's rows with the full slack r cos(pi/m)
-    np.testing.assert_allclose(e[0] - D[0] @ np.array([1.0, 0, 0]), np.cos(np.pi / 6))
-    np.testing.assert_allclose(e[1] - D[1] @ np.array([2.0, 1.0, 0]), np.cos(np.pi / 6))
+    assert np.allclose(D[0][:6, 0], 0) and np.allclose(D[1][:6, 1], 0)
+    np.testing.assert_allclose(D[0][6:], [[1, 0, 0], [-1, 0, 0]])
+    np.testing.assert_allclose(D[1][6:], [[0, 1, 0], [0, -1, 0]])
+    # the axis points satisfy their stage's rows with the full slack r cos(pi/m), and the axial
+    # rows with the window's half-width
+    np.testing.assert_allclose(e[0][:6] - D[0][:6] @ np.array([1.0, 0, 0]), np.cos(np.pi / 6))
+    np.testing.assert_allclose(e[1][:6] - D[1][:6] @ np.array([2.0, 1.0, 0]), np.cos(np.pi / 6))
+    np.testing.assert_allclose(e[0][6:] - D[0][6:] @ np.array([1.0, 0, 0]), 0.5)
 
 
 def test_tube_directions_are_an_orthonormal_fan(rng):
@@ -434,24 +482,6 @@ def ref_distance(path, p):
         bseg = np.where(better, s, bseg)
         btau = np.where(better, tau, btau)
     return best, bseg, btau
-
-
-def ref_tube_rows(p, seg, path, m, shrink=0.0):
-    N = len(p)
-    tau, _ = ref_project(path, p, seg)
-    r = path.radius_at(seg, tau) - shrink
-    slope = np.abs(path.radii[seg + 1] - path.radii[seg]) / path.lengths[seg]
-    r = r - slope * 0.5
-    D = np.empty((N, m, 3))
-    e = np.empty((N, m))
-    cos_pm = np.cos(np.pi / m)
-    for s in np.unique(seg):
-        rows = seg == s
-        a = path.points[s]
-        dirs = tube_directions(path.points[s + 1] - a, m)
-        D[rows] = dirs
-        e[rows] = (dirs @ a)[None, :] + (r[rows] * cos_pm)[:, None]
-    return D, e
 
 
 def ellipsoid_field(rng, n, max_ratio=10.0):
@@ -626,17 +656,14 @@ def test_polyline_project_and_distance_are_unchanged(seed):
 
 
 @pytest.mark.parametrize("m", [3, 6, 8, 16])
-def test_tube_rows_are_unchanged(m, rng):
+def test_tube_rows_are_the_callers_arrays(m, rng):
+    """Changing the returned rows leaves the cached directions alone."""
     path = random_path(rng)
     p = rng.uniform(-12, 12, (20, 3))
-    for seg in (np.sort(rng.integers(0, path.n_segments, 20)), rng.integers(0, path.n_segments, 20),
-                np.full(20, path.n_segments - 1)):
-        for shrink in (0.0, 0.02):
-            D, e = tube_rows(p, seg, path, m, shrink=shrink)
-            D0, e0 = ref_tube_rows(p, seg, path, m, shrink=shrink)
-            np.testing.assert_array_equal(D, D0)
-            np.testing.assert_array_equal(e, e0)
-    # the rows are the caller's: changing them leaves the cached directions alone
+    seg = rng.integers(0, path.n_segments, 20)
+    D0, e0 = tube_rows(p, seg, path, m, shrink=0.02)
+    D0, e0 = D0.copy(), e0.copy()
+    D, e = tube_rows(p, seg, path, m, shrink=0.02)
     D[:] = 0.0
     e[:] = 0.0
     D1, e1 = tube_rows(p, seg, path, m, shrink=0.02)
@@ -662,3 +689,52 @@ def test_keepout_halfspaces_repeated_calls_with_changing_rows(rng):
     fresh = keepout_halfspaces(p, EllipsoidSet(ell.centers, ell.rotations, ell.semi_axes), a, 0.1)
     for x, y in zip(got, fresh):
         np.testing.assert_array_equal(x, y)
+
+
+def _exact_distance_bisection(p, c, R, a):
+    """Distance of ``p`` to the ellipsoid by bisection on the secular equation in its own frame
+    (independent of the Newton iterations under test); 0 inside."""
+    y = R.T @ (p - c)
+    a2 = a * a
+    if np.sum(y * y / a2) <= 1.0:
+        return 0.0
+    f = lambda lam: np.sum((a * y / (a2 + lam)) ** 2) - 1.0
+    lo, hi = 0.0, 1.0
+    while f(hi) > 0:
+        hi *= 2.0
+    for _ in range(200):
+        mid = 0.5 * (lo + hi)
+        if f(mid) > 0:
+            lo = mid
+        else:
+            hi = mid
+    ys = y * a2 / (a2 + 0.5 * (lo + hi))
+    return float(np.linalg.norm(y - ys))
+
+
+@pytest.mark.parametrize("aspect", [29.0, 100.0])
+def test_keepout_rows_of_slender_ellipsoids_are_within_1e6_m_of_the_exact_distance(aspect):
+    """Issue 9, item 7: a fixed 5 Newton steps left rows 1.7 mm (aspect 29) to 1.9 m (aspect 100)
+    tighter than the exact distance; iterated to the tolerance they are within 1e-6 m."""
+    rng = np.random.default_rng(int(aspect))
+    worst = 0.0
+    n = 0
+    for _ in range(15):
+        a = np.array([0.1 * aspect, 0.1 * rng.uniform(1.0, aspect), 0.1])
+        rng.shuffle(a)
+        R = quat_to_rot(quat_normalize(rng.normal(size=4)))
+        c = rng.uniform(-2, 2, 3)
+        ell = EllipsoidSet(c[None], R[None], a[None])
+        d = rng.normal(size=(40, 3))
+        d /= np.linalg.norm(d, axis=1, keepdims=True)
+        p = c + (d * a * np.sqrt(rng.uniform(1.0, 4.0, 40))[:, None]) @ R.T   # near the rim, too
+        exact = np.array([_exact_distance_bisection(q, c, R, a) for q in p])
+        G, h, _, _ = keepout_halfspaces(p, ell, np.zeros((40, 1), dtype=int), 0.0)
+        row = np.einsum("nki,ni->nk", G, p)[:, 0] - h[:, 0]
+        far = exact >= 1e-3
+        err = exact[far] - row[far]
+        assert err.min() >= -1e-9                   # never looser than the exact distance
+        worst = max(worst, float(err.max()))
+        n += int(far.sum())
+    assert n > 300
+    assert worst <= 1e-6, f"rows up to {worst:.3g} m tighter than the exact distance at aspect {aspect}"

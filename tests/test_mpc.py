@@ -123,11 +123,11 @@ def test_small_mission_keepout_binds_and_the_plan_goes_around(small_mission, mon
     assert ctrl.ellipsoids.level(X[:, 0:3]).min() >= 1.0
 
 
-@pytest.mark.xfail(strict=True, reason="known limitation: with a keep-out row binding, OSQP needs up to ~2900 iterations at "
-                                       "N = 10/20 (p90 ~1450 at N = 20); the iteration budget (max_iter = 2000, the "
-                                       "deterministic deadline) stops a few steps early. Their iterates are used when they "
-                                       "pass the hard-row re-check, but they are not solved to tolerance")
 def test_small_mission_binding_keepout_solves_every_step(small_mission, monkeypatch):
+    """With a keep-out row binding, every step is solved to tolerance within the iteration budget
+    (this was a strict xfail while one keep-out set ranked from the horizon's centre served every
+    stage: OSQP then needed up to ~2900 iterations; the per-stage selection of issue 9 item 5 and
+    the keep-in rows with axial windows brought every step under the budget)."""
     ctrl, recs = closed_loop(small_mission, 180, monkeypatch, horizon=20)
     check_closed_loop(ctrl, recs, lateral_max=0.1, min_binding=50, max_failures=0)
 
@@ -214,7 +214,7 @@ def test_known_failed_thrusters_stay_at_zero(small_mission):
     assert ctrl.qp_failures == steps - solved
     assert used.sum() > 0.5
     assert np.linalg.norm(x[0:3] - small_mission.points[0].r) > 0.2, "the vehicle must have moved"
-    with pytest.raises(ValueError, match="health mask"):
+    with pytest.raises(ValueError, match="healthy"):
         ctrl.set_health(np.ones(ctrl.nu - 1, bool))
 
 
@@ -484,7 +484,7 @@ def test_hard_row_recheck_catches_a_tampered_solution(running, what):
     before = ctrl.qp_failures
     out = ctrl.step(x, t)
     assert_safe_fallback(ctrl, out, before, SolveStatus.CONSTRAINT_VIOLATION)
-    assert "hard rows violated" in out.info.result.message
+    assert "hard and" in out.info.result.message and int(out.info.result.message.split()[0]) > 0
     ctrl.backend.solve = real_solve
     assert_recovers(ctrl, plant, x, t, out)
 
@@ -505,16 +505,23 @@ def test_recheck_accepts_a_solution_within_tolerance(running):
     assert out.info.result.status is SolveStatus.SOLVED and not out.info.used_previous_plan
 
 
-@pytest.mark.parametrize("bad", ["nan", "inf", "short"])
+@pytest.mark.parametrize("bad", ["nan", "inf", "quat_zero", "quat_double", "quat_slightly_off"])
 def test_bad_measured_state_mid_flight(running, bad):
+    """A measured state that cannot be used (non-finite, or a quaternion that is not unit: zero,
+    [0, 0, 0, 2], norm 1.01) is a failed step with the shifted plan's command (issue 9: q =
+    [0,0,0,2] and [0,0,0,0] were taken as valid)."""
     ctrl, plant, x, t, prev = running
     xb = x.copy()
     if bad == "nan":
         xb[8] = np.nan
     elif bad == "inf":
         xb[0] = np.inf
+    elif bad == "quat_zero":
+        xb[3:7] = 0.0
+    elif bad == "quat_double":
+        xb[3:7] = [0.0, 0.0, 0.0, 2.0]
     else:
-        xb = xb[:12]
+        xb[3:7] *= 1.01
     before = ctrl.qp_failures
     out = ctrl.step(xb, t)
     assert_safe_fallback(ctrl, out, before, SolveStatus.NON_FINITE)

@@ -202,10 +202,52 @@ def test_structural_masks_drop_only_exact_zeros(reference_mission, rng):
     assert (~mA).sum() > 0
     # each mask entry is non-zero somewhere (nothing reserved for nothing)
     assert np.all(np.any(A != 0.0, axis=0)[mA]) and np.all(np.any(B != 0.0, axis=0)[mB])
-    # a different seed gives the same masks (they are structural, not a draw's accident)
-    mA2, mB2 = _structural_mask(ctrl.dyn, np.random.default_rng(7))
+    # derived from the structure, not from draws: the same for the same model
+    mA2, mB2 = _structural_mask(ctrl.dyn)
     np.testing.assert_array_equal(mA2, mA)
     np.testing.assert_array_equal(mB2, mB)
+
+
+def test_structural_mask_follows_the_model_and_a_stale_mask_is_refused(reference_mission, monkeypatch):
+    """Issue 9, item 6: the mask came from three random draws and values outside it were dropped
+    without a word. Now it is derived from the equations (a thruster through the centre of mass
+    has zero columns in the rotational rows, the position/velocity diagonal blocks are diagonal),
+    and a mask that misses a non-zero of the linearization stops the construction."""
+    from qpmpc.dynamics import Dynamics, RigidBodyModel
+    from qpmpc import mpc as mpc_mod
+
+    M = np.zeros((6, 3))
+    M[0:3, 0] = [1.0, 0.0, 0.0]             # through the centre of mass: no torque
+    M[0:3, 1] = [0.0, 1.0, 0.0]
+    M[3:6, 1] = np.cross([0.1, 0.0, 0.0], [0.0, 1.0, 0.0])
+    M[0:3, 2] = [0.0, 0.0, -1.0]
+    M[3:6, 2] = np.cross([0.0, 0.1, 0.05], [0.0, 0.0, -1.0])
+    dyn = Dynamics(RigidBodyModel(10.0, np.array([[0.2, 0.01, 0.0], [0.01, 0.3, 0.0], [0.0, 0.0, 0.25]]), M), 0.1)
+    mA, mB = _structural_mask(dyn)
+    assert not mB[np.r_[3:6, 9:12], 0].any() and mB[np.r_[0:3, 6:9], 0].all()
+    assert mB[:, 1:].all()
+    np.testing.assert_array_equal(mA[0:3, 0:3], np.eye(3, dtype=bool))
+    np.testing.assert_array_equal(mA[0:3, 6:9], np.eye(3, dtype=bool))
+    np.testing.assert_array_equal(mA[6:9, 6:9], np.eye(3, dtype=bool))
+    assert not mA[9:12, :9].any() and not mA[3:6, 0:3].any() and not mA[3:6, 6:9].any()
+    rng = np.random.default_rng(3)
+    x = np.c_[rng.normal(size=(200, 3)), quat_normalize(rng.normal(size=(200, 4))), rng.normal(size=(200, 6)) * 0.3]
+    _, A, B = dyn.linearize(x, rng.uniform(0, 1, (200, 3)))
+    assert np.all(A[:, ~mA] == 0.0) and np.all(B[:, ~mB] == 0.0)
+    assert np.all(np.any(A != 0.0, axis=0)[mA]) and np.all(np.any(B != 0.0, axis=0)[mB])
+
+    # a stale mask (one entry missing) is refused at construction, not silently truncated
+    real = mpc_mod._structural_mask
+
+    def stale(d):
+        a, b = real(d)
+        a = a.copy()
+        a[0, 3] = False                     # dr+/dtheta is not zero
+        return a, b
+
+    monkeypatch.setattr(mpc_mod, "_structural_mask", stale)
+    with pytest.raises(RuntimeError, match="outside the structural mask"):
+        LingerMPC(reference_mission, 10.0, MPCSettings(horizon=5))
 
 
 def test_dynamics_block_values_are_the_linearization(small_mission):
