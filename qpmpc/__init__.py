@@ -22,7 +22,7 @@ from .errors import InvalidModelError, QpmpcError, ShapeError, SolverError
 from .mission import InspectionPoint, Limits, Mission, Mode
 from .plan import Plan, SolveResult, SolveStatus, StepInfo
 from .station import Body, Box, Capsule, Cylinder, Ellipsoid, Sphere, Station
-from .vehicle import Thruster, Vehicle
+from .vehicle import Camera, Thruster, Vehicle
 
 if TYPE_CHECKING:  # the lazy names below, for type checkers and IDEs
     from .dynamics import Dynamics, RigidBodyModel
@@ -65,7 +65,7 @@ __all__ = [
     # model and QP record (lazy)
     "Dynamics", "QPRecord", "RigidBodyModel",
     # mission types
-    "Body", "Box", "Capsule", "Cylinder", "Ellipsoid", "InspectionPoint", "Limits", "Mission", "Mode", "Sphere",
+    "Body", "Box", "Camera", "Capsule", "Cylinder", "Ellipsoid", "InspectionPoint", "Limits", "Mission", "Mode", "Sphere",
     "Station", "Thruster", "Vehicle",
     # plans and results
     "Plan", "SolveResult", "SolveStatus", "StepInfo",

@@ -34,7 +34,7 @@ from ._checks import finite_vector, unit_quaternion
 from .errors import InvalidModelError
 from .mission import InspectionPoint, Limits, Mission, Mode
 from .station import Body, Box, Capsule, Cylinder, Ellipsoid, Shape, Sphere, Station, enclosing_ellipsoid
-from .vehicle import Thruster, Vehicle
+from .vehicle import Camera, Thruster, Vehicle
 
 __all__ = [
     "REFERENCE_VEHICLE_NAME", "initial_state", "make_body", "make_mission", "make_point", "make_station",
@@ -66,10 +66,13 @@ _REF_THRUSTERS = (
 
 
 def reference_vehicle() -> Vehicle:
-    """The project's reference inspector (the files' built-in ``default`` vehicle)."""
+    """The project's reference inspector (the files' built-in ``default`` vehicle): 0.5 kg of its
+    10 kg are propellant, and its camera looks along body +x (60 degree cone, 0.5 to 5 m)."""
     thrusters = tuple(Thruster(np.array(p), np.array(d), 0.5) for p, d in _REF_THRUSTERS)
     inertia = np.diag([0.1989, 0.185, 0.2104])
-    return Vehicle(REFERENCE_VEHICLE_NAME, 10.0, inertia, 0.3, 40.0, thrusters, v_max=0.3, w_max=0.15)
+    camera = Camera(np.array([1.0, 0.0, 0.0]), 60.0, (0.5, 5.0))
+    return Vehicle(REFERENCE_VEHICLE_NAME, 10.0, inertia, 0.3, 40.0, thrusters, v_max=0.3, w_max=0.15,
+                   propellant_mass=0.5, camera=camera)
 
 
 def make_body(name: str, shape: Shape, center=(0.0, 0.0, 0.0), q=IDENTITY, keep_out: Ellipsoid | None = None,
