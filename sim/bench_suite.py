@@ -195,7 +195,7 @@ class _Completion:
 # --------------------------------------------------------------------------------------------
 # one flight
 # --------------------------------------------------------------------------------------------
-SAMPLE_COLUMNS = ("class", "step", "t", "step_ms", "linearize_ms", "build_ms", "qp_update_ms", "solve_ms", "python_ms",
+SAMPLE_COLUMNS = ("class", "step", "t", "step_ms", "step_cpu_ms", "linearize_ms", "build_ms", "qp_update_ms", "solve_ms", "python_ms",
                   "iterations", "status", "keepout_rows", "slack_max", "believed_failed")
 
 
@@ -240,15 +240,17 @@ def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float 
             if k in record_steps:
                 hook = (lambda rec, k=k: on_record(k, rec))
             ctrl.record_qp = hook
+        c0 = time.thread_time()
         tic = time.perf_counter()
         out = ctrl.step(x, t)
         ms = 1e3 * (time.perf_counter() - tic)
+        cpu_ms = 1e3 * (time.thread_time() - c0)
         info = out.info
         res = info.result
         upd = float(getattr(info, "qp_update_ms", 0.0))
         slack = [v for g, v in info.slack.items() if g in ("box", "keep_out", "keep_in")]
         fl.samples.append({
-            "class": fc.name, "step": k, "t": round(t, 6), "step_ms": ms, "linearize_ms": float(info.linearize_ms),
+            "class": fc.name, "step": k, "t": round(t, 6), "step_ms": ms, "step_cpu_ms": cpu_ms, "linearize_ms": float(info.linearize_ms),
             "build_ms": float(info.build_ms), "qp_update_ms": upd, "solve_ms": float(res.solve_ms),
             "python_ms": ms - float(res.solve_ms) - upd, "iterations": int(res.iterations), "status": res.status.value,
             "keepout_rows": keepout_rows_in_use(ctrl), "slack_max": max(slack) if slack else float("nan"),
@@ -409,7 +411,7 @@ def _pct(a, q) -> float:
 def flight_row(fl: Flight, horizon: int) -> dict:
     s = fl.samples
     col = {k: np.array([r[k] for r in s], dtype=float) for k in
-           ("step_ms", "linearize_ms", "build_ms", "qp_update_ms", "solve_ms", "python_ms", "iterations", "keepout_rows")}
+           ("step_ms", "step_cpu_ms", "linearize_ms", "build_ms", "qp_update_ms", "solve_ms", "python_ms", "iterations", "keepout_rows")}
     status = [r["status"] for r in s]
     n = len(s)
     st = col["step_ms"]
@@ -421,6 +423,8 @@ def flight_row(fl: Flight, horizon: int) -> dict:
         "fail": list(fl.cls.fail), "fail_kind": fl.cls.fail_kind if fl.cls.fail else None,
         "completed": fl.completed, "sim_time_s": fl.sim_time_s, "wall_s": fl.wall_s,
         "realtime_factor": fl.sim_time_s / fl.wall_s if fl.wall_s > 0 else float("nan"),
+        "step_cpu_ms_p50": _pct(col["step_cpu_ms"], 50), "step_cpu_ms_p99": _pct(col["step_cpu_ms"], 99),
+        "step_cpu_ms_max": float(np.max(col["step_cpu_ms"])) if n else float("nan"),
         "solve_ms_p99": _pct(col["solve_ms"], 99), "solve_ms_max": float(np.max(col["solve_ms"])) if n else float("nan"),
         "linearize_ms_p50": _pct(col["linearize_ms"], 50), "build_ms_p50": _pct(col["build_ms"], 50),
         "qp_update_ms_p50": _pct(col["qp_update_ms"], 50), "python_ms_p50": _pct(col["python_ms"], 50),
@@ -468,23 +472,26 @@ def plot_step_cdf(flights: list[Flight], path: Path, header: dict) -> bool:
         import matplotlib.pyplot as plt
     except ImportError:
         return False
-    fig, ax = plt.subplots(figsize=(8, 5), dpi=110)
-    for fl in flights:
-        st = np.sort([r["step_ms"] for r in fl.samples])
-        if st.size:
-            ax.step(st, np.arange(1, st.size + 1) / st.size, where="post", label=f"{fl.cls.name} ({st.size})")
-    for b, lab in zip(BUDGET_MS, ("12.5 ms (80 Hz)", "100 ms (10 Hz period)"), strict=True):
-        ax.axvline(b, color="k", ls="--" if b < 50 else ":", lw=1)
-        ax.text(b, 0.02, " " + lab, rotation=90, va="bottom", fontsize=8)
-    ax.set_xscale("log")
-    ax.set_xlabel("controller step wall time [ms] (log)")
-    ax.set_ylabel("fraction of steps")
-    ax.set_ylim(0, 1.0)
-    ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    fig, axes = plt.subplots(1, 2, figsize=(12, 5), dpi=110, sharey=True)
+    for ax, key, what in zip(axes, ("step_ms", "step_cpu_ms"),
+                             ("wall time", "CPU time of the thread (robust to other load)"), strict=True):
+        for fl in flights:
+            st = np.sort([r[key] for r in fl.samples])
+            if st.size:
+                ax.step(st, np.arange(1, st.size + 1) / st.size, where="post", label=f"{fl.cls.name} ({st.size})")
+        for b, lab in zip(BUDGET_MS, ("12.5 ms (80 Hz)", "100 ms (10 Hz period)"), strict=True):
+            ax.axvline(b, color="k", ls="--" if b < 50 else ":", lw=1)
+            ax.text(b, 0.02, " " + lab, rotation=90, va="bottom", fontsize=8)
+        ax.set_xscale("log")
+        ax.set_xlabel(f"controller step, {what} [ms] (log)")
+        ax.set_ylim(0, 1.0)
+        ax.grid(True, which="both", alpha=0.3)
+    axes[0].set_ylabel("fraction of steps")
+    axes[0].legend(fontsize=7, loc="lower right")
     m = header.get("machine", {})
-    ax.set_title(f"qpmpc bench --suite: step time per class, horizon {header.get('horizon')}\n"
-                 f"{m.get('cpu', '')}, load {m.get('loadavg')}, {header.get('started_utc', '')}", fontsize=8)
+    fig.suptitle(f"qpmpc bench --suite: step time per class, horizon {header.get('horizon')}; "
+                 f"{m.get('cpu', '')}, {m.get('cpu_count')} CPUs, load {m.get('loadavg')}, {header.get('started_utc', '')}",
+                 fontsize=8)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
@@ -606,20 +613,22 @@ def load_manifest(folder: Path) -> tuple[dict, list[StoredProblem]]:
 
 
 def suite_markdown(rows: list[dict], header: dict) -> str:
-    head = ["class", "mission", "steps", "completed", "step p50", "p99", "max", "> 12.5 ms", "solve p50", "solve p99",
+    head = ["class", "mission", "steps", "completed", "step p50", "p99", "max", "> 12.5 ms", "CPU p50", "CPU p99", "solve p50", "solve p99",
             "linearize p50", "build p50", "OSQP update p50", "own Python p50", "iters p50", "p99", "max", "at budget",
             "QP failures", "x real time"]
     lines = ["# qpmpc bench --suite: the closed loop over whole flights", "",
              f"Command: `{header['command']}`  ", f"Started {header['started_utc']}, commit {header.get('git_commit')}.  ",
              "Machine: " + ", ".join(f"{k}={v}" for k, v in header["machine"].items()), "",
              f"Horizon {SUITE_HORIZON}, {RATE_HZ:g} Hz, RK4 model as the plant, OSQP. Times in ms (wall time of "
-             "`controller.step`, every step of the flight). `own Python` = step - OSQP solve - OSQP update. Figures "
+             "`controller.step`, every step of the flight; `CPU` = the thread's CPU time of the step, which other "
+             "processes on the machine do not inflate). `own Python` = step - OSQP solve - OSQP update. Figures "
              "are comparable only within one run (docs/bench.md).", "",
              "| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     f = lambda v, nd=2: "nan" if v is None or (isinstance(v, float) and not math.isfinite(v)) else (f"{v:.{nd}f}" if isinstance(v, float) else str(v))  # noqa: E731
     for r in rows:
         lines.append("| " + " | ".join([r["class"], r["mission"], str(r["steps"]), str(r["completed"]), f(r["step_ms_p50"]),
-                                        f(r["step_ms_p99"]), f(r["step_ms_max"]), str(r["steps_over_12.5ms"]), f(r["solve_ms_p50"]),
+                                        f(r["step_ms_p99"]), f(r["step_ms_max"]), str(r["steps_over_12.5ms"]),
+                                        f(r["step_cpu_ms_p50"]), f(r["step_cpu_ms_p99"]), f(r["solve_ms_p50"]),
                                         f(r["solve_ms_p99"]), f(r["linearize_ms_p50"]), f(r["build_ms_p50"]),
                                         f(r["qp_update_ms_p50"]), f(r["python_ms_p50"]), f(r["iterations_p50"], 0),
                                         f(r["iterations_p99"], 0), str(r["iterations_max"]), str(r["steps_at_iteration_budget"]),
