@@ -140,7 +140,8 @@ def _point(i: int, p) -> InspectionPoint:
 
 
 def make_mission(name: str, points: Sequence, station: Station, vehicle: Vehicle | None = None,
-                 mode: Mode | str = Mode.LINGER, limits: Limits | Mapping | None = None) -> Mission:
+                 mode: Mode | str = Mode.LINGER, limits: Limits | Mapping | None = None,
+                 targets: Iterable[str] = ()) -> Mission:
     """A checked mission, as a mission file would give it.
 
     Args:
@@ -153,6 +154,7 @@ def make_mission(name: str, points: Sequence, station: Station, vehicle: Vehicle
         mode: ``"linger"`` or ``"flyby"``.
         limits: a :class:`~qpmpc.mission.Limits`, a mapping ``{"v_max": .., "w_max": ..}``, or
             None for the vehicle's own limits.
+        targets: names of the station bodies the mission inspects (camera coverage).
     """
     if not isinstance(name, str) or not name:
         raise InvalidModelError("name", f"expected a non-empty string, got {name!r}")
@@ -180,7 +182,9 @@ def make_mission(name: str, points: Sequence, station: Station, vehicle: Vehicle
     if isinstance(points, (str, bytes)) or not isinstance(points, Iterable):
         raise InvalidModelError("inspection_points", f"expected a sequence of points, got {type(points).__name__}")
     pts = tuple(_point(i, p) for i, p in enumerate(points))
-    return Mission(name, mode, pts, station, vehicle, limits)
+    if isinstance(targets, str):
+        raise InvalidModelError("targets", f"expected a list of body names, got the string {targets!r}")
+    return Mission(name, mode, pts, station, vehicle, limits, tuple(targets))
 
 
 def initial_state(mission: Mission) -> np.ndarray:

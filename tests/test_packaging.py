@@ -118,6 +118,11 @@ def test_make_mission_from_mappings_matches_the_objects():
     m2 = builders.make_mission("m", [builders.make_point([2.4, 0, 0]), builders.make_point([1.4, 2.0, 0], t=20.0, t_l=2.0, r_in=0.9)],
                                st, mode="flyby", limits={"v_max": 0.2})
     assert m2.mode is qpmpc.Mode.FLYBY and (m2.limits.v_max, m2.limits.w_max) == (0.2, 0.15)
+    m3 = builders.make_mission("m", pts, st, targets=["module"])
+    assert m3.targets == ("module",)
+    with pytest.raises(InvalidModelError) as ei:
+        builders.make_mission("m", pts, st, targets=["no-such-body"])
+    assert ei.value.field.startswith("targets")
     x0 = builders.initial_state(m)
     assert x0.shape == (13,) and np.all(x0[7:] == 0) and np.all(x0[:3] == [2.4, 0.0, 0.0])
 
