@@ -6,8 +6,12 @@ Phases (from :meth:`StopAndHold.reset` on):
 
 ``turn``  when braking in the current attitude is weak and a turn is shorter
           (:func:`safety.reach.braking` with ``axis_turns``; turns are planned only about axes
-          with *clean* torque, i.e. of both signs at zero net force): attitude PD to the turned
-          attitude, zero force, torque prioritised.
+          with *clean* torque, i.e. of both signs at zero net force): the rate follows the
+          profile the braking plan assumed, :math:`\omega_d = -\hat\theta \min(\omega_{max},
+          \sqrt{2 \cdot 0.8\, \alpha |\theta|}, |\theta| / (3 \Delta t))` (``omega_max =
+          FALLBACK_MAX_RATE_RADPS``, ``alpha`` the plan's angular acceleration), with
+          :math:`\tau = J (\omega_d - \omega) / (2 \Delta t) + \omega \times J \omega`, zero
+          force, torque prioritised; done within ``TURN_DONE_RAD`` and ``TURN_DONE_RATE_RADPS``.
 ``brake`` force :math:`F = -m \min(a, |v|/\Delta t)\, \hat v` with ``a`` the larger of the LP
           deceleration along the current body direction and the best one (saturating; the
           ``|v|/dt`` cap makes the last step dead-beat instead of chattering).
@@ -60,7 +64,8 @@ from .reach import braking, capability, health_masks, max_deceleration
 
 HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
 TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
-TURN_DONE_RATE_RADPS = 0.02  #: [rad/s] body rate that ends the turn phase
+TURN_DONE_RATE_RADPS = 0.03  #: [rad/s] body rate that ends the turn phase
+TURN_ALPHA_FRACTION = 0.8  #: of the plan's angular acceleration the turn's deceleration profile uses
 FORCED_MIN_N = 0.02  #: [N] smallest unmet force demand for which a rotation is accepted to give it
 MAX_REPLANS = 5  #: turns re-planned at most while braking (when nothing pushes against v any more)
 GUARD_STEPS = 10  #: steps of rising speed under the fallback that trip the runaway guard
@@ -141,6 +146,7 @@ class StopAndHold:
         self.steps = 0
         self.forced_steps = 0  #: steps whose force needed torque (a rotation was accepted)
         self._replans = 0
+        self._turn_alpha = 0.0
 
     # ---- control ----------------------------------------------------------------------------------
     def step(self, x) -> np.ndarray:
@@ -212,7 +218,7 @@ class StopAndHold:
             # and keep only torque that removes rotational energy (checked after allocation).
             tau = -self.kw * (self.J @ w)
         if self.phase == "turn":  # about a clean axis: torque without force
-            return self.allocate(np.concatenate([np.zeros(3), tau]), force_first=False)
+            return self.allocate(np.concatenate([np.zeros(3), self._turn_torque(q, w)]), force_first=False)
         if self.phase == "brake":
             vhat = v / speed
             a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
@@ -239,9 +245,7 @@ class StopAndHold:
                 self._replans += 1  # a clean turn may point a better direction against v
                 self._start(x, q, speed)
                 if self.phase == "turn":
-                    dth = quat_error(q, self.q_ref)
-                    tau = self.J @ (-self.kq * dth - self.kw * w) + np.cross(w, self.J @ w)
-                    return self.allocate(np.concatenate([np.zeros(3), tau]), force_first=False)
+                    return self.allocate(np.concatenate([np.zeros(3), self._turn_torque(q, w)]), force_first=False)
             # Otherwise stopping (or holding) the translation comes first, even at the price of
             # a rotation: a spinning vehicle at rest is safer than one drifting into a module.
             self.forced_steps += 1
@@ -251,14 +255,29 @@ class StopAndHold:
             u = u0  # the attitude part would add rotational energy: give the force alone
         return u
 
+    def _turn_torque(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """Body torque of the turn: rate-capped deceleration profile toward ``q_ref`` (module notes)."""
+        dth = quat_error(q, self.q_ref)
+        ang = float(np.linalg.norm(dth))
+        if self._turn_alpha <= 0:  # no plan figure: the attitude PD
+            return self.J @ (-self.kq * dth - self.kw * w) + np.cross(w, self.J @ w)
+        w_des = np.zeros(3)
+        if ang > 1e-12:
+            rate = min(margins.FALLBACK_MAX_RATE_RADPS, math.sqrt(2.0 * TURN_ALPHA_FRACTION * self._turn_alpha * ang),
+                       ang / (3.0 * self.dt))
+            w_des = -dth / ang * rate
+        return self.J @ ((w_des - w) / (2.0 * self.dt)) + np.cross(w, self.J @ w)
+
     def _start(self, x: np.ndarray, q: np.ndarray, speed: float) -> None:
         self.q_ref = q.copy()
+        self._turn_alpha = 0.0
         if speed < HOLD_SPEED_MPS:
             self._latch_hold(x[0:3])
             return
         b = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0, axis_turns=True)
         if b.strategy == "turn_first":
             self.q_ref = quat_mul(q, quat_exp(b.turn_angle * b.turn_axis))
+            self._turn_alpha = float(b.turn_alpha)
             self.phase = "turn"
         else:
             self.phase = "brake"

@@ -127,3 +127,10 @@ INPUT_BOUND_TOL_N = 1e-3
 FALLBACK_STANDOFF_M = 0.30
 #: [m/s] Speed limit of the back-away and of returning to the hold point.
 FALLBACK_APPROACH_SPEED_MPS = 0.05
+
+#: [rad/s] the body rate a fallback turn never exceeds (and the turn time reachability assumes).
+#: Not the mission's ``w_max`` (0.1 to 0.15 rad/s, a planning and imaging limit): a stop outranks
+#: it, and at 0.15 rad/s a 90 degree turn alone takes 10 s of coasting. 0.5 rad/s turns 90 degrees
+#: in ~4 s with the default vehicle's couples (0.12 N m on ~0.2 kg m^2), which is what lets it stop
+#: inside a 1 m tube after losing the thrusters that push against its velocity.
+FALLBACK_MAX_RATE_RADPS = 0.5

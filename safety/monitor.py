@@ -16,9 +16,13 @@ Each :meth:`Monitor.check` runs, in order of severity (the first failing one is 
 ``clearance``          measured sphere clearance < ``MONITOR_CLEARANCE_M``
 ``reachability``       the braking path (stop from here with the healthy thrusters) comes
                        closer than ``MONITOR_CLEARANCE_M``
+``cannot_stop``        braking from here with the thrusters believed healthy (neither suspected
+                       by the monitor nor believed failed by the controller) would leave the
+                       keep-in tube, or stop past the last inspection point, by more than
+                       ``TUBE_TOLERANCE_M`` (or no stop is possible at all)
 ``plan_clearance``     the plan's predicted sweep comes closer than ``PLAN_CLEARANCE_M``
-``slack_keep_out``,    the QP used more than ``SLACK_TOL`` of slack on a safety group
-``slack_keep_in``
+``slack_keep_out``,    a flown plan (solved, or stopped by its budget and passed by the
+``slack_keep_in``      controller's re-check) used more than ``SLACK_TOL`` of slack on a safety group
 ``keep_in``            the vehicle centre is more than ``TUBE_TOLERANCE_M`` outside the tube
 ``plan_keep_in``       a predicted centre is more than ``TUBE_TOLERANCE_M`` outside the tube
 ``residual``           the model residual exceeded its threshold ``RESIDUAL_CONSECUTIVE``
@@ -52,7 +56,7 @@ from qpmpc.vehicle import Vehicle
 
 from . import margins as mg
 from .fallback import StopAndHold
-from .reach import braking, capability, health_masks
+from .reach import Braking, braking, capability, health_masks
 from .world import FclWorld
 
 
@@ -111,6 +115,19 @@ class KeepIn:
             raise ValueError("keep_in: at least one point is needed")
         self.positions = np.array(pos)
         self.radii = np.array(rad)
+
+    def leg(self, p) -> int:
+        """Index of the segment nearest to the point ``p`` (the leg the vehicle is on; -1 for a
+        single-point tube). Ties go to the later segment (at a corner: the next leg)."""
+        if len(self.positions) < 2:
+            return -1
+        p = np.asarray(p, dtype=float).reshape(3)
+        a = self.positions[:-1]
+        ab = self.positions[1:] - a
+        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+        tau = np.clip(np.einsum("ij,ij->i", p[None] - a, ab) / L2, 0.0, 1.0)
+        d = np.linalg.norm(p[None] - (a + tau[:, None] * ab), axis=1)
+        return int(len(d) - 1 - np.argmin(d[::-1]))
 
     def violation(self, p) -> np.ndarray:
         """Distance [m] of each point ``p`` (``(..., 3)``) outside the tube (< 0 inside): the
@@ -375,6 +392,8 @@ class Monitor:
         self.latched = False
         self.trigger: Event | None = None
         self.suspected: dict[int, str] = {}
+        #: thrusters the controller plans without (``StepInfo.believed_failed``: told or inferred)
+        self.believed_failed: frozenset[int] = frozenset()
         self._x_prev: np.ndarray | None = None
         self._t_prev: float | None = None
         self._qp_fail = 0
@@ -387,9 +406,12 @@ class Monitor:
 
     @property
     def healthy_mask(self) -> np.ndarray:
-        """Thrusters assumed usable: not known failed and not suspected (off or on)."""
+        """Thrusters assumed usable: not known failed, not suspected (off or on) by the monitor,
+        and not believed failed by the controller."""
         h = self._base_healthy.copy()
         for i in self.suspected:
+            h[i] = False
+        for i in self.believed_failed:
             h[i] = False
         return h
 
@@ -461,6 +483,8 @@ class Monitor:
         relax = np.zeros(self.vehicle.n_thrusters, dtype=bool)
         for i, kind in self.suspected.items():
             relax[i] = kind == "off" and self._base_healthy[i]
+        for i in self.believed_failed:  # an estimate too: the runaway guard may take it back
+            relax[i] = relax[i] or (self._base_healthy[i] and i not in self.suspected)
         self.fallback.set_health(self.healthy_mask, self.stuck_on_mask, relax_mask=relax)
         self._guard_seen = self.fallback.guard_trips
 
@@ -494,6 +518,15 @@ class Monitor:
                 reasons.append("non_finite_plan")
                 plan_ok = False
 
+        # -- what the controller believes failed (it plans without them) -------------------------
+        if info is not None:
+            believed = _believed(getattr(info, "believed_failed", ()), n)
+            if believed != self.believed_failed:
+                self.believed_failed = believed
+                if self.latched:
+                    self._update_fallback_health()
+        fig["believed_failed"] = sorted(self.believed_failed)
+
         # -- geometry now and on the way to a stop ------------------------------------------------
         r = xa[0:3]
         c = self.world.clearance(r, rho)
@@ -517,6 +550,11 @@ class Monitor:
                 reasons.append("reachability")
         else:
             fig["brake_clearance_m"] = c.distance
+        if self.keep_in is not None and not self.latched:
+            where = self._stop_outside(r, b)
+            if where is not None:
+                fig["cannot_stop"] = where
+                reasons.append("cannot_stop")
 
         if plan_ok:
             pos = np.asarray(plan.states, float)[:, 0:3]
@@ -536,12 +574,23 @@ class Monitor:
             if getattr(status, "value", None) in _INVALID_QP:
                 fig["qp_status"] = status.value
                 reasons.append("qp_invalid")
-            if solved:
+            # every plan that is flown is judged: solved, and also one stopped by its budget
+            # (max_iter, time_limit, solved_inaccurate) that passed the controller's re-check; a
+            # step that fell back on the previous plan flies a plan judged when it was new
+            flown = not bool(getattr(info, "used_previous_plan", False)) and \
+                getattr(status, "value", None) not in _INVALID_QP
+            if flown:
+                slack = getattr(info, "slack", None) or {}
                 for group in ("keep_out", "keep_in"):
-                    s = float((getattr(info, "slack", None) or {}).get(group, 0.0))
+                    try:
+                        s = float(slack.get(group, 0.0))
+                    except (TypeError, ValueError):
+                        s = float("nan")
                     fig[f"slack_{group}"] = s
                     if not (s <= mg.SLACK_TOL):  # NaN counts as used
                         reasons.append(f"slack_{group}")
+                if "keep_out_rows_saturated" in slack:
+                    fig["keep_out_rows_saturated"] = bool(slack["keep_out_rows_saturated"])
             total_ms = float(getattr(info, "total_ms", 0.0))
             late = self.check_deadline and not (total_ms <= self.dt * 1e3 * mg.DEADLINE_FACTOR)
             self._late = self._late + 1 if late else 0
@@ -584,6 +633,29 @@ class Monitor:
             reasons.append("deadline")
         return _ordered(reasons), fig
 
+    def _stop_outside(self, r: np.ndarray, b: Braking) -> str | None:
+        """Where a stop from ``r`` along braking ``b`` ends up unacceptably: ``"keep_in"`` (the
+        braking path leaves the tube by more than ``TUBE_TOLERANCE_M``), ``"last_point"`` (on the
+        last leg, the stop lies more than ``TUBE_TOLERANCE_M`` past the last inspection point,
+        along that leg), ``"no_stop"`` (no deceleration at all), or ``None``."""
+        if b.strategy == "at_rest":
+            return None
+        if b.strategy == "none" or not math.isfinite(b.distance):
+            return "no_stop"
+        path = b.path(r)
+        pts = _resample(path, 0.05)
+        if float(np.max(self.keep_in.violation(pts))) > mg.TUBE_TOLERANCE_M:
+            return "keep_in"
+        P = self.keep_in.positions
+        if len(P) >= 2:
+            a, e = P[-2], P[-1]
+            L = float(np.linalg.norm(e - a))
+            if L > 1e-9 and self.keep_in.leg(r) == len(P) - 2:
+                d = (e - a) / L
+                if float((path[-1] - e) @ d) > mg.TUBE_TOLERANCE_M:
+                    return "last_point"
+        return None
+
     # ---- the fallback ---------------------------------------------------------------------------
     def command(self, x) -> np.ndarray:
         """The stop-and-hold command ``(n,)`` [N] for state ``x`` while latched (finite, within
@@ -608,12 +680,31 @@ class Monitor:
 
 
 _ORDER = ["non_finite_state", "invalid_attitude", "non_finite_input", "input_out_of_bounds", "non_finite_plan",
-          "clearance", "reachability", "plan_clearance", "slack_keep_out", "slack_keep_in", "keep_in",
+          "clearance", "reachability", "cannot_stop", "plan_clearance", "slack_keep_out", "slack_keep_in", "keep_in",
           "plan_keep_in", "residual", "qp_invalid", "qp_failures", "deadline"]
 
 #: QP outcomes that mean the solver's answer is unusable (qpmpc.plan.SolveStatus values), as opposed
 #: to a solve stopped by its budget (max_iter, time_limit, solved_inaccurate), which only counts
 _INVALID_QP = frozenset({"non_finite", "constraint_violation", "error", "primal_infeasible", "dual_infeasible"})
+
+
+def _believed(value, n: int) -> frozenset:
+    """The controller's ``believed_failed`` as a set of valid thruster indices (others dropped)."""
+    out = set()
+    try:
+        items = list(value or ())
+    except TypeError:
+        return frozenset()
+    for i in items:
+        if isinstance(i, (bool, np.bool_)):
+            continue
+        try:
+            k = int(i)
+        except (TypeError, ValueError):
+            continue
+        if k == i and 0 <= k < n:
+            out.add(k)
+    return frozenset(out)
 
 
 def _ordered(reasons: list[str]) -> list[str]:

@@ -14,8 +14,9 @@ velocity takes
 .. math:: s = |v| (t_{lat} + t_{turn}) + \frac{|v|^2}{2 \kappa a}
 
 with ``t_lat`` one control period, ``kappa = REACH_DECEL_FACTOR``, and either no turn
-(``d = -v_B/|v_B|``) or a turn first (bang-bang rest-to-rest rotation at a conservative angular
-acceleration, coasting meanwhile), whichever is shorter. Turns are only planned with *clean*
+(``d = -v_B/|v_B|``) or a turn first (a rest-to-rest rotation at a conservative angular
+acceleration with the rate capped at ``FALLBACK_MAX_RATE_RADPS``, coasting meanwhile: the profile
+the fallback flies), whichever is shorter. Turns are only planned with *clean*
 torque (both signs at zero net force, so the turn leaves the velocity alone): to the best of a
 table of body directions when all three axes are clean, and on request (``axis_turns``) about
 each clean principal axis. The braking path is the segment of that length along the current
@@ -260,6 +261,7 @@ class Braking:
         turn_axis: unit body axis of the turn (zeros without one): the new attitude is
             ``q * Exp(turn_angle * turn_axis)``, which brings ``body_direction`` onto the
             direction the current attitude has for ``-v``.
+        turn_alpha: the angular acceleration [rad/s^2] the turn time assumes (0 without a turn).
     """
 
     speed: float
@@ -274,6 +276,7 @@ class Braking:
     distance: float
     body_direction: np.ndarray
     turn_axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    turn_alpha: float = 0.0
 
     def path(self, r, *, horizon: float = margins.UNSTOPPABLE_HORIZON_S) -> np.ndarray:
         """Centre positions ``(2, 3)`` of the straight braking path from ``r`` (S) [m]; when it
@@ -281,6 +284,19 @@ class Braking:
         r = np.asarray(r, dtype=float)
         length = self.distance if math.isfinite(self.distance) else self.speed * horizon
         return np.stack([r, r + self.direction * length])
+
+
+def turn_time(angle, w, alpha, rate_max: float = margins.FALLBACK_MAX_RATE_RADPS):
+    """Time [s] of a rest-to-rest turn by ``angle`` [rad] at angular acceleration ``alpha``
+    [rad/s^2] with the rate capped at ``rate_max``, after first stopping a rate ``w`` [rad/s]:
+    ``w / alpha`` plus ``2 sqrt(angle / alpha)`` (bang-bang) or, when that would exceed the cap,
+    ``angle / rate_max + rate_max / alpha``. Array arguments broadcast."""
+    angle = np.asarray(angle, dtype=float)
+    alpha = np.asarray(alpha, dtype=float)
+    bang = 2.0 * np.sqrt(angle / alpha)
+    capped = angle / rate_max + rate_max / alpha
+    t = w / alpha + np.where(angle * alpha > rate_max * rate_max, capped, bang)
+    return float(t) if t.ndim == 0 else t
 
 
 def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
@@ -320,16 +336,17 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
     w = float(np.linalg.norm(x[10:13]))
     cap = capability(vehicle, healthy, stuck_on)
 
-    def option(strategy, a, angle, t_turn, D, axis):
+    def option(strategy, a, angle, t_turn, D, axis, alpha=0.0):
         bd = float(speed * speed / (2 * a))
         return Braking(speed, vhat, strategy, float(a), bd, lat, float(angle), float(t_turn),
-                       float(speed * t_turn), float(lat + speed * t_turn + bd), np.array(D, float), np.array(axis, float))
+                       float(speed * t_turn), float(lat + speed * t_turn + bd), np.array(D, float), np.array(axis, float),
+                       float(alpha))
 
     a0 = max_deceleration(vehicle, d_B, cap.healthy, cap.stuck_on) * decel_factor
     best = option("straight", a0, 0.0, 0.0, d_B, zero) if a0 > 0 else None
     if allow_turn and cap.alpha > 0:
         ang = np.arccos(np.clip(cap.directions @ d_B, -1.0, 1.0))
-        t_turn = w / cap.alpha + 2.0 * np.sqrt(ang / cap.alpha)
+        t_turn = turn_time(ang, w, cap.alpha)
         acc = cap.accel * decel_factor
         total = lat + speed * t_turn + speed * speed / (2 * np.where(acc > 0, acc, np.nan))
         total = np.where(acc > 0, total, np.inf)
@@ -338,7 +355,7 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
             D = cap.directions[k]
             axis = np.cross(D, d_B)
             axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-12 else _any_normal(D)
-            best = option("turn_first", acc[k], ang[k], t_turn[k], D, axis)
+            best = option("turn_first", acc[k], ang[k], t_turn[k], D, axis, cap.alpha)
     if axis_turns and cap.alpha == 0 and cap.clean_torque_axes and (a0 < 0.5 * cap.best[1] * decel_factor):
         J_max = float(np.max(np.linalg.eigvalsh(np.asarray(vehicle.inertia))))
         for i in cap.clean_torque_axes:
@@ -351,8 +368,8 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
                 a = max_deceleration(vehicle, D, cap.healthy, cap.stuck_on) * decel_factor
                 if a <= 0:
                     continue
-                t_turn = w / alpha_e + 2.0 * math.sqrt(abs(phi) / alpha_e)
-                cand = option("turn_first", a, abs(phi), t_turn, D, e * math.copysign(1.0, phi))
+                t_turn = turn_time(abs(phi), w, alpha_e)
+                cand = option("turn_first", a, abs(phi), t_turn, D, e * math.copysign(1.0, phi), alpha_e)
                 if best is None or cand.distance < best.distance:
                     best = cand
     if best is None:

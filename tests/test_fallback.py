@@ -183,3 +183,25 @@ def test_runaway_guard_does_not_trip_on_a_nominal_hold_or_back_away(vehicle):
     fb.set_health(_mask(5), None, relax_mask=relax)
     _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0.25, 0, 0, 0, 0, 0], 30.0, plant_failed=(5,))
     assert fb.guard_trips == 0 and fb.phase == "hold" and not fb.healthy[5]
+
+
+@pytest.mark.parametrize("failed, v0", [((6, 7), (0.0, 0.116, 0.0)), ((2,), (0.2, 0.0, 0.0)), ((10, 11), (0.0, 0.0, 0.15))])
+def test_a_turn_obeys_the_fallback_rate_limit_and_stops_within_the_planned_distance(vehicle, failed, v0):
+    """The turn flies the rate-capped profile reachability assumes, so the stop the monitor
+    predicted is the stop the fallback makes (issue 9's coasting case first: T6, T7 failed while
+    moving +y at 0.116 m/s)."""
+    from safety.reach import braking
+
+    x0 = np.r_[3.0, 0.709, 0.0, 0, 0, 0, 1, v0, 0, 0, 0]
+    b = braking(vehicle, x0, DT, _mask(*failed), None, axis_turns=True)
+    assert b.strategy == "turn_first"
+    fb = StopAndHold(vehicle, DT, _mask(*failed))
+    X, _ = _fly(vehicle, fb, x0, 40.0, plant_failed=failed)
+    assert fb.phase == "hold"
+    w = np.linalg.norm(X[:, 10:13], axis=1)
+    assert np.max(w) <= margins.FALLBACK_MAX_RATE_RADPS * 1.02
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    k_stop = int(np.argmax(speed < 0.01))
+    travelled = float(np.linalg.norm(X[k_stop, 0:3] - x0[0:3]))
+    assert travelled <= b.distance  # the monitor's estimate (0.8 of the deceleration) is conservative
+    assert travelled > 0.5 * b.distance  # and not wildly so

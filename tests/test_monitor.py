@@ -430,3 +430,88 @@ def test_stuck_on_thruster_closed_loop_monitor_and_fallback_stop(vehicle, statio
     assert max(dist) < 3.0
     assert mon.state == "hold"
     assert np.linalg.norm(x[0:3] - mon.fallback.r_hold) < 0.05
+
+
+# ---- issue 9: every flown plan's slack; the controller's belief; a stop that cannot be made -------
+
+@pytest.mark.parametrize("status", [SolveStatus.SOLVED, SolveStatus.MAX_ITER, SolveStatus.SOLVED_INACCURATE,
+                                    SolveStatus.TIME_LIMIT])
+@pytest.mark.parametrize("group", ["keep_out", "keep_in"])
+def test_the_slack_of_every_flown_plan_is_judged(vehicle, station, status, group):
+    """A budget-stopped plan that passed the controller's re-check is flown: its slack counts."""
+    far = _state([-4.0, -2.0, 0.0])
+    slack = {"keep_out": 0.0, "keep_in": 0.0, group: 0.2}
+    flown = StepInfo(SolveResult(status), used_previous_plan=False, slack=slack, total_ms=5.0)
+    v = Monitor(station, vehicle, DT).check(0.0, far, None, flown, None)
+    assert v.reason == f"slack_{group}" and v.figures[f"slack_{group}"] == 0.2
+
+
+def test_a_step_that_flies_the_previous_plan_is_not_judged_on_slack(vehicle, station):
+    far = _state([-4.0, -2.0, 0.0])
+    old = StepInfo(SolveResult(SolveStatus.MAX_ITER), used_previous_plan=True,
+                   slack={"keep_out": float("nan"), "keep_in": float("nan")}, total_ms=5.0)
+    v = Monitor(station, vehicle, DT).check(0.0, far, None, old, None)
+    assert v.ok and "slack_keep_in" not in v.figures
+
+
+def _coasting_keep_in():
+    # the issue's 2-point linger mission: points [3, 0, 0] -> [3, 1, 0], r_in 1 m
+    return [([3.0, 0.0, 0.0], 1.0), ([3.0, 1.0, 0.0], 1.0)]
+
+
+def _believing(*failed):
+    return StepInfo(SolveResult(SolveStatus.SOLVED), slack={"keep_out": 0.0, "keep_in": 0.0}, total_ms=5.0,
+                    believed_failed=tuple(failed))
+
+
+def test_the_controllers_belief_reaches_the_monitor_and_the_fallback(vehicle, station):
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    x = _state([3.0, 0.2, 0.0])
+    v = mon.check(0.0, x, None, _believing(6, 7), None)
+    assert v.ok and v.figures["believed_failed"] == [6, 7]
+    assert np.flatnonzero(~mon.healthy_mask).tolist() == [6, 7]
+    mon.check(0.1, _state([3.0, 0.2, 1.5]), None, _believing(6, 7), None)  # outside the tube: latch
+    assert mon.latched
+    assert np.flatnonzero(~mon.fallback.healthy).tolist() == [6, 7]
+    assert np.all(mon.command(_state([3.0, 0.2, 1.5], v=(0, 0.05, 0)))[[6, 7]] == 0)
+    # malformed entries of the field are ignored, not a crash
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    v = mon.check(0.0, x, None, _believing(6, "x", 99, -1, 2.5, True), None)
+    assert v.ok and v.figures["believed_failed"] == [6]
+
+
+def test_a_vehicle_that_cannot_stop_before_the_last_point_triggers_at_once(vehicle, station):
+    """The coasting case at the onset: 0.29 m short of the last point at 0.116 m/s along +y, with
+    the -y thrusters (6, 7) believed failed, it needs a turn first and stops ~0.5 m further."""
+    x = _state([3.0, 0.709, 0.0], v=(0.0, 0.116, 0.0))
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    assert mon.check(0.0, x, None, _believing(), None).ok  # every thruster: a straight 0.1 m stop
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    v = mon.check(0.0, x, None, _believing(6, 7), None)
+    assert v.reason == "cannot_stop" and v.figures["cannot_stop"] == "last_point"
+    assert v.figures["stop_strategy"] == "turn_first"
+    assert 0.29 + margins.TUBE_TOLERANCE_M < v.figures["stop_distance_m"] < 1.29  # inside the tube's end cap
+    # the same suspicion from the monitor's own isolation counts alike
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    mon.suspected = {6: "off", 7: "off"}
+    assert mon.check(0.0, x, None, None, None).reason == "cannot_stop"
+
+
+def test_a_vehicle_that_would_brake_out_of_the_tube_triggers(vehicle, station):
+    """Drifting toward the tube's wall (+z, 0.8 m off the axis) with the -z thrusters believed failed."""
+    x = _state([3.0, 0.5, 0.8], v=(0.0, 0.0, 0.116))
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    assert mon.check(0.0, x, None, _believing(), None).ok
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    v = mon.check(0.0, x, None, _believing(10, 11), None)
+    assert v.reason == "cannot_stop" and v.figures["cannot_stop"] == "keep_in"
+    # with every thruster failed nothing can stop it: "no_stop", at once
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    v = mon.check(0.0, _state([3.0, 0.5, 0.0], v=(0.0, 0.05, 0.0)), None, _believing(*range(12)), None)
+    assert v.reason == "cannot_stop" and v.figures["cannot_stop"] == "no_stop"
+
+
+def test_keep_in_leg_is_the_nearest_segment():
+    k = KeepIn([([0.0, 0, 0], 1.0), ([4.0, 0, 0], 1.0), ([4.0, 4.0, 0], 1.0)])
+    assert k.leg([1.0, 0.3, 0]) == 0 and k.leg([4.2, 3.0, 0]) == 1 and k.leg([4.0, 0.0, 0]) == 1
+    assert KeepIn([([0.0, 0, 0], 1.0)]).leg([1.0, 0, 0]) == -1

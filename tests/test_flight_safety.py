@@ -1,0 +1,55 @@
+"""Closed-loop safety cases of issue 9 on a small inline mission (a 1 m sphere station): the
+coasting case (a fault the controller infers must reach the monitor, which stops the vehicle
+inside the tube) and a stuck-on fault during the final linger (a latched flight is never
+"completed": it runs on until held)."""
+
+import numpy as np
+import pytest
+
+from sim.files import load_mission
+from sim.flight import FlightConfig, fly
+
+STATION = """name: ball
+bodies:
+  - {name: BALL, shape: sphere, center: [0.0, 0.0, 0.0], q: [0.0, 0.0, 0.0, 1.0], radius: 1.0}
+"""
+
+
+def _mission(tmp_path, t_l_last=0.0):
+    (tmp_path / "station.yaml").write_text(STATION)
+    (tmp_path / "mission.yaml").write_text(f"""name: coast
+station: station.yaml
+vehicle: default
+mode: linger
+inspection_points:
+  - {{t: 0.0, t_l: 0.0, r: [3.0, 0.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}}
+  - {{t: 12.0, t_l: {t_l_last}, r: [3.0, 1.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}}
+""")
+    return load_mission(tmp_path / "mission.yaml")
+
+
+def _rows(res, *names):
+    idx = [res.columns.index(n) for n in names]
+    return np.array([[r[i] for i in idx] for r in res.rows], dtype=float)
+
+
+@pytest.mark.parametrize("thruster", [0, 6])
+def test_a_latched_flight_is_never_completed_and_runs_on_until_held(tmp_path, thruster):
+    """Stuck on during the final linger (arrival at 12 s, linger to 22 s, fault at 16 s): before,
+    the run stopped at the schedule's end and said completed=true with the vehicle moving."""
+    res = fly(_mission(tmp_path, t_l_last=10.0), FlightConfig(fail=(thruster,), fail_at=16.0, fail_kind="on",
+                                                                timing=False))
+    s = res.summary
+    assert s["monitor"]["triggered"] and s["monitor"]["t_trigger_s"] >= 16.0
+    assert s["completed"] is False
+    assert s["sim_time_s"] > 22.0  # past the schedule's end
+    v = _rows(res, "vx", "vy", "vz")
+    assert np.linalg.norm(v[-1]) < 0.01 and res.rows[-1][res.columns.index("state")] == "hold"
+    assert s["inspect_time_s"] == s["sim_time_s"]
+
+
+def test_without_a_fault_the_same_mission_completes(tmp_path):
+    res = fly(_mission(tmp_path, t_l_last=10.0), FlightConfig(timing=False))
+    s = res.summary
+    assert s["completed"] is True and not s["monitor"]["triggered"]
+    assert s["schedule_delay_s"] == pytest.approx(sum(s["schedule_delays_s"]))
