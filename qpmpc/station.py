@@ -320,7 +320,8 @@ def ellipsoid_inner_distance(y: np.ndarray, a) -> np.ndarray:
     Eberly's method: the nearest surface point is ``x_i = a_i^2 y_i / (a_i^2 + t)`` at the root of
     ``F(t) = sum (a_i y_i / (a_i^2 + t))^2 - 1``, which decreases in ``t``; the root lies in
     ``(-min a_i^2, 0]`` for points inside (bisected on ``log(t + min a_i^2)``) and in
-    ``[0, max a_i |y| + max a_i^2]`` outside; 200 vectorized bisection steps give it to rounding. Coordinates on the axis planes are nudged by ``1e-12 max a``
+    ``[0, max a_i |y| + max a_i^2]`` outside; 110 vectorized bisection steps shrink the
+    bracket by 2^-110, to rounding. Coordinates on the axis planes are nudged by ``1e-12 max a``
     (where the root is not unique), which moves the result by at most that much.
     """
     a = np.asarray(a, dtype=float)
@@ -338,7 +339,7 @@ def ellipsoid_inner_distance(y: np.ndarray, a) -> np.ndarray:
     def value(v):
         return np.where(inside, np.exp(v), v)
 
-    for _ in range(200):
+    for _ in range(110):
         mid = 0.5 * (v_lo + v_hi)
         f = np.sum((a * y / (shift + value(mid)[:, None])) ** 2, axis=1) - 1.0
         up = f > 0.0

@@ -12,8 +12,8 @@ otherwise), iterative (no recursion), building plain dicts, lists and scalars:
   hundred events, not after expanding it);
 * plain scalars follow the YAML 1.2 core schema: decimal integers and floats, ``true``/``false``,
   ``null``/``~``, ``.inf``/``.nan``; everything else is a string, except that a plain scalar that
-  YAML 1.1 reads as a number and YAML 1.2 does not (``1:30``, ``0x10``, ``0o17``, ``0b101``,
-  ``010``, ``1_000``) is refused: the two readings differ, so the file is ambiguous.
+  some YAML reading takes for a non-decimal number (``1:30``, ``0x10``, ``0o17``, ``0b101``,
+  ``010``, ``1_000``) is refused: the readings differ, so the file is ambiguous.
 """
 
 from __future__ import annotations
@@ -101,8 +101,9 @@ def _plain_scalar(v: str, field: str, mark):
     if _NAN.match(v):
         return float("nan")
     if _YAML11_NUMBER.match(v) and any(ch.isdigit() for ch in v):
-        raise YamlReject(field, f"{v[:40]!r} is a number only in YAML 1.1 (sexagesimal, octal, hex, binary or with "
-                                "'_'): write it as a plain decimal number, or quote it if it is text", mark)
+        raise YamlReject(field, f"{v[:40]!r} is not a plain decimal number, but YAML 1.1 reads it as a number "
+                                "(sexagesimal, octal, hex, binary or with '_'; YAML 1.2 too for 0x and 0o): write "
+                                "it as a plain decimal number, or quote it if it is text", mark)
     return v
 
 
