@@ -37,6 +37,36 @@ def default_mission_path() -> Path:
     return Path(__file__).resolve().parent.parent / "missions" / "gateway.yaml"
 
 
+def _fingerprint(mission) -> tuple:
+    """What the paper's figures depend on: the route (every point's t, t_l, r, q, r_in), the
+    station's true shapes and the vehicle, rounded to 1e-9."""
+    def rnd(a):
+        return tuple(np.round(np.asarray(a, dtype=float).ravel(), 9).tolist())
+
+    pts = tuple((rnd([p.t, p.t_l]), rnd(p.r), rnd(p.q), rnd([p.r_in])) for p in mission.points)
+    bodies = tuple((b.name, type(b.shape).__name__, rnd(b.center), rnd(b.q),
+                    rnd([getattr(b.shape, k) for k in ("radius", "length", "size") if hasattr(b.shape, k)] or [0.0]))
+                   for b in mission.station.bodies)
+    v = mission.vehicle
+    veh = (rnd([v.mass, v.radius]), rnd(v.inertia), rnd(v.f_max), rnd(v.allocation))
+    return pts, bodies, veh
+
+
+def is_reference_route(mission) -> bool:
+    """Whether ``mission`` flies the paper's reference route: the content of the project's
+    ``missions/gateway.yaml`` (route, station, vehicle; the mode and name may differ). Only then
+    are the paper's figures shown beside ours."""
+    from .files import load_mission
+
+    ref = Path(__file__).resolve().parent.parent / "missions" / "gateway.yaml"
+    if not ref.exists():
+        return False
+    try:
+        return _fingerprint(load_mission(ref)) == _fingerprint(mission)
+    except Exception:  # noqa: BLE001 - a comparison that cannot be made is not a match
+        return False
+
+
 def _fly_case(job):
     name, kw, monitor, mission_path, max_time = job
     from .files import load_mission
@@ -73,15 +103,19 @@ def table_main(args) -> int:
             name, monitor, s, _, _ = r
             print(f"[{i + 1}/{len(jobs)}] {name}{'+monitor' if monitor else ''}: completed={s['completed']} "
                   f"collided={s['collided']} lateral={s['lateral_dev_mean_m']:.4f} m impulse={s['impulse_Ns']:.2f} N s", file=sys.stderr)
+    reference = is_reference_route(mission)
+    if not reference:
+        print(f"note: {mission_path} is not the reference route (missions/gateway.yaml): the paper's figures are "
+              "not shown beside its numbers", file=sys.stderr)
     rows = []
     for name, monitor, s, _, _ in results:
-        row = {"case": name + ("+monitor" if monitor else ""), **s, "paper": PAPER[name]}
+        row = {"case": name + ("+monitor" if monitor else ""), **s, "paper": PAPER[name] if reference else None}
         rows.append(row)
     with open(out / "table.json", "w") as f:
         from .flight import _jsonable
 
         json.dump(_jsonable(rows), f, indent=2)
-    (out / "table.md").write_text(render_markdown(rows))
+    (out / "table.md").write_text(render_markdown(rows, None if reference else str(mission_path)))
     try:
         plot_trajectories(mission, results, out / "trajectories.png")
     except Exception as exc:  # the figure is a convenience; the table stands without it
@@ -99,19 +133,32 @@ def _f(v, fmt="{:.3f}"):
     return fmt.format(v)
 
 
-def render_markdown(rows) -> str:
-    lines = [
-        "# Paper cases on the reference Gateway route",
-        "",
-        "Ours: `qpmpc table` on `missions/gateway.yaml` (41.31 m, 7 points, r_in = 1.0 m, vehicle radius 0.3 m). "
-        "Paper: Albee et al., IEEE Aerospace 2025 (41.32 m route, same radius and tube). "
-        "Failed thrusters are stuck off from t = 0 and not told to the controller.",
+def render_markdown(rows, other_mission: str | None = None) -> str:
+    """The table; ``other_mission``: the path of a mission that is not the reference route (its
+    rows carry no paper figures, and the header says so)."""
+    if other_mission is None:
+        head = [
+            "# Paper cases on the reference Gateway route",
+            "",
+            "Ours: `qpmpc table` on `missions/gateway.yaml` (41.31 m, 7 points, r_in = 1.0 m, vehicle radius 0.3 m). "
+            "Paper: Albee et al., IEEE Aerospace 2025 (41.32 m route, same radius and tube). "
+            "Failed thrusters are stuck off from t = 0 and not told to the controller.",
+        ]
+    else:
+        head = [
+            f"# The paper's four cases flown on `{other_mission}`",
+            "",
+            "This is not the paper's reference route (`missions/gateway.yaml`), so the paper's figures do not apply "
+            "and are not shown (\"-\" in the paper columns). "
+            "Failed thrusters are stuck off from t = 0 and not told to the controller.",
+        ]
+    lines = head + [
         "",
         "| case | completed | collided | lateral mean [m] (paper) | lateral max [m] | impulse [N s] (paper) | floor [N s] | impulse / floor | time [s] (paper) | min clearance [m] | keep-out viol. [m] | keep-in viol. [m] | step p50 / p99 [ms] | monitor |",
         "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
-        p = r["paper"]
+        p = r["paper"] or {}
         mon = r["monitor"]
         mtxt = "off" if not mon["enabled"] else (f"triggered at {mon['t_trigger_s']:.1f} s: {mon['reason']}" if mon["triggered"] else "on, quiet")
         lines.append(
