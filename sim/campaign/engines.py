@@ -17,7 +17,10 @@ job.
 An exception raised by ``fn`` itself is a bug of the campaign code (flights catch their own
 errors and return them as rows), so it propagates. Local workers ignore SIGINT: a Ctrl-C on the
 terminal reaches the whole process group, and only the parent decides what an interrupt means
-(it is never recorded as a flight's error).
+(it is never recorded as a flight's error). Dask's worker processes cannot be kept out of the
+terminal's Ctrl-C (a flight's QP solve catches it there): the interrupted task ends with
+``KeyboardInterrupt`` (Dask prints its own lines about it), which is no ``Exception`` and so never
+a row; the parent stops the cluster and exits 130 all the same.
 """
 
 from __future__ import annotations
@@ -25,6 +28,7 @@ from __future__ import annotations
 import logging
 import os
 import signal
+import warnings
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from typing import Any
@@ -128,9 +132,11 @@ class DaskEngine(Engine):
             self.name = "Dask LocalCluster"
             self.workers = int(workers)
             # Dask's nannies start fresh interpreters: the flight function is imported there by name
-            self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
-                                         dashboard_address=None, silence_logs=logging.ERROR,
-                                         scheduler_kwargs={"dashboard": False})
+            with warnings.catch_warnings():  # e.g. "Port 8787 is already in use" (another cluster's)
+                warnings.simplefilter("ignore", UserWarning)
+                self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
+                                             dashboard_address=None, silence_logs=logging.ERROR,
+                                             scheduler_kwargs={"dashboard": False})
             self.client = Client(self._cluster)
         else:
             self.name = f"Dask scheduler {address}"
