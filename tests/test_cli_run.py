@@ -152,6 +152,24 @@ def test_no_timing_gives_byte_identical_files(tmp_path, capsys):
     assert all(float(r.split(",")[col]) > 0 for r in rows[1:])
 
 
+@pytest.mark.parametrize("rate, max_time", [(1.0, 6.0), (200.0, 1.0)])
+def test_the_whole_rate_range_flies(tmp_path, capsys, rate, max_time):
+    out = tmp_path / "out"
+    assert main(["run", str(MISSION), "--rate", str(rate), "--max-time", str(max_time), "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["control_rate_hz"] == rate and not s["monitor"]["triggered"]
+    rows = (out / "trajectory.csv").read_text().splitlines()
+    hdr = rows[0].split(",")
+    last = dict(zip(hdr, rows[-1].split(",")))
+    # the vehicle left the first point along the first leg (the linger reference accelerates at 0.03 m/s^2)
+    from sim.files import load_mission
+
+    m = load_mission(MISSION)
+    d = (m.points[1].r - m.points[0].r) / np.linalg.norm(m.points[1].r - m.points[0].r)
+    v = np.array([float(last[k]) for k in ("vx", "vy", "vz")])
+    assert float(v @ d) > 0.3 * 0.03 * (max_time - 1.0 / rate)
+
+
 def test_tell_controller_reaches_the_controller(tmp_path, capsys, monkeypatch):
     told = []
     from qpmpc.mpc import LingerMPC

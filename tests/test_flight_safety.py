@@ -33,6 +33,30 @@ def _rows(res, *names):
     return np.array([[r[i] for i in idx] for r in res.rows], dtype=float)
 
 
+def test_coasting_case_the_monitor_stops_the_vehicle_inside_the_tube(tmp_path):
+    """`qpmpc run coast.yaml --fail 6,7 --fail-at 8`: the -y thrusters fail while cruising +y. Before:
+    the controller identified them, commanded nothing and coasted past the last point; the monitor
+    triggered at 18 s with 0.855 m of keep-in violation."""
+    res = fly(_mission(tmp_path), FlightConfig(fail=(6, 7), fail_at=8.0, timing=False))
+    s, mon = res.summary, res.summary["monitor"]
+    assert mon["triggered"] and mon["reason"] == "cannot_stop"
+    assert 8.0 <= mon["t_trigger_s"] <= 9.0
+    assert s["keepin_violation_m"] <= 0.1
+    assert not s["collided"] and not s["completed"]
+    # it ends held at rest
+    v = _rows(res, "vx", "vy", "vz")
+    assert np.linalg.norm(v[-1]) < 0.01 and res.rows[-1][res.columns.index("state")] == "hold"
+
+
+def test_the_fault_told_to_the_controller_reaches_the_monitor_too(tmp_path):
+    res = fly(_mission(tmp_path), FlightConfig(fail=(6, 7), fail_at=8.0, tell_controller=True, timing=False))
+    mon = res.summary["monitor"]
+    assert res.summary["controller_told"] is True
+    assert mon["triggered"] and mon["reason"] == "cannot_stop" and 8.0 <= mon["t_trigger_s"] <= 8.3
+    assert mon["figures"]["believed_failed"] == [6, 7]
+    assert res.summary["keepin_violation_m"] <= 0.1
+
+
 @pytest.mark.parametrize("thruster", [0, 6])
 def test_a_latched_flight_is_never_completed_and_runs_on_until_held(tmp_path, thruster):
     """Stuck on during the final linger (arrival at 12 s, linger to 22 s, fault at 16 s): before,
