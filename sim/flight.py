@@ -310,6 +310,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         floor = metrics.route_floor_impulse(mission, t_end)
         summary["impulse_floor_Ns"] = floor
         summary["impulse_over_floor"] = float(plant.impulse_Ns / floor)
+    summary["mission_warnings"] = mission_warnings(mission)
     events = [] if monitor is None else _jsonable(list(getattr(monitor, "events", [])))
     if not cfg.timing:
         events = _untimed(events)
@@ -332,6 +333,16 @@ def _step_holding_sigint(controller, x, t):
         return controller.step(x, t)
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+def mission_warnings(mission: Mission) -> list[str]:
+    """``sim.files.mission_warnings``: what is valid in the mission but will not fly as written
+    (a linger that delays the schedule, a leg through a body), ``<field path>: <what>`` each."""
+    try:
+        from .files import mission_warnings as warnings_of
+    except ImportError:  # an older sim.files without it
+        return []
+    return [str(w) for w in warnings_of(mission)]
 
 
 def _interrupted(info) -> bool:
@@ -610,6 +621,8 @@ def run_main(args) -> int:
     if problems:
         print("\n".join(problems), file=sys.stderr)
         return 2
+    for w in mission_warnings(mission):
+        print(f"warning: {args.mission}: {w}", file=sys.stderr)
     cfg = FlightConfig(mode=args.mode, fail=fail, fail_at=fail_at, fail_kind=args.fail_kind, fail_scale=fail_scale,
                        monitor=not args.no_monitor, seed=args.seed, max_time=args.max_time,
                        rate_hz=args.rate or 10.0, horizon=args.horizon, progress=True,

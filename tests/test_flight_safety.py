@@ -77,3 +77,27 @@ def test_without_a_fault_the_same_mission_completes(tmp_path):
     s = res.summary
     assert s["completed"] is True and not s["monitor"]["triggered"]
     assert s["schedule_delay_s"] == pytest.approx(sum(s["schedule_delays_s"]))
+
+
+def test_a_linger_longer_than_the_next_arrival_is_reported_as_a_schedule_delay(tmp_path, capsys):
+    """Point 0 lingers 20 s but point 1 is due at 12 s: the schedule slips (>= 8 s), said in
+    summary.json (schedule_delay_s, per leg schedule_delays_s, mission_warnings) and on stderr."""
+    from sim.cli import main
+
+    (tmp_path / "station.yaml").write_text(STATION)
+    (tmp_path / "mission.yaml").write_text("""name: late
+station: station.yaml
+vehicle: default
+mode: linger
+inspection_points:
+  - {t: 0.0, t_l: 20.0, r: [3.0, 0.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
+  - {t: 12.0, t_l: 0.0, r: [3.0, 1.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
+""")
+    out = tmp_path / "out"
+    assert main(["run", str(tmp_path / "mission.yaml"), "--max-time", "1", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    s = __import__("json").loads((out / "summary.json").read_text())
+    assert s["schedule_delay_s"] >= 8.0 and len(s["schedule_delays_s"]) == 1
+    assert s["schedule_delays_s"][0] == pytest.approx(s["schedule_delay_s"])
+    assert any("inspection_points[0].t_l" in w and "delayed" in w for w in s["mission_warnings"])
+    assert "warning: " in err and "inspection_points[0].t_l" in err
