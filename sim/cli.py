@@ -26,7 +26,9 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "bench": ("sim.bench", "measure controller step times"),
     "table": ("sim.table", "fly the paper's cases and write the comparison table"),
     "campaign": ("sim.campaign", "seeded Monte Carlo of fault-injected flights"),
+    "report": ("sim.report", "build the safety-case report (HTML, Markdown, claims.json) from run, table, campaign and bench outputs"),
     "export-c": ("sim.export_c", "export the controller's QP as C (OSQP code generation) with a demo"),
+    "plan": ("sim.autonomy.plan", "generate inspection points that cover a station body and write a mission"),
 }
 
 
