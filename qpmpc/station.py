@@ -318,35 +318,42 @@ def ellipsoid_inner_distance(y: np.ndarray, a) -> np.ndarray:
     the axis-aligned ellipsoid with semi-axes ``a``: positive inside, negative outside.
 
     Eberly's method: the nearest surface point is ``x_i = a_i^2 y_i / (a_i^2 + t)`` at the root of
-    ``F(t) = sum (a_i y_i / (a_i^2 + t))^2 - 1``, which decreases in ``t``; the root lies in
-    ``(-min a_i^2, 0]`` for points inside (bisected on ``log(t + min a_i^2)``) and in
-    ``[0, max a_i |y| + max a_i^2]`` outside; 110 vectorized bisection steps shrink the
-    bracket by 2^-110, to rounding. Coordinates on the axis planes are nudged by ``1e-12 max a``
-    (where the root is not unique), which moves the result by at most that much.
+    ``F(t) = sum (a_i y_i / (a_i^2 + t))^2 - 1``, which decreases in ``t``. The root lies in
+    ``(-min a_i^2, 0]`` for points inside, where it is sought in ``v = log(t + min a_i^2)`` (it can
+    lie within rounding of ``-min a_i^2``, where ``t`` itself would lose every digit), and in
+    ``[0, max a_i |y| + max a_i^2]`` outside. Newton's method, safeguarded by bisection of the
+    bracket (vectorized; it stops when every step is below 1e-13 relative, at most 100 steps).
+    Coordinates on the axis planes are nudged by ``1e-12 max a`` (where the root is not unique),
+    which moves the result by at most that much.
     """
     a = np.asarray(a, dtype=float)
     a2 = a * a
     y = np.abs(np.atleast_2d(np.asarray(y, dtype=float)))
     y = np.maximum(y, 1e-12 * a.max())
     inside = np.sum((y / a) ** 2, axis=1) <= 1.0
-    # inside, t = u - min a^2 with u in (0, min a^2], bisected on log u (the root can lie within
-    # rounding of -min a^2, where t itself would lose every digit); outside, t in [0, T] directly
     i_min = int(np.argmin(a2))
-    shift = np.where(inside[:, None], a2 - a2[i_min], a2)        # a_i^2 + t = shift_i + v
-    v_lo = np.where(inside, np.log(np.maximum(a[i_min] * y[:, i_min], 1e-300)), 0.0)
-    v_hi = np.where(inside, np.log(a2[i_min]), a.max() * np.linalg.norm(y, axis=1) + a2.max())
-
-    def value(v):
-        return np.where(inside, np.exp(v), v)
-
-    for _ in range(110):
-        mid = 0.5 * (v_lo + v_hi)
-        f = np.sum((a * y / (shift + value(mid)[:, None])) ** 2, axis=1) - 1.0
-        up = f > 0.0
-        v_lo = np.where(up, mid, v_lo)
-        v_hi = np.where(up, v_hi, mid)
-    # inside: the upper end under-states the distance; outside: the lower end does
-    w = value(np.where(inside, v_hi, v_lo))
+    shift = np.where(inside[:, None], a2 - a2[i_min], a2)        # a_i^2 + t = shift_i + u(v)
+    ay2 = (a * y) ** 2
+    lo = np.where(inside, np.log(np.maximum(a[i_min] * y[:, i_min], 1e-300)), 0.0)
+    hi = np.where(inside, np.log(a2[i_min]), a.max() * np.linalg.norm(y, axis=1) + a2.max())
+    v = np.where(inside, hi, lo)                         # t = 0: on the near side of the root
+    for _ in range(100):
+        u = np.where(inside, np.exp(v), v)
+        den = shift + u[:, None]
+        f = np.sum(ay2 / den**2, axis=1) - 1.0
+        df = -2.0 * np.sum(ay2 / den**3, axis=1) * np.where(inside, u, 1.0)
+        up = f > 0.0                                     # the root lies above v
+        lo = np.where(up, v, lo)
+        hi = np.where(up, hi, v)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            nv = v - f / df
+        bad = ~np.isfinite(nv) | (nv <= lo) | (nv >= hi)
+        nv = np.where(bad, 0.5 * (lo + hi), nv)
+        done = np.abs(nv - v) <= 1e-13 * np.maximum(1.0, np.abs(v))
+        v = nv
+        if np.all(done):
+            break
+    w = np.where(inside, np.exp(v), v)
     t = np.where(inside, w - a2[i_min], w)
     dist = np.abs(t) * np.linalg.norm(y / (shift + w[:, None]), axis=1)
     return np.where(inside, dist, -dist)
@@ -355,14 +362,16 @@ def ellipsoid_inner_distance(y: np.ndarray, a) -> np.ndarray:
 def keep_out_shortfall(shape: Shape, center, q, keep_out: Ellipsoid, grow: float) -> tuple[float, np.ndarray]:
     r"""How far [m] the shape grown by a ball of radius ``grow`` reaches outside ``keep_out``
     (``<= 0``: the ellipsoid encloses it), and the point of the shape (in S) where it reaches
-    farthest.
+    farthest. (For a cylinder that a quick sufficient test finds well inside, the negative value
+    returned is a bound on the margin, not the margin itself.)
 
     Exact, through extreme points: ``-d`` (the signed distance to the ellipsoid's surface,
     positive inside) is convex, so its largest value over a convex shape is at an extreme point,
     and a ball of radius ``rho`` about a point at signed depth ``d`` reaches ``rho - d`` beyond the
     surface. The extreme points are the centre (sphere, with ``rho = grow + radius``), the two
-    segment ends (capsule, likewise), the eight corners (box) and the two rim circles (cylinder,
-    searched on 720 angles and refined by a bounded scalar search about the worst ones).
+    segment ends (capsule, likewise), the eight corners (box) and the two rim circles (cylinder:
+    240 angles, then 33 angles about each of the worst four, three times, to about 6e-6 rad; the
+    function is smooth there, so the error in the value is of order 1e-10 m).
     """
     g = float(grow)
     R_b = quat_to_rot(np.asarray(q, dtype=float))
@@ -372,6 +381,20 @@ def keep_out_shortfall(shape: Shape, center, q, keep_out: Ellipsoid, grow: float
 
     def to_e(local: np.ndarray) -> np.ndarray:
         return (c_b + local @ R_b.T - keep_out.center) @ R_e
+
+    # a quick sufficient test first: a point at level s^2 < 1 lies at least (1 - s) min(a) inside
+    # (the ellipsoid scaled by s through it lies inside); on a rim circle s = |M x(phi)| changes by
+    # at most rc |M R_b[:, :2]| per radian, which bounds it between 720 sampled angles
+    if isinstance(shape, Cylinder):
+        rc, h = shape.radius, 0.5 * shape.length
+        M = np.diag(1.0 / a) @ R_e.T
+        phi = np.arange(720) * (2 * np.pi / 720)
+        ring = np.stack([rc * np.cos(phi), rc * np.sin(phi), np.zeros_like(phi)], -1)
+        lip = rc * np.linalg.norm(M @ R_b[:, :2], 2) * (np.pi / 720)
+        s_hi = max(float(np.max(np.linalg.norm((to_e(ring + [0.0, 0.0, z])) / a, axis=1))) for z in (h, -h)) + lip
+        margin = (1.0 - s_hi) * float(a.min()) - g
+        if s_hi < 1.0 and margin >= 0.0:
+            return -margin, c_b + R_b @ np.array([rc, 0.0, h])
 
     if isinstance(shape, Sphere):
         pts, rho = np.zeros((1, 3)), g + shape.radius
@@ -389,17 +412,20 @@ def keep_out_shortfall(shape: Shape, center, q, keep_out: Ellipsoid, grow: float
             phi = np.atleast_1d(phi)
             return np.stack([rc * np.cos(phi), rc * np.sin(phi), np.full(phi.shape, z)], -1)
 
-        pts_list = []
-        step = 2 * np.pi / 720
-        for z in (h, -h):
-            phi = np.arange(720) * step
-            d = ellipsoid_inner_distance(to_e(rim(phi, z)), a)
-            for k in np.argsort(d)[:4]:
-                res = minimize_scalar(lambda x, z=z: float(ellipsoid_inner_distance(to_e(rim(x, z)), a)[0]),
-                                      bounds=(phi[k] - step, phi[k] + step), method="bounded",
-                                      options={"xatol": 1e-12})
-                pts_list.append(rim(res.x if res.fun < d[k] else phi[k], z)[0])
-        pts = np.array(pts_list)
+        zs = (h, -h)
+        phis = [np.arange(240) * (2 * np.pi / 240)] * 2
+        step = 2 * np.pi / 240
+        for stage in range(4):  # the worst 4 angles, then 33 angles about each, three times: ~6e-6 rad
+            pts_now = np.concatenate([rim(phi, z) for phi, z in zip(phis, zs)])
+            d = ellipsoid_inner_distance(to_e(pts_now), a)
+            n0 = len(phis[0])
+            ds = (d[:n0], d[n0:])
+            if stage == 3:
+                break
+            phis = [(phi[np.argsort(dz)[:4]][:, None] + np.linspace(-step, step, 33)[None, :]).ravel()
+                    for phi, dz in zip(phis, ds)]
+            step = step / 16
+        pts = np.array([rim(phi[int(np.argmin(dz))], z)[0] for phi, dz, z in zip(phis, ds, zs)])
     else:
         raise TypeError(f"unknown shape {type(shape).__name__}")
     short = rho - ellipsoid_inner_distance(to_e(pts), a)
