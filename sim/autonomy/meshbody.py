@@ -178,9 +178,25 @@ def body_keep_outs(body: Body) -> tuple:
 
 
 def mesh_distance(shape: MeshShape, x: np.ndarray, chunk: int = 2_000_000) -> np.ndarray:
-    """Exact unsigned distance [m] from local points ``x`` (``(n, 3)``) to the mesh's triangles
-    (closest point on a triangle by Ericson's region tests, vectorized over points x triangles)."""
-    T = shape.triangles
+    """Exact unsigned distance [m] from local points ``x`` (``(n, 3)``) to the mesh's triangles.
+
+    Triangles are visited by clusters (:func:`sim.autonomy.raycast._leaves`); a cluster is skipped
+    for the points whose distance to its bounding box exceeds the best distance found so far."""
+    from .raycast import _leaves
+
+    x = np.asarray(x, float)
+    best = np.full(len(x), np.inf)
+    for tri_idx, lo, hi in sorted(_leaves(shape), key=lambda L: -len(L[0])):
+        box = np.linalg.norm(np.maximum(np.maximum(lo - x, x - hi), 0.0), axis=1)
+        need = np.flatnonzero(box < best)
+        if len(need):
+            best[need] = np.minimum(best[need], _triangles_distance(shape.triangles[tri_idx], x[need], chunk))
+    return best
+
+
+def _triangles_distance(T: np.ndarray, x: np.ndarray, chunk: int) -> np.ndarray:
+    """Distance from points ``x`` to the nearest of triangles ``T`` (closest point on a triangle by
+    Ericson's region tests, vectorized over points x triangles)."""
     a, b, c = T[:, 0], T[:, 1], T[:, 2]
     ab, ac = b - a, c - a
     out = np.empty(len(x))

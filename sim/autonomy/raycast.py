@@ -83,10 +83,41 @@ def _primitive_hits(shape, o, d, t0, t1):
     raise TypeError(f"unknown shape {type(shape).__name__}")
 
 
+_LEAF = 48          # triangles per leaf of the ray caster's box hierarchy
+_leaves_cache: dict = {}
+
+
+def _leaves(shape: MeshShape):
+    """Triangle clusters of at most ``_LEAF`` triangles (median splits along the longest axis of
+    the centroids) and their bounding boxes: a flat, one-level bounding-volume hierarchy."""
+    hit = _leaves_cache.get(id(shape))
+    if hit is not None and hit[0] is shape:
+        return hit[1]
+    T = shape.triangles
+    cen = T.mean(axis=1)
+    out, stack = [], [np.arange(len(T))]
+    while stack:
+        idx = stack.pop()
+        if len(idx) <= _LEAF:
+            tri = T[idx]
+            out.append((idx, tri.min(axis=(0, 1)), tri.max(axis=(0, 1))))
+            continue
+        c = cen[idx]
+        ax = int(np.argmax(c.max(0) - c.min(0)))
+        order = idx[np.argsort(c[:, ax], kind="stable")]
+        h = len(order) // 2
+        stack += [order[:h], order[h:]]
+    if len(_leaves_cache) > 256:
+        _leaves_cache.clear()
+    _leaves_cache[id(shape)] = (shape, out)
+    return out
+
+
 def mesh_ray_params(shape: MeshShape, o: np.ndarray, d: np.ndarray, t0: float | np.ndarray, t1: float | np.ndarray,
                     first: bool = True):
     """Moller-Trumbore on local rays: for each ray, the smallest hit parameter in ``(t0, t1)``
-    (``inf`` when none) if ``first``, else the number of hits in that range."""
+    (``inf`` when none) if ``first``, else the number of hits in that range. Rays are tested only
+    against the triangle clusters whose bounding box they cross in that range."""
     n = len(o)
     t0 = np.broadcast_to(np.asarray(t0, float), (n,))
     t1 = np.broadcast_to(np.asarray(t1, float), (n,))
@@ -98,25 +129,31 @@ def mesh_ray_params(shape: MeshShape, o: np.ndarray, d: np.ndarray, t0: float | 
     if not len(cand):
         return out
     T = shape.triangles
-    v0, e1, e2 = T[:, 0], T[:, 1] - T[:, 0], T[:, 2] - T[:, 0]
-    step = max(1, _CHUNK // len(T))
-    for s in range(0, len(cand), step):
-        idx = cand[s:s + step]
-        O, D = o[idx][:, None, :], d[idx][:, None, :]
-        p = np.cross(D, e2[None])
-        det = np.sum(e1[None] * p, axis=2)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / det
-            tv = O - v0[None]
-            u = np.sum(tv * p, axis=2) * inv
-            qv = np.cross(tv, e1[None])
-            v = np.sum(D * qv, axis=2) * inv
-            t = np.sum(e2[None] * qv, axis=2) * inv
-        hit = (np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > t0[idx, None]) & (t < t1[idx, None])
-        if first:
-            out[idx] = np.min(np.where(hit, t, np.inf), axis=1)
-        else:
-            out[idx] = hit.sum(axis=1)
+    for tri_idx, blo, bhi in _leaves(shape):
+        l_in, l_out, l_ok = _slab(o[cand], d[cand], blo - pad, bhi + pad)
+        rays = cand[l_ok & (l_in < t1[cand]) & (l_out > t0[cand])]
+        if not len(rays):
+            continue
+        Tl = T[tri_idx]
+        v0, e1, e2 = Tl[:, 0], Tl[:, 1] - Tl[:, 0], Tl[:, 2] - Tl[:, 0]
+        step = max(1, _CHUNK // len(Tl))
+        for s in range(0, len(rays), step):
+            idx = rays[s:s + step]
+            O, D = o[idx][:, None, :], d[idx][:, None, :]
+            p = np.cross(D, e2[None])
+            det = np.sum(e1[None] * p, axis=2)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / det
+                tv = O - v0[None]
+                u = np.sum(tv * p, axis=2) * inv
+                qv = np.cross(tv, e1[None])
+                v = np.sum(D * qv, axis=2) * inv
+                t = np.sum(e2[None] * qv, axis=2) * inv
+                hit = (np.abs(det) > 1e-15) & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > t0[idx, None]) & (t < t1[idx, None])
+            if first:
+                out[idx] = np.minimum(out[idx], np.min(np.where(hit, t, np.inf), axis=1))
+            else:
+                out[idx] += hit.sum(axis=1)
     return out
 
 
