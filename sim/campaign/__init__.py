@@ -236,12 +236,12 @@ def main(args) -> int:
             from sim.flight import write_outputs
 
             for job, (row, result) in engine.run(fly_job, mission, jobs):
-                writer.append(row)
-                if result is not None:
+                if result is not None:  # the flight's files first: a row always has its files
                     fdir = out / "flights" / str(job.index)
                     if fdir.exists():
-                        shutil.rmtree(fdir)  # a folder of the same flight from an interrupted session
+                        shutil.rmtree(fdir)  # the same flight's, from a session stopped before its row
                     write_outputs(result, fdir)
+                writer.append(row)
                 progress.update(row)
         except KeyboardInterrupt:
             interrupted = True

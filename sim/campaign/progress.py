@@ -40,6 +40,7 @@ class Progress:
         if self.tty and self.total > 0:
             from tqdm import tqdm
 
+            tqdm.monitor_interval = 0  # no monitor thread: the local pool forks its workers after this
             self._bar = tqdm(total=self.total, file=self.stream, unit="flight", desc=label, dynamic_ncols=True,
                              smoothing=0.05, leave=True)
 

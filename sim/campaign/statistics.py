@@ -101,7 +101,7 @@ def summarize(rows: list[dict], *, seed: int, runs: int, interrupted: bool = Fal
 def describe(g: dict) -> str:
     """One line for the terminal."""
     def pct(p):
-        return "-" if p is None else f"{100 * p:.2g}%"
+        return "-" if p is None else f"{100 * p:.3g}%"
 
     mc = g["min_clearance_m"]
     return (f"monitor {'on ' if g['monitor'] else 'off'}: {g['runs']} flights, completed {g['completed']}, held {g['held']}, "
