@@ -277,9 +277,6 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         "lateral_dev_max_m": float(np.max(s["lateral"][upto])),
         "impulse_Ns": float(plant.impulse_Ns),
         "propellant_kg": float(plant.propellant_kg),
-        # the tank (Vehicle.propellant_mass): what is left, and when it ran dry; null when not modelled
-        "propellant_left_kg": None if plant.propellant_left_kg is None else float(plant.propellant_left_kg),
-        "propellant_empty_at_s": None if plant.empty_at_s is None else float(plant.empty_at_s),
         "min_clearance_m": float(np.min(clear)),
         "keepout_violation_m": float(np.max(ko)),
         "keepin_violation_m": float(np.max(s["keepin_excess"])),
