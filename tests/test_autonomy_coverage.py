@@ -144,3 +144,19 @@ def test_mesh_body_signed_distance_matches_the_primitive():
     mesh = _body("M", MeshShape(tm.vertices, tm.faces), center=(1.0, 0.0, -1.0), q=q)
     x = np.random.default_rng(10).uniform(-2, 3, (500, 3))
     np.testing.assert_allclose(mesh.signed_distance(x), prim.signed_distance(x), atol=1e-9)
+
+
+def test_flight_coverage_reads_the_poses_by_column_name():
+    from types import SimpleNamespace
+
+    from sim.autonomy.coverage import flight_coverage
+
+    st = Station("s", (_body("T", Sphere(1.0)),))
+    vehicle = SimpleNamespace(camera=SimpleNamespace(boresight=[1.0, 0, 0], fov_deg=179.0, range=(0.0, 100.0)))
+    mission = SimpleNamespace(targets=("T",), station=st, vehicle=vehicle)
+    cols = ["t", "qx", "qy", "qz", "qw", "x", "y", "z"]
+    rows = [[0.0, *LOOK_MINUS_X, 10.0, 0.0, 0.0], [0.1, 0.0, 0.0, 0.0, 1.0, -10.0, 0.0, 0.0]]
+    got = flight_coverage(mission, cols, rows, n=N, seed=12)
+    assert set(got) == {"T"}
+    assert got["T"] == pytest.approx(0.9, abs=TOL)
+    assert flight_coverage(SimpleNamespace(targets=()), cols, rows) == {}

@@ -184,3 +184,15 @@ def read_trajectory_poses(path: str) -> tuple[np.ndarray, np.ndarray]:
     pos = np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows])
     quat = np.array([[float(r["qx"]), float(r["qy"]), float(r["qz"]), float(r["qw"])] for r in rows])
     return pos, quat
+
+
+def flight_coverage(mission, cols, rows, n: int = N_SAMPLES, seed: int = 0) -> dict:
+    """``{target: fraction}`` for each of ``mission.targets`` (``summary.json`` key ``coverage``),
+    from the poses of a flight's trajectory rows (columns named by ``cols``)."""
+    targets = tuple(getattr(mission, "targets", ()) or ())
+    if not targets or not len(rows):
+        return {}
+    ix = [cols.index(k) for k in ("x", "y", "z", "qx", "qy", "qz", "qw")]
+    a = np.asarray([[float(r[i]) for i in ix] for r in rows])
+    cam = camera_of(mission.vehicle)
+    return {t: CoverageModel(mission.station, t, cam, n, seed).measure(a[:, :3], a[:, 3:]).fraction for t in targets}
