@@ -634,6 +634,11 @@ class SequentialMPC:
             self._xbar = None
             self._z_prev = self._y_prev = None
             self._x_prev = None
+            self._xbar, self._ubar, self._sbar = self._restart_guess(x, t)
+            self._x_ext = None
+            self._t_plan = t
+            self._z_warm = self._y_warm = None
+            return
         if self._xbar is None:
             self._xbar, self._ubar, self._sbar = self._initial_guess(x, t)
             self._x_ext = None
@@ -649,6 +654,10 @@ class SequentialMPC:
             self._y_warm = self._y_prev[self._y_src] * self._y_valid
         else:
             self._z_warm = self._y_warm = None
+
+    def _restart_guess(self, x: np.ndarray, t: float):
+        """Linearization trajectory after a jump past the plan's end: the mode's first-step guess."""
+        return self._initial_guess(x, t)
 
     def _shift_plan(self, t: float) -> int:
         """Move the plan to start at ``t``: an index shift on uniform knots, else a resample.
@@ -999,6 +1008,11 @@ class LingerMPC(SequentialMPC):
         xs = self.schedule.states(t + self.knot_times)
         xs[0] = x
         return xs, np.zeros((self.N, self.nuu)), None
+
+    def _restart_guess(self, x, t):
+        # the vehicle need not be where the schedule is after a jump: hold where it is (zero
+        # defects) and let the tracking cost pull it to the reference
+        return np.tile(x, (self.N + 1, 1)), np.zeros((self.N, self.nuu)), None
 
     def _reference_states(self, tk):
         return self.schedule.states(tk, self._legs(tk))

@@ -9,16 +9,24 @@ import numpy as np
 
 
 class SolveStatus(enum.Enum):
-    """Outcome of one QP solve, after the controller's own checks of what the solver returned."""
+    """Outcome of one QP solve, after the controller's own checks of what the solver returned.
+
+    Only SOLVED counts as solved to tolerance. SOLVED_INACCURATE, MAX_ITER and TIME_LIMIT are
+    not, and are counted in ``qp_failures``; their iterate is nevertheless *flown* when it passes
+    the controller's re-check (finite; every hard row and every soft row, slack included, within
+    tolerance: ``SequentialMPC._check``), and then ``StepInfo.used_previous_plan`` is False and
+    ``StepInfo.slack`` holds its slack. An iterate that fails the re-check becomes NON_FINITE or
+    CONSTRAINT_VIOLATION and the shifted previous plan is flown instead.
+    """
 
     SOLVED = "solved"  #: solved to tolerance and re-checked
-    SOLVED_INACCURATE = "solved_inaccurate"  #: solver says inaccurate; not used as a plan
-    MAX_ITER = "max_iter"
-    TIME_LIMIT = "time_limit"
+    SOLVED_INACCURATE = "solved_inaccurate"  #: solver says inaccurate; flown only if it passes the re-check
+    MAX_ITER = "max_iter"  #: iteration budget exhausted; flown only if it passes the re-check
+    TIME_LIMIT = "time_limit"  #: time budget exhausted; flown only if it passes the re-check
     PRIMAL_INFEASIBLE = "primal_infeasible"
     DUAL_INFEASIBLE = "dual_infeasible"
-    NON_FINITE = "non_finite"  #: the solution had NaN or inf entries
-    CONSTRAINT_VIOLATION = "constraint_violation"  #: re-check of the constraints failed
+    NON_FINITE = "non_finite"  #: the solution (or the measured state) had NaN/inf entries or was unusable
+    CONSTRAINT_VIOLATION = "constraint_violation"  #: re-check of the hard or soft rows failed
     ERROR = "error"  #: the backend raised or returned an unknown status
 
     @property
@@ -32,13 +40,13 @@ class SolveStatus(enum.Enum):
 
 _MESSAGES = {
     SolveStatus.SOLVED: "solved to tolerance; constraints re-checked",
-    SolveStatus.SOLVED_INACCURATE: "the solver stopped with an inaccurate solution",
+    SolveStatus.SOLVED_INACCURATE: "the solver stopped with an inaccurate solution (flown only if it passes the re-check)",
     SolveStatus.MAX_ITER: "the iteration limit was reached",
     SolveStatus.TIME_LIMIT: "the time limit was reached",
     SolveStatus.PRIMAL_INFEASIBLE: "the QP is primal infeasible",
     SolveStatus.DUAL_INFEASIBLE: "the QP is dual infeasible (unbounded)",
     SolveStatus.NON_FINITE: "the solution has non-finite entries",
-    SolveStatus.CONSTRAINT_VIOLATION: "the solution violates the hard constraints beyond tolerance",
+    SolveStatus.CONSTRAINT_VIOLATION: "the solution violates the hard or soft rows beyond tolerance",
     SolveStatus.ERROR: "the backend failed",
 }
 
@@ -99,7 +107,12 @@ class StepInfo:
     Attributes:
         result: the QP solve (after re-checks).
         used_previous_plan: the QP failed and the shifted previous plan was used instead.
-        slack: largest slack used per constraint group [m or m/s], e.g. ``{"keep_out": 0.0}``.
+        slack: largest slack used per constraint group [m or m/s], ``"box"``, ``"keep_out"``,
+            ``"keep_in"``, for every flown plan (also an inexact one: MAX_ITER, TIME_LIMIT,
+            SOLVED_INACCURATE); NaN when ``used_previous_plan``. Also
+            ``"keep_out_rows_saturated"`` (bool: some stage had more ellipsoids within reach than
+            reserved rows, the farthest were left out) and ``"keep_out_inside"`` (rows whose
+            prediction was inside its ellipsoid).
         linearize_ms, build_ms, total_ms: wall time of the parts of the step [ms];
             ``result.solve_ms`` is the backend's solve and ``qp_update_ms`` its ``update()`` (OSQP
             copies the new values and refactors its KKT matrix there), so the controller's own

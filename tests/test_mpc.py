@@ -13,6 +13,7 @@ capped at zero, which only a corrupted backend state can do.
 from __future__ import annotations
 
 import copy
+import math
 
 import numpy as np
 import pytest
@@ -338,6 +339,73 @@ def test_budget_terminated_iterate_within_the_hard_rows_is_used(running, status)
     assert ctrl.qp_failures == before + 1 and ctrl.qp_inexact == inexact + 1
     assert np.all(np.isfinite(out.u)) and np.all(out.u >= 0) and np.all(out.u <= ctrl.f_max)
     assert_recovers(ctrl, plant, x, t, out)
+
+
+@pytest.mark.parametrize("status", [SolveStatus.MAX_ITER, SolveStatus.SOLVED_INACCURATE, SolveStatus.TIME_LIMIT,
+                                    SolveStatus.SOLVED])
+@pytest.mark.parametrize("group", ["ko", "tube", "box"])
+def test_flown_plans_have_their_soft_rows_rechecked(running, status, group):
+    """Issue 9, item 3: an inexact iterate was flown when the hard rows passed, whatever its
+    keep-out and keep-in rows said. A returned solution that violates one soft row (slack
+    included) by 1 cm is now refused, inexact or not; within SOFT_ROW_TOL it is flown and its
+    slack reported."""
+    ctrl, plant, x, t, prev = running
+    real_solve = ctrl.backend.solve
+    r0, r1 = ctrl.rows[group]
+
+    def early_and_violating():
+        z, y, res = real_solve()
+        Az = ctrl.qp.A.matrix() @ z                # this step's rows
+        l, u = ctrl.qp.l, ctrl.qp.u
+        rows = np.arange(r0, r1)
+        fin = rows[np.isfinite(l[rows]) | np.isfinite(u[rows])]
+        assert fin.size, f"no {group} row in use"
+        j = fin[0]
+        # tighten the row the solution was checked against so it is violated by 1 cm
+        if np.isfinite(l[j]):
+            l[j] = Az[j] + 0.01
+        else:
+            u[j] = Az[j] - 0.01
+        return z, y, SolveResult(status, 1000, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "fake")
+
+    ctrl.backend.solve = early_and_violating
+    before = ctrl.qp_failures
+    out = ctrl.step(x, t)
+    ctrl.backend.solve = real_solve
+    assert out.info.used_previous_plan
+    assert out.info.result.status is SolveStatus.CONSTRAINT_VIOLATION
+    assert "0 hard and 1 soft rows violated" in out.info.result.message
+    assert ctrl.qp_failures == before + 1
+
+
+def test_flown_inexact_plans_report_their_slack(running):
+    ctrl, plant, x, t, prev = running
+    real_solve = ctrl.backend.solve
+
+    def early():
+        z, y, res = real_solve()
+        return z, y, SolveResult(SolveStatus.MAX_ITER, 2000, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "fake")
+
+    ctrl.backend.solve = early
+    out = ctrl.step(x, t)
+    ctrl.backend.solve = real_solve
+    assert not out.info.used_previous_plan and out.info.result.status is SolveStatus.MAX_ITER
+    for g in ("box", "keep_out", "keep_in"):
+        assert math.isfinite(out.info.slack[g]) and out.info.slack[g] >= 0.0
+    assert out.info.slack["keep_out_rows_saturated"] is False
+    assert out.info.believed_failed == tuple(FAILED.tolist())
+
+
+def test_keep_out_saturation_is_reported(small_mission):
+    """Issue 9, item 5: more ellipsoids within reach of a stage than reserved rows sets
+    info.slack["keep_out_rows_saturated"] (both keep-outs of the small station are within 3 m of
+    the start, one row is reserved)."""
+    ctrl = LingerMPC(small_mission, 10.0, MPCSettings(horizon=10, keepout_rows=1, keepout_reach=5.0))
+    out = ctrl.step(start_state(small_mission), 0.0)
+    assert out.info.slack["keep_out_rows_saturated"] is True
+    ctrl = LingerMPC(small_mission, 10.0, MPCSettings(horizon=10, keepout_rows=2, keepout_reach=5.0))
+    out = ctrl.step(start_state(small_mission), 0.0)
+    assert out.info.slack["keep_out_rows_saturated"] is False
 
 
 def test_repeated_failures_keep_shifting_and_stay_safe(running):
