@@ -26,7 +26,14 @@ v (S), w (B)]``. MuJoCo's free joint stores ``qpos = [r, q_wxyz]`` and
 is reordered by :mod:`sim.quat` (the only place that does so).
 
 Thrust path, each physics step: command (sanitized once by :meth:`Plant.apply`: non-finite ->
-0 N, clipped to ``[0, f_max]``) -> faults active at that step's start time -> ``data.ctrl``.
+0 N, clipped to ``[0, f_max]``) -> faults active at that step's start time -> the tank (below)
+-> ``data.ctrl``.
+
+Propellant (``Vehicle.propellant_mass``, the tank, part of ``mass``; ``None``: not modelled,
+never runs dry): each physics step burns ``sum(f) h / (isp g0)``; the vehicle body's MuJoCo mass
+is set to the dry mass plus what is left (the tank is taken at the centre of mass: the inertia
+tensor and the centre of mass stay); a step that would burn more than is left gives its thrust
+in proportion, and an empty tank gives no thrust at all.
 """
 
 from __future__ import annotations
@@ -287,6 +294,12 @@ class Plant:
         self._command = np.zeros(self.n_thrusters)
         self._applied = np.zeros(self.n_thrusters)
         self._mean = np.zeros(self.n_thrusters)
+        self._body = int(mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_BODY, "vehicle"))
+        self._mass_full = float(self.model.body_mass[self._body])
+        self._tank = None if pv.propellant_mass is None else float(pv.propellant_mass)
+        self._left = self._tank
+        self._burn_per_Ns = 1.0 / (float(pv.isp) * G0)  # kg of propellant per N s
+        self.empty_at_s: float | None = None  #: sim time the tank ran dry [s] (None: not yet / not modelled)
         for f in (faults,) if isinstance(faults, FaultSpec) else tuple(faults):
             self.inject(f)
         self.reset(np.r_[np.zeros(3), 0.0, 0.0, 0.0, 1.0, np.zeros(6)])
@@ -327,6 +340,16 @@ class Plant:
         return self._impulse / (self.plant_vehicle.isp * G0)
 
     @property
+    def propellant_left_kg(self) -> float | None:
+        """Propellant left in the tank [kg]; ``None`` when the vehicle does not model it."""
+        return None if self._left is None else max(self._left, 0.0)
+
+    @property
+    def mass_kg(self) -> float:
+        """The vehicle's mass now [kg] (falls as propellant burns)."""
+        return float(self.model.body_mass[self._body])
+
+    @property
     def faults(self) -> tuple[FaultSpec, ...]:
         return tuple(a.spec for a in self._faults)
 
@@ -353,6 +376,9 @@ class Plant:
         self.data.qvel[3:6] = x[10:13]
         self._k = 0
         self._impulse = 0.0
+        self._left = self._tank
+        self.empty_at_s = None
+        self.model.body_mass[self._body] = self._mass_full
         self.n_nonfinite_commands = 0
         self.n_clipped_commands = 0
         self._command = np.zeros(self.n_thrusters)
@@ -396,7 +422,10 @@ class Plant:
         self.data.ctrl[:] = self._applied
 
     def _thrust(self, k: int) -> np.ndarray:
-        """Thrust [N] at physics step ``k``: the held command with the faults active at step ``k``."""
+        """Thrust [N] at physics step ``k``: the held command with the faults active at step ``k``
+        (none at all once the tank is empty)."""
+        if self._left is not None and self._left <= 0.0:
+            return np.zeros(self.n_thrusters)
         f = self._command.copy()
         for a in self._faults:
             if k < a.k_onset:
@@ -440,15 +469,39 @@ class Plant:
         total = np.zeros(self.n_thrusters)
         for _ in range(self.n_substeps):
             f = self._thrust(self._k)
+            if self._left is not None:
+                f = self._burn(f)
             d.ctrl[:] = f
             mujoco.mj_step(m, d)
             self._k += 1
             total += f
             self._impulse += float(f.sum()) * self.physics_dt
+        if self._left is not None:  # the mass now (the last step flew with its mean)
+            m.body_mass[self._body] = self._mass_full - self._tank + self._left
         self._check_diverged()
         self._mean = total / self.n_substeps
         self._applied = self._thrust(self._k)
         d.ctrl[:] = self._applied
+
+    def _burn(self, f: np.ndarray) -> np.ndarray:
+        """Take one physics step's propellant for thrust ``f`` from the tank (the thrust scaled
+        down when less is left than it needs) and set the vehicle's MuJoCo mass for the step to
+        its mean over the step (second-order accurate: the rocket equation to ~1e-9 m/s)."""
+        need = float(f.sum()) * self.physics_dt * self._burn_per_Ns
+        if need <= 0.0:
+            self.model.body_mass[self._body] = self._mass_full - self._tank + self._left
+            return f
+        before = self._left
+        if need >= self._left:
+            f = f * (self._left / need)
+            self._left = 0.0
+            if self.empty_at_s is None:
+                self.empty_at_s = self.t
+                log.warning("the propellant tank ran dry at t = %.3f s: no more thrust", self.t)
+        else:
+            self._left -= need
+        self.model.body_mass[self._body] = self._mass_full - self._tank + 0.5 * (before + self._left)
+        return f
 
     def _check_diverged(self) -> None:
         """Raise :class:`PlantDiverged` when MuJoCo met a NaN, inf or huge value in this run

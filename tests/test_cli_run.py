@@ -290,3 +290,14 @@ def test_plant_divergence_exits_1_saying_so(tmp_path, capsys, monkeypatch):
     assert rc == 1
     assert "diverged" in err and "QVEL" in err and "collided" not in err
     assert not out.exists()
+
+
+def test_summary_reports_the_propellant_left(tmp_path, capsys):
+    """The built-in default vehicle carries 0.5 kg (CONTRACT.md Additions): what is left is the
+    tank less what the impulse burned."""
+    out = tmp_path / "out"
+    assert main(["run", str(MISSION), "--max-time", "2", "--out", str(out)]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["propellant_kg"] > 0
+    assert s["propellant_left_kg"] == pytest.approx(0.5 - s["propellant_kg"], abs=1e-12)
+    assert s["propellant_empty_at_s"] is None

@@ -494,3 +494,54 @@ def test_divergence_warnings_are_cleared_by_reset(plant, tmp_path, monkeypatch):
     plant.reset(np.r_[0.0, 0, 0, 0, 0, 0, 1, np.zeros(6)])
     x = plant.step(np.zeros(plant.n_thrusters))
     assert np.all(np.isfinite(x))
+
+
+# ---- propellant as a resource (CONTRACT.md Additions: vehicle propellant_mass) -------------------
+
+def _tanked(vehicle, kg):
+    from dataclasses import replace
+
+    return replace(vehicle, propellant_mass=kg)
+
+
+def test_the_tank_burns_by_the_rocket_equation_and_then_gives_no_thrust(vehicle, station):
+    """T0 + T1 (+x, 1 N, no torque) from a 0.2 kg tank: it runs dry after isp g0 m_p / F = 78.45 s,
+    having given the rocket equation's dv = isp g0 ln(m0 / (m0 - m_p)) (7.925 m/s; a constant
+    mass would give 7.845), and from then on nothing, whatever the command."""
+    v = _tanked(vehicle, 0.2)
+    plant = Plant(v, station)
+    plant.reset(np.r_[0.0, 0, 0, 0, 0, 0, 1, np.zeros(6)])
+    u = np.zeros(12)
+    u[[0, 1]] = 0.5
+    assert plant.propellant_left_kg == 0.2 and plant.mass_kg == pytest.approx(10.0)
+    masses = []
+    for _ in range(850):
+        x = plant.step(u)
+        masses.append(plant.mass_kg)
+    t_empty = 40.0 * G0 * 0.2 / 1.0
+    assert plant.empty_at_s == pytest.approx(t_empty, abs=plant.physics_dt + 1e-9)
+    assert plant.propellant_left_kg == 0.0 and plant.mass_kg == pytest.approx(9.8, abs=1e-12)
+    assert plant.impulse_Ns == pytest.approx(40.0 * G0 * 0.2, rel=1e-12)
+    assert plant.propellant_kg == pytest.approx(0.2, rel=1e-12)
+    dv = 40.0 * G0 * np.log(10.0 / 9.8)
+    assert x[7] == pytest.approx(dv, abs=1e-6)
+    assert abs(x[7] - 40.0 * G0 * 0.2 / 10.0) > 0.07  # not the constant-mass answer
+    assert np.all(np.diff(masses) <= 0)
+    # empty: no thrust, the velocity stays
+    assert np.all(plant.applied_forces == 0)
+    v_before = x[7:10].copy()
+    x = plant.step(np.full(12, 0.5))
+    assert np.allclose(x[7:10], v_before, atol=1e-12) and np.all(plant.mean_forces == 0)
+    # reset refills the tank
+    plant.reset(np.r_[0.0, 0, 0, 0, 0, 0, 1, np.zeros(6)])
+    assert plant.propellant_left_kg == 0.2 and plant.mass_kg == pytest.approx(10.0) and plant.empty_at_s is None
+
+
+def test_without_a_tank_propellant_is_not_modelled(plant):
+    assert plant.propellant_left_kg is None
+    m0 = plant.mass_kg
+    u = np.zeros(12)
+    u[[0, 1]] = 0.5
+    for _ in range(20):
+        plant.step(u)
+    assert plant.mass_kg == m0 and plant.propellant_left_kg is None and plant.empty_at_s is None
