@@ -196,7 +196,7 @@ class _Completion:
 # one flight
 # --------------------------------------------------------------------------------------------
 SAMPLE_COLUMNS = ("class", "step", "t", "step_ms", "step_cpu_ms", "linearize_ms", "build_ms", "qp_update_ms", "solve_ms", "python_ms",
-                  "iterations", "status", "keepout_rows", "slack_max", "believed_failed")
+                  "iterations", "status", "keepout_rows", "slack_max", "believed_failed", "recorded")
 
 
 @dataclass
@@ -216,9 +216,12 @@ class Flight:
 
 
 def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float = RATE_HZ, horizon: int = SUITE_HORIZON,
-              record_steps=None, on_record=None, mission: Mission | None = None, overrides: dict | None = None) -> Flight:
+              record_steps=None, on_record=None, mission: Mission | None = None, overrides: dict | None = None,
+              fly_on: bool = False) -> Flight:
     """Fly one class closed loop. With ``record_steps`` (a set of step indices) the controller's
-    ``record_qp`` hook is set on those steps only and ``on_record(step, QPRecord)`` gets each QP."""
+    ``record_qp`` hook is set on those steps only and ``on_record(step, QPRecord)`` gets each QP;
+    the flight stops after the last of them unless ``fly_on``. Samples of recorded steps carry
+    ``recorded = True`` (the hook's copies are inside their step time)."""
     mission = mission or class_mission(fc)
     ctrl = make_suite_controller(mission, horizon, rate_hz, **(overrides or {}))
     plant = FaultyModelPlant(mission, rate_hz, fc.fail, fc.fail_kind, fc.fail_at)
@@ -235,7 +238,7 @@ def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float 
         t = k * dt
         hook = None
         if record_steps is not None:
-            if k > last:
+            if k > last and not fly_on:
                 break
             if k in record_steps:
                 hook = (lambda rec, k=k: on_record(k, rec))
@@ -255,6 +258,7 @@ def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float 
             "python_ms": ms - float(res.solve_ms) - upd, "iterations": int(res.iterations), "status": res.status.value,
             "keepout_rows": keepout_rows_in_use(ctrl), "slack_max": max(slack) if slack else float("nan"),
             "believed_failed": " ".join(str(int(i)) for i in getattr(info, "believed_failed", ()) or ()),
+            "recorded": hook is not None,
         })
         x = plant.step(x, out.u, t)
         if not np.all(np.isfinite(x)):
@@ -266,6 +270,13 @@ def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float 
     fl.sim_time_s = len(fl.samples) * dt
     fl.qp_failures = int(ctrl.qp_failures)
     return fl
+
+
+def flight_steps(mission: Mission, max_time: float | None = None, rate_hz: float = RATE_HZ,
+                 horizon: int = SUITE_HORIZON) -> int:
+    """The number of steps of a flight that runs to its time limit."""
+    ctrl = make_suite_controller(mission, horizon, rate_hz)
+    return math.ceil(flight_time_limit(mission, ctrl, max_time) / (1.0 / rate_hz) - 1e-9) + 1
 
 
 def chosen_steps(n_steps: int, k: int) -> list[int]:
@@ -409,23 +420,28 @@ def _pct(a, q) -> float:
 
 
 def flight_row(fl: Flight, horizon: int) -> dict:
+    """The flight's bench.json row: times over the steps not recorded (a recorded step's time
+    includes the hook's copies), everything else over every step."""
     s = fl.samples
-    col = {k: np.array([r[k] for r in s], dtype=float) for k in
-           ("step_ms", "step_cpu_ms", "linearize_ms", "build_ms", "qp_update_ms", "solve_ms", "python_ms", "iterations", "keepout_rows")}
+    timed = [r for r in s if not r.get("recorded")]
+    col = {k: np.array([r[k] for r in timed], dtype=float) for k in
+           ("step_ms", "step_cpu_ms", "linearize_ms", "build_ms", "qp_update_ms", "solve_ms", "python_ms")}
+    col.update({k: np.array([r[k] for r in s], dtype=float) for k in ("iterations", "keepout_rows")})
     status = [r["status"] for r in s]
     n = len(s)
     st = col["step_ms"]
     row = {
         "horizon": int(horizon), "solver": "osqp", "n_keepouts": int(np.median(col["keepout_rows"])) if n else 0,
         "step_ms_p50": _pct(st, 50), "step_ms_p99": _pct(st, 99), "solve_ms_p50": _pct(col["solve_ms"], 50), "steps": n,
-        "class": fl.cls.name, "step_ms_max": float(np.max(st)) if n else float("nan"),
+        "timed_steps": len(timed),
+        "class": fl.cls.name, "step_ms_max": float(np.max(st)) if st.size else float("nan"),
         "config": "suite", "mission": fl.mission.name, "mode": fl.mission.mode.value,
         "fail": list(fl.cls.fail), "fail_kind": fl.cls.fail_kind if fl.cls.fail else None,
         "completed": fl.completed, "sim_time_s": fl.sim_time_s, "wall_s": fl.wall_s,
         "realtime_factor": fl.sim_time_s / fl.wall_s if fl.wall_s > 0 else float("nan"),
         "step_cpu_ms_p50": _pct(col["step_cpu_ms"], 50), "step_cpu_ms_p99": _pct(col["step_cpu_ms"], 99),
-        "step_cpu_ms_max": float(np.max(col["step_cpu_ms"])) if n else float("nan"),
-        "solve_ms_p99": _pct(col["solve_ms"], 99), "solve_ms_max": float(np.max(col["solve_ms"])) if n else float("nan"),
+        "step_cpu_ms_max": float(np.max(col["step_cpu_ms"])) if st.size else float("nan"),
+        "solve_ms_p99": _pct(col["solve_ms"], 99), "solve_ms_max": float(np.max(col["solve_ms"])) if st.size else float("nan"),
         "linearize_ms_p50": _pct(col["linearize_ms"], 50), "build_ms_p50": _pct(col["build_ms"], 50),
         "qp_update_ms_p50": _pct(col["qp_update_ms"], 50), "python_ms_p50": _pct(col["python_ms"], 50),
         "outside_osqp_ms_p50": _pct(col["python_ms"], 50),
@@ -567,16 +583,27 @@ def parse_suite_solvers(text: str | None, problems: list) -> list[str]:
 
 def record_suite(classes: list[FlightClass], out: Path, k_steps: int, header: dict, *, max_time: float | None = None,
                  log=print) -> tuple[list[Flight], list[dict], list[dict]]:
-    """Fly every class twice (timed, recorded); write the problems and their manifest."""
+    """Fly every class; write the problems and their manifest.
+
+    The first flight records the steps evenly spaced over the longest flight possible (to its time
+    limit). If it ran to that limit, those are the steps wanted and it is the only flight (the
+    recorded steps are left out of its time statistics). If it ended earlier (completed), a second,
+    identical flight records the steps evenly spaced over the steps actually flown, and its
+    iteration counts there are compared with the first flight's."""
     flights, rows, entries = [], [], []
     pdir = out / "problems"
     for fc in classes:
         mission = class_mission(fc)
-        fl = fly_class(fc, max_time=max_time, mission=mission)
-        steps = chosen_steps(len(fl.samples), k_steps)
+        n_max = flight_steps(mission, max_time)
         got: dict[int, object] = {}
-        fl2 = fly_class(fc, max_time=max_time, mission=mission, record_steps=set(steps), on_record=got.__setitem__)
-        mismatch = [k for k in steps if k >= len(fl2.samples) or fl2.samples[k]["iterations"] != fl.samples[k]["iterations"]]
+        fl = fly_class(fc, max_time=max_time, mission=mission, record_steps=set(chosen_steps(n_max, k_steps)),
+                       on_record=got.__setitem__, fly_on=True)
+        steps = chosen_steps(len(fl.samples), k_steps)
+        mismatch = []
+        if len(fl.samples) < n_max:
+            got = {}
+            fl2 = fly_class(fc, max_time=max_time, mission=mission, record_steps=set(steps), on_record=got.__setitem__)
+            mismatch = [k for k in steps if k >= len(fl2.samples) or fl2.samples[k]["iterations"] != fl.samples[k]["iterations"]]
         for k in steps:
             if k not in got:
                 continue
@@ -595,7 +622,8 @@ def record_suite(classes: list[FlightClass], out: Path, k_steps: int, header: di
             f"{len(got)} QPs recorded")
     manifest = {"run": header, "suite_steps": k_steps,
                 "subsampling": "per class, the QPs of steps round(linspace(0, S - 1, K)) of the S steps flown "
-                               "(K = --suite-steps), recorded on a second, identical flight",
+                               "(K = --suite-steps); a flight that completed before its time limit is flown a "
+                               "second time, identically, to record them",
                 "conversion": "see sim.bench_suite.osqp_to_qpsolvers and docs/bench.md",
                 "problems": entries}
     pdir.mkdir(parents=True, exist_ok=True)

@@ -159,11 +159,14 @@ def test_suite_writes_the_class_rows_samples_and_figure(tiny_suite):
         assert 0 < r["solve_ms_p50"] <= r["step_ms_p50"] <= r["step_ms_p99"] <= r["step_ms_max"]
         assert r["run"]["command"].startswith("qpmpc bench --suite") and r["machine"]["loadavg"] is not None
         assert r["replay_mismatch_steps"] == [] and r["problems_recorded"] == 3
+        # one flight to the time limit: its 3 recorded steps are left out of the time statistics
+        assert r["timed_steps"] == 8 and not r["completed"]
     with open(tiny_suite / "steps.csv") as f:
         first = f.readline()
         assert first.startswith("# ") and "machine" in json.loads(first[2:])
         samples = list(csv.DictReader(f))
     assert len(samples) == 22 and set(bs.SAMPLE_COLUMNS) <= set(samples[0])
+    assert [s["step"] for s in samples if s["recorded"] == "True"] == ["0", "5", "10"] * 2
     for s in samples:  # the split adds up: step = linearize + build + update + solve + the rest
         parts = float(s["linearize_ms"]) + float(s["build_ms"]) + float(s["qp_update_ms"]) + float(s["solve_ms"])
         assert parts <= float(s["step_ms"]) + 1e-6
