@@ -8,6 +8,18 @@ serves as an independent cross-check.
 Known OSQP trap handled here: ``OSQP.update`` ignores the C layer's error code, so an update with
 ``l > u`` or non-finite data is silently dropped and the *previous* problem is solved again. The
 backend therefore checks the data itself before every update and reports ``ERROR`` instead.
+
+OSQP's private extension object. With the osqp versions in :data:`OSQP_PRIVATE_API_VERSIONS`
+(1.x; 1.1.3 tested) the backend calls the extension object ``OSQP._solver`` directly:
+``update_data_vec`` / ``update_data_mat`` return the C layer's exit flag (the public
+``OSQP.update()`` discards it), and ``solve()`` / ``info`` / ``solution`` skip the wrapper's
+per-call copy of the info into a new namespace. Measured with osqp 1.1.3 on the reference
+mission's QP at N = 20 after 30 steps (``backend.update()`` and a one-iteration ``backend.solve()``
+with ``_use_raw`` toggled, min of 7 x 500 calls, shared 2-core host): a vector update 36.8 us private vs
+69.9 us public, a one-iteration solve 346.9 us vs 405.8 us, i.e. the public API costs ~90 us a
+step more (over the 50 us budget). Any other version, or an extension object without those
+methods, gets the public API (the fallback branch below); ``tests/test_solvers.py`` checks that
+the private path is the one in use with the pinned version and gives the public path's answer.
 """
 
 from __future__ import annotations
@@ -32,6 +44,9 @@ _OSQP_STATUS = {
     7: SolveStatus.MAX_ITER,
     8: SolveStatus.TIME_LIMIT,
 }
+#: osqp major versions whose private extension object (``OSQP._solver``) the backend calls directly
+OSQP_PRIVATE_API_VERSIONS = ("1.",)
+
 #: OSQP's status when it caught SIGINT itself during the solve ("interrupted"): never a solver
 #: failure, always re-raised as KeyboardInterrupt (osqp 1.x: ``OSQP_SIGINT`` = 10)
 OSQP_SIGINT = 10
@@ -96,7 +111,9 @@ class OsqpBackend:
         self._l = np.empty(self.m)
         self._u = np.empty(self.m)
         raw = getattr(self._solver, "_solver", None)
-        self._use_raw = raw is not None and all(hasattr(raw, a) for a in ("update_data_vec", "update_data_mat", "solve", "info", "solution"))
+        version = str(getattr(osqp, "__version__", ""))
+        self._use_raw = (version.startswith(OSQP_PRIVATE_API_VERSIONS) and raw is not None
+                         and all(hasattr(raw, a) for a in ("update_data_vec", "update_data_mat", "solve", "info", "solution")))
 
     @property
     def _raw(self):

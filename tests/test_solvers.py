@@ -202,3 +202,49 @@ def test_clarabel_backend_without_equality_rows():
     z, y, res = ClarabelBackend(qp).solve()
     assert res.status is SolveStatus.SOLVED
     np.testing.assert_allclose(z, [0.5, 0.5], atol=1e-7)
+
+
+def _qp_pair():
+    qp = tiny_qp([0, 0, -np.inf], [10, 10, 1.0])
+    return OsqpBackend(qp, eps_abs=1e-9, eps_rel=1e-9), qp
+
+
+def test_osqp_private_path_is_used_with_the_pinned_version_and_matches_the_public_api():
+    """Issue 9, item 10: the private extension object is called only for the osqp versions it was
+    tested with (1.x), and it answers as the public API does, update after update."""
+    import osqp
+
+    from qpmpc.solvers import OSQP_PRIVATE_API_VERSIONS
+
+    assert osqp.__version__.startswith(OSQP_PRIVATE_API_VERSIONS)
+    priv, qp = _qp_pair()
+    pub, qp2 = _qp_pair()
+    assert priv._use_raw and priv._raw is priv._solver._solver
+    pub._use_raw = False
+    assert pub._raw is None
+    for u3 in (1.0, 0.4, 2.5):
+        for b, q in ((priv, qp), (pub, qp2)):
+            q.u[2] = u3
+            q.A.values[:] = [1.0, 1.0, 1.0, 2.0] if u3 == 0.4 else 1.0
+            assert b.update(Ax=q.A.data()) is None
+        zp, yp, rp = priv.solve()
+        zq, yq, rq = pub.solve()
+        assert rp.status is rq.status is SolveStatus.SOLVED
+        np.testing.assert_allclose(zp, zq, atol=1e-9)
+        np.testing.assert_allclose(yp, yq, atol=1e-9)
+        assert rp.iterations == rq.iterations
+
+
+def test_osqp_other_versions_get_the_public_api(monkeypatch):
+    import osqp
+
+    monkeypatch.setattr(osqp, "__version__", "2.0.0")
+    b, qp = _qp_pair()
+    assert not b._use_raw and b._raw is None
+    z, y, res = b.solve()
+    assert res.status is SolveStatus.SOLVED
+    np.testing.assert_allclose(z, [0.5, 0.5], atol=1e-5)
+    qp.u[2] = 0.4
+    assert b.update() is None
+    z, y, res = b.solve()
+    np.testing.assert_allclose(z, [0.2, 0.2], atol=1e-5)
