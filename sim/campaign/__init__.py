@@ -169,6 +169,7 @@ def main(args) -> int:
         print(_cmd("--out", f"{out} already holds a campaign (never overwritten): complete it with --resume {out}, "
                    "or choose another folder"), file=sys.stderr)
         return 2
+    existed = out.exists()
     why = _check_writable(out)
     if why:
         print(_cmd("--resume" if resume else "--out", why), file=sys.stderr)
@@ -179,25 +180,19 @@ def main(args) -> int:
     except output.CorruptCampaign as exc:
         print(_cmd("--resume", str(exc)), file=sys.stderr)
         return 2
-    if not resume:
-        setup_doc = {k: v for k, v in setup.items() if k != "out"}
-        tmp = out / (SETUP + ".tmp")
-        tmp.write_text(json.dumps(setup_doc, indent=2))
-        os.replace(tmp, out / SETUP)
 
     runs, seed = setup["runs"], setup["seed"]
     sampler = Sampler(spec, seed, runs, n_thr)
     mission_arg = setup["mission"]
-    jobs = []
+    jobs, draw_files = [], []
     for i in range(runs):
         draw = sampler.draw(i)
         draw_file = None
         if draw.dispersed:
-            (out / "draws").mkdir(exist_ok=True)
-            draw_file = out / "draws" / f"{i}.yaml"
-            if row_index(i, True) not in done or row_index(i, False) not in done or not draw_file.exists():
-                write_draw_file(draw, draw_file)
-            draw_file = str(draw_file.resolve())
+            path = out / "draws" / f"{i}.yaml"
+            if row_index(i, True) not in done or row_index(i, False) not in done or not path.exists():
+                draw_files.append((draw, path))
+            draw_file = str(path.resolve())
         for monitor in (True, False):
             idx = row_index(i, monitor)
             if idx in done:
@@ -205,9 +200,6 @@ def main(args) -> int:
             rerun = str((out / "flights" / str(idx) / "rerun").resolve())
             jobs.append(Job(idx, monitor, draw, seed, command(mission_arg, mission.mode.value, draw, monitor, seed,
                                                               draw_file, rerun)))
-    for stale in ("campaign.json", "campaign.parquet"):
-        if jobs and (out / stale).exists():
-            (out / stale).unlink()  # they would not describe the rows while flights are missing
 
     interrupted = False
     if jobs:
@@ -219,18 +211,31 @@ def main(args) -> int:
             print(f"campaign: {workers} workers on {cpu_count()} cores: flights share the cores", file=sys.stderr)
         if resume:
             print(f"campaign: resuming {out}: {len(done)} flights done, {len(jobs)} to fly", file=sys.stderr)
-        writer = output.RowWriter(csv_path)
-        progress = None
-        engine = None
         try:
-            try:
-                engine = make_engine(args.scheduler, workers)
-            except KeyboardInterrupt:
+            engine = make_engine(args.scheduler, workers)
+        except BaseException as exc:  # a scheduler that cannot be reached is the user's input
+            if not existed and not any(out.iterdir()):
+                out.rmdir()  # nothing written for a campaign that never started
+            if isinstance(exc, (KeyboardInterrupt, SystemExit)):
                 raise
-            except Exception as exc:  # noqa: BLE001 - a scheduler that cannot be reached is the user's input
-                print(_cmd("--scheduler", f"cannot start or reach {args.scheduler}: {type(exc).__name__}: {exc}"),
-                      file=sys.stderr)
-                return 2
+            print(_cmd("--scheduler", f"cannot start or reach {args.scheduler}: {type(exc).__name__}: {exc}"),
+                  file=sys.stderr)
+            return 2
+        progress = None
+        writer = None
+        try:
+            if not resume:
+                setup_doc = {k: v for k, v in setup.items() if k != "out"}
+                tmp = out / (SETUP + ".tmp")
+                tmp.write_text(json.dumps(setup_doc, indent=2))
+                os.replace(tmp, out / SETUP)
+            for draw, path in draw_files:
+                path.parent.mkdir(exist_ok=True)
+                write_draw_file(draw, path)
+            for stale in ("campaign.json", "campaign.parquet"):
+                if (out / stale).exists():
+                    (out / stale).unlink()  # they would not describe the rows while flights are missing
+            writer = output.RowWriter(csv_path)
             print(f"campaign: {len(jobs)} flights on {engine.describe()}", file=sys.stderr, flush=True)
             progress = Progress(len(jobs))
             from sim.flight import write_outputs
@@ -246,9 +251,9 @@ def main(args) -> int:
         except KeyboardInterrupt:
             interrupted = True
         finally:
-            if engine is not None:
-                engine.close()
-            writer.close()
+            engine.close()
+            if writer is not None:
+                writer.close()
             if progress is not None:
                 progress.close()
         if interrupted:

@@ -140,7 +140,7 @@ class DaskEngine(Engine):
             self.client = Client(self._cluster)
         else:
             self.name = f"Dask scheduler {address}"
-            self.client = Client(address, timeout="20s")
+            self.client = Client(address, timeout="10s")
             self.workers = max(1, sum(w.get("nthreads", 1) for w in self.client.scheduler_info()["workers"].values()))
         self._futures = []
 
