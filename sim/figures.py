@@ -40,12 +40,13 @@ import numpy as np
 from .files import InputError, Problem
 
 #: PNG files written by :func:`write_flight_figures`, in reading order, with their captions.
+_LINES = " (vertical lines: fault onset red dashed, monitor trigger orange, later monitor events grey, hold purple)"
 FIGURES = {
     "timeline.png": "controller and monitor state, QP steps not solved, and events",
-    "clearance.png": "clearance to the true shapes and distance outside the keep-out ellipsoids, with margins",
-    "keepin.png": "lateral deviation against the keep-in radius",
-    "limits.png": "speed and body rate against their limits",
-    "thrusters.png": "applied force of each thruster",
+    "clearance.png": "clearance to the true shapes and distance outside the keep-out ellipsoids, with margins" + _LINES,
+    "keepin.png": "lateral deviation against the keep-in radius" + _LINES,
+    "limits.png": "speed and body rate against their limits" + _LINES,
+    "thrusters.png": "applied force of each thruster" + _LINES,
     "view3d.png": "true shapes, keep-out ellipsoids, keep-in tube and the flown path",
 }
 INTERACTIVE = "view3d.html"

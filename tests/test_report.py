@@ -38,9 +38,10 @@ def _report(tmp_path, *paths, mission=MISSION, out="rep", figures=False):
                  figures=figures)
 
 
-@pytest.fixture
-def full(tmp_path):
+@pytest.fixture(scope="module")
+def full(tmp_path_factory):
     """A nominal run, a faulted run, a monitor-off run, a campaign, a bench, a JUnit report; the CLI's outputs."""
+    tmp_path = tmp_path_factory.mktemp("full")
     runs = tmp_path / "in"
     write_run(runs / "nominal", T=12.0)
     write_run(runs / "faulted", faulted=True, T=30.0)

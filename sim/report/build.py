@@ -15,7 +15,7 @@ from .. import figures as F
 from ..files import InputError
 from .claims import Claim, build_claims
 from .inputs import Inputs, load_inputs, num
-from .provenance import build_provenance, run_command
+from .provenance import build_provenance, display_path, run_command
 from .stats import (
     Group,
     campaign_groups,
@@ -101,7 +101,7 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
     # figures: the run folder's own, else drawn into out/figures/<label>/
     flight_text = {}
     for f in inputs.flights:
-        mf = str(f.mission_file) if f.mission_file else None
+        mf = display_path(f.mission_file) if f.mission_file else None
         cmd, rec = run_command(f, mf)
         if f.run is not None:
             flight_text[f.label] = FlightText(F.flight_events(f.run), cmd, rec)
@@ -114,7 +114,7 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
     camps = []
     for c in inputs.campaigns:
         groups = campaign_groups(c) if c.rows else stated_without_rows(c)
-        cmf = c.setup.get("mission") if isinstance(c.setup.get("mission"), str) else (str(default) if default else None)
+        cmf = display_path(c.setup["mission"]) if isinstance(c.setup.get("mission"), str) else (display_path(default) if default else None)
         worst = [(r, *reproduce_command(r, cmf)) for r in worst_flights(c)]
         camps.append(CampaignSection(c.label, [e for e in (c.csv_evidence, c.json_evidence) if e], groups, worst,
                                      _campaign_command(c, default), bool(c.rows)))
@@ -146,7 +146,7 @@ def _campaign_command(c, default) -> str:
     st = c.setup
     seed = st.get("seed", r.get("seed") if c.rows else next((e.get("seed") for e in c.summary if "seed" in e), None))
     n = st.get("runs") or (len({r.get("flight") for r in c.rows}) if c.rows else next((e.get("runs") for e in c.summary), None))
-    mission = st.get("mission") if isinstance(st.get("mission"), str) else (str(default) if default else "MISSION.yaml")
+    mission = display_path(st["mission"]) if isinstance(st.get("mission"), str) else (display_path(default) if default else "MISSION.yaml")
     parts = ["qpmpc", "campaign", mission, "--runs", str(n)]
     if seed is not None:
         parts += ["--seed", str(seed)]
@@ -161,22 +161,22 @@ def _campaign_command(c, default) -> str:
 def _input_commands(inputs: Inputs, flight_text, camps, default) -> list[dict]:
     out = []
     for label, path, rows in inputs.tables:
-        out.append({"input": inputs.rel(path), "command": "qpmpc table --out " + shlex.quote(str(path))
-                    + (f" --mission {shlex.quote(str(default))}" if default else ""), "recorded": False})
+        out.append({"input": inputs.rel(path), "command": "qpmpc table --out " + shlex.quote(display_path(path))
+                    + (f" --mission {shlex.quote(display_path(default))}" if default else ""), "recorded": False})
     for f in inputs.flights:
         if f.source == "run" and f.run is not None:
             t = flight_text[f.label]
-            out.append({"input": inputs.rel(f.run.path), "command": t.command + f" --out {shlex.quote(str(f.run.path))}"
+            out.append({"input": inputs.rel(f.run.path), "command": t.command + f" --out {shlex.quote(display_path(f.run.path))}"
                         if not t.recorded else t.command, "recorded": t.recorded})
     for c, sec in zip(inputs.campaigns, camps):
-        out.append({"input": inputs.rel(c.path), "command": sec.command + f" --out {shlex.quote(str(c.path))}", "recorded": False})
+        out.append({"input": inputs.rel(c.path), "command": sec.command + f" --out {shlex.quote(display_path(c.path))}", "recorded": False})
     for b in inputs.benches:
         hs = sorted({r.get("horizon") for r in b.rows if r.get("config", "reference") == "reference" and isinstance(r.get("horizon"), int)})
         steps = next((r.get("steps") for r in b.rows if isinstance(r.get("steps"), int)), None)
         solvers = sorted({str(r.get("solver")) for r in b.rows if r.get("solver")})
         parts = ["qpmpc", "bench"] + (["--horizons", ",".join(map(str, hs))] if hs else []) + \
                 (["--steps", str(steps)] if steps else []) + (["--solvers", ",".join(solvers)] if solvers else []) + \
-                (["--suite"] if b.solvers else []) + ["--out", str(b.path)]
+                (["--suite"] if b.solvers else []) + ["--out", display_path(b.path)]
         out.append({"input": inputs.rel(b.path), "command": " ".join(shlex.quote(p) for p in parts), "recorded": False})
     return out
 

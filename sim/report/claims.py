@@ -94,6 +94,8 @@ def fault_outcome(f: Flight) -> tuple[str, str]:
     s = f.summary
     coll = s.get("collided")
     ko = num(s.get("keepout_violation_m"))
+    if s.get("interrupted") is True and coll is not True:
+        return "undecided", "the run was interrupted (its summary covers the part flown)"
     if coll is True:
         return "fail", "contact with the station"
     if ko is not None and ko > 0:
@@ -384,6 +386,9 @@ def claim_period(inputs: Inputs) -> Claim:
     viol = n = 0
     worst = None
     for f in _judged(inputs):
+        if f.get("timing") is False:
+            c.notes.append(f"{f.label}: flown without timing (--no-timing): not counted")
+            continue
         st = f.get("step_ms") if isinstance(f.get("step_ms"), dict) else {}
         ck = f.monitor.get("check_ms") if isinstance(f.monitor.get("check_ms"), dict) else {}
         p99, m99, rate = num(st.get("p99")), num(ck.get("p99")), num(f.get("control_rate_hz"))

@@ -18,6 +18,16 @@ from .inputs import Inputs, num
 REPO = Path(__file__).resolve().parents[2]
 
 
+def display_path(p) -> str:
+    """``p`` relative to the working folder when inside it (reports stay the same from one checkout to another)."""
+    try:
+        rp = Path(p).resolve()
+        rel = rp.relative_to(Path.cwd().resolve())
+        return str(rel).replace(os.sep, "/") or "."
+    except (ValueError, OSError):
+        return str(p)
+
+
 def sha256(path) -> str:
     h = hashlib.sha256()
     with open(path, "rb") as f:
@@ -128,7 +138,7 @@ def build_provenance(inputs: Inputs, argv: list[str], mission_files: list[Path])
             if rp in seen:
                 continue
             seen.add(rp)
-            files.append({"role": role, "path": str(p), "sha256": sha256(p)})
+            files.append({"role": role, "path": display_path(p), "sha256": sha256(p)})
     inputs_hashed = [{"path": inputs.rel(p), "sha256": sha256(p), "bytes": p.stat().st_size} for p in inputs.files_read]
     bench_machine = next((r.get("machine") for b in inputs.benches for r in b.rows if isinstance(r.get("machine"), dict)), None)
     return {
@@ -136,6 +146,6 @@ def build_provenance(inputs: Inputs, argv: list[str], mission_files: list[Path])
         "date_utc": _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat(),
         "machine": machine(), "bench_machine": bench_machine,
         "report_command": "qpmpc report " + " ".join(shlex.quote(a) for a in argv) if argv else " ".join(map(shlex.quote, sys.argv)),
-        "inputs_base": str(inputs.base), "inputs": list(inputs.given),
+        "inputs_base": display_path(inputs.base), "inputs": list(inputs.given),
         "model_files": files, "input_files": inputs_hashed,
     }
