@@ -41,7 +41,7 @@ import numpy as np
 from qpmpc.mission import Mission, Mode
 from qpmpc.mpc import LingerMPC, MPCSettings
 
-from . import metrics
+from . import dispersion, metrics
 from .plant import FaultSpec, Plant, PlantDiverged
 
 HOLD_END_S = 20.0  #: a latched hold at rest this long ends the run [s]
@@ -76,6 +76,13 @@ class FlightConfig:
     # default in simulation (the MPC's iteration budget is the deterministic deadline)
     wall_clock_deadline: bool = False
     mpc_overrides: dict = field(default_factory=dict)
+    # dispersions (campaigns, `qpmpc run --draw FILE`; applied as sim/dispersion.py says):
+    x0_offset: tuple = ()        # 9: initial position [m], velocity [m/s] (S), attitude rotation vector [rad] (B)
+    mass_scale: float = 1.0      # plant mass / model mass
+    inertia_scale: float = 1.0   # plant inertia / model inertia
+    nav_noise: tuple = ()        # 4 white-noise sigmas on the state the controller and monitor see: r, v, attitude, w
+    nav_bias: tuple = ()         # 12: constant bias on r, v (S), attitude (B rotation vector), w (B)
+    nav_seed: int = 0            # seed of the navigation noise
 
 
 @dataclass
@@ -162,9 +169,11 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         else:
             faults = (FaultSpec(tuple(cfg.fail), cfg.fail_at, cfg.fail_kind),)
     told = not (cfg.tell_controller and cfg.fail)  # the controller still has to be told
-    plant = Plant(veh, mission.station, control_rate_hz=cfg.rate_hz, faults=faults, seed=cfg.seed)
+    plant = Plant(veh, mission.station, control_rate_hz=cfg.rate_hz, faults=faults, seed=cfg.seed,
+                  plant_vehicle=dispersion.plant_vehicle(veh, cfg.mass_scale, cfg.inertia_scale))
     p0 = mission.points[0]
-    x0 = np.r_[p0.r, p0.q, np.zeros(6)]
+    x0 = dispersion.initial_state(p0.r, p0.q, cfg.x0_offset)
+    nav = dispersion.Navigation(cfg.nav_noise, cfg.nav_bias, cfg.nav_seed)
     plant.reset(x0)
     monitor = make_monitor(mission, cfg)
     max_time = cfg.max_time if cfg.max_time is not None else default_max_time(mission, controller)
@@ -187,6 +196,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     for k in range(n_steps + 1):
         t = plant.t
         x = plant.state()
+        xm = nav.measure(x)  # what the controller and the monitor see (x itself without navigation error)
         if not told and t >= cfg.fail_at - 1e-9:
             health = np.ones(n, dtype=bool)
             health[list(cfg.fail)] = False
@@ -198,7 +208,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         ms = float("nan")
         if not latched:
             tic = time.perf_counter()
-            out = _step_holding_sigint(controller, x, t)  # an interrupt raises KeyboardInterrupt: let it out
+            out = _step_holding_sigint(controller, xm, t)  # an interrupt raises KeyboardInterrupt: let it out
             ms = 1e3 * (time.perf_counter() - tic)
             step_ms.append(ms)
             u, plan, info = out.u, out.plan, out.info
@@ -208,11 +218,11 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
             if info.used_previous_plan:
                 state_label = "degraded"
         if monitor is not None:
-            verdict = monitor.check(t, x, None if latched else plan, None if latched else info, u_prev)
+            verdict = monitor.check(t, xm, None if latched else plan, None if latched else info, u_prev)
             if monitor.latched:
                 if not latched:
                     trig = (t, verdict)
-                u = monitor.command(x)
+                u = monitor.command(xm)
                 state_label = monitor.state
         u = np.asarray(u, dtype=float)
         # the log row: state at t, the thrust applied over [t, t + dt)
@@ -561,6 +571,9 @@ def add_arguments(r) -> None:
     r.add_argument("--horizon", type=int, default=None)
     r.add_argument("--wall-clock-deadline", action="store_true",
                    help="let the monitor judge controller step times against the period (host-dependent)")
+    r.add_argument("--draw", default=None, metavar="FILE",
+                   help="one flight's dispersions (initial-state, mass/inertia and navigation errors), as a campaign "
+                   "writes them (docs/campaign.md)")
 
 
 def _cmd(flag: str, message: str) -> str:
@@ -630,7 +643,8 @@ def run_main(args) -> int:
                        monitor=not args.no_monitor, seed=args.seed, max_time=args.max_time,
                        rate_hz=args.rate or 10.0, horizon=args.horizon, progress=True,
                        tell_controller=bool(getattr(args, "tell_controller", False)), timing=not args.no_timing,
-                       wall_clock_deadline=args.wall_clock_deadline)
+                       wall_clock_deadline=args.wall_clock_deadline,
+                       **dispersion.draw_kwargs(getattr(args, "draw", None)))  # InputError -> exit 2
     try:
         result = fly(mission, cfg)
     except PlantDiverged as exc:
