@@ -9,6 +9,7 @@ The estimate is the mean time per flight finished in this session times the flig
 
 from __future__ import annotations
 
+import shutil
 import sys
 import time
 
@@ -41,8 +42,9 @@ class Progress:
             from tqdm import tqdm
 
             tqdm.monitor_interval = 0  # no monitor thread: the local pool forks its workers after this
-            self._bar = tqdm(total=self.total, file=self.stream, unit="flight", desc=label, dynamic_ncols=True,
-                             smoothing=0.05, leave=True)
+            wide = shutil.get_terminal_size((0, 0)).columns > 0  # a terminal that says 0 columns: a fixed width
+            self._bar = tqdm(total=self.total, file=self.stream, unit="flight", desc=label, dynamic_ncols=wide,
+                             ncols=None if wide else 100, nrows=None if wide else 20, smoothing=0.05, leave=True)
 
     def eta_s(self) -> float | None:
         if self.done == 0:
