@@ -480,7 +480,7 @@ def fig_clearance(run: Run, mission, events, path: Path) -> Path:
 
         clr = sphere_clearance(mission, np.stack([run.col("x"), run.col("y"), run.col("z")], 1))
     if clr is not None:
-        ax.plot(t[k], clr[k], color="#1c7ed6", lw=1.3, label="sphere clearance (true shapes)")
+        ax.plot(t[k], clr[k], color="#1c7ed6", lw=1.3, label=f"sphere clearance (true shapes), min {float(np.nanmin(clr)):.3f} m")
         ax.axhline(margins.MONITOR_CLEARANCE_M, color="#e8590c", ls="--", lw=1, label=f"monitor trigger {margins.MONITOR_CLEARANCE_M:g} m (state, braking path)")
         if margins.PLAN_CLEARANCE_M != margins.MONITOR_CLEARANCE_M:
             ax.axhline(margins.PLAN_CLEARANCE_M, color="#f08c00", ls=":", lw=1, label=f"monitor plan trigger {margins.PLAN_CLEARANCE_M:g} m")
@@ -497,7 +497,7 @@ def fig_clearance(run: Run, mission, events, path: Path) -> Path:
         pos = np.stack([run.col("x"), run.col("y"), run.col("z")], 1)[k]
         dko = keepout_distance(mission, pos)
         margin = MPCSettings().keepout_margin
-        ax.plot(t[k], dko, color="#2b8a3e", lw=1.3, label="centre outside nearest keep-out ellipsoid")
+        ax.plot(t[k], dko, color="#2b8a3e", lw=1.3, label=f"centre outside nearest keep-out ellipsoid, min {float(np.nanmin(dko)):.3f} m")
         ax.axhline(margin, color="#5f3dc4", ls="--", lw=1, label=f"planner keep-out margin {margin:g} m (MPCSettings)")
         ax.axhline(0.0, color="k", lw=1.2, label="ellipsoid surface")
         ax.set_ylim(min(-0.1, float(np.nanmin(dko)) - 0.1), max(float(np.nanmax(dko)) * 1.05, 0.5))
@@ -530,7 +530,7 @@ def fig_keepin(run: Run, mission, events, path: Path) -> Path:
     else:
         lat = lat[k] if lat is not None else None
     if lat is not None:
-        ax.plot(t[k], lat, color="#1c7ed6", lw=1.3, label="lateral deviation (centre to path)")
+        ax.plot(t[k], lat, color="#1c7ed6", lw=1.3, label=f"lateral deviation (centre to path), max {float(np.nanmax(lat)):.3g} m")
     if rad is not None:
         m = MPCSettings().tube_sides
         ax.plot(t[k], rad, color="k", lw=1.2, label="keep-in radius r_in")
@@ -635,7 +635,7 @@ def fig_timeline(run: Run, mission, events, path: Path) -> Path:
 
     t = run.t
     segs = state_segments(t, run.states)
-    fig, ax = plt.subplots(figsize=(9, 2.9))
+    fig, ax = plt.subplots(figsize=(9, 3.2))
     seen = {}
     for a, b, s in segs:
         c = STATE_COLORS.get(s, "#adb5bd")
@@ -644,17 +644,27 @@ def fig_timeline(run: Run, mission, events, path: Path) -> Path:
     if run.qp_status:
         bad = [float(t[k]) for k, q in enumerate(run.qp_status) if q not in ("", "solved")]
         if bad:
-            ax.vlines(bad, 0.1, 0.9, color="#495057", lw=0.8)
-    ax.set_yticks([0.5, 1.4])
-    ax.set_yticklabels(["QP not solved", "state"])
-    ax.set_ylim(-1.6, 2.0)
+            ax.vlines(bad, -0.05, 0.3, color="#495057", lw=0.8)
+    passed = [float(v) for v in (run.summary.get("passed_at_s") or []) if _num(v) is not None]
+    if passed:
+        ax.plot(passed, [0.6] * len(passed), "kv", ms=6)
+        for i, tp in enumerate(passed):
+            ax.text(tp, 0.75, f"P{i}", fontsize=6, ha="center")
+    if run.qp_status:
+        n_bad = sum(q not in ("", "solved") for q in run.qp_status)
+        ax.text(float(t[0]), 0.1, f" {n_bad} steps with the QP not solved", fontsize=7, va="center", color="#495057")
+    if not events:
+        ax.text(0.5, -0.8, "no fault, no monitor event", transform=ax.get_yaxis_transform(), fontsize=8, ha="center", color="#495057")
+    ax.set_yticks([0.1, 0.6, 1.4])
+    ax.set_yticklabels(["QP not solved", "points passed", "state"])
+    ax.set_ylim(-1.8, 2.0)
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.1
     ax.set_xlim(float(t[0]), float(t[-1]) + dt)
     handles = [Patch(color=c, label=s) for s, c in seen.items()]
     for i, e in enumerate(events):
         c, ls = _EVENT_STYLE.get(e.kind, ("k", ":"))
         ax.axvline(e.t, color=c, ls=ls, lw=1.2)
-        ax.text(e.t, -0.2 - 0.45 * (i % 3), f" {e.t:.1f} s {e.label}", color=c, fontsize=7, va="center",
+        ax.text(e.t, -0.45 - 0.4 * (i % 3), f" {e.t:.1f} s {e.label}", color=c, fontsize=7, va="center",
                 ha="left" if e.t < 0.7 * t[-1] else "right")
     ax.legend(handles=handles, fontsize=7, loc="upper right", ncol=max(1, len(handles)))
     ax.set_xlabel("t [s]")

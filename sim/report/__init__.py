@@ -28,7 +28,12 @@ def add_arguments(p) -> None:
 
 
 def main(args) -> int:
+    import os
+    import time
+
     from .build import build, write_report
+
+    t0, c0 = time.perf_counter(), os.times()
 
     if not args.out and not args.markdown_only:
         print("error: (command line): --out: required (or --markdown-only FILE)", file=sys.stderr)
@@ -56,8 +61,11 @@ def main(args) -> int:
     if out is not None:
         write_report(rep, out)
         size = (out / "index.html").stat().st_size
+        c1 = os.times()
+        cpu = (c1.user - c0.user) + (c1.system - c0.system) + (c1.children_user - c0.children_user) + \
+              (c1.children_system - c0.children_system)
         print(f"report in {out}/ (index.html {size / 1e6:.1f} MB, report.md, claims.json, requirements.json); "
-              f"built in {rep.build_s:.1f} s")
+              f"{len(rep.inputs.flights)} flights in {time.perf_counter() - t0:.1f} s ({cpu:.1f} s of CPU)")
     g0 = rep.claims[0]
     print(f"{g0.id} {g0.claim}: {g0.verdict}")
     for c in rep.claims[1:]:

@@ -5,6 +5,8 @@ provenance -> the writers.
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
+import os
 import shlex
 import shutil
 import time
@@ -103,12 +105,9 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
     for f in inputs.flights:
         mf = display_path(f.mission_file) if f.mission_file else None
         cmd, rec = run_command(f, mf)
-        if f.run is not None:
-            flight_text[f.label] = FlightText(F.flight_events(f.run), cmd, rec)
-            if figures:
-                _figures(f, out, inputs)
-        else:
-            flight_text[f.label] = FlightText([], cmd, rec)
+        flight_text[f.label] = FlightText(F.flight_events(f.run) if f.run is not None else [], cmd, rec)
+    if figures:
+        _all_figures([f for f in inputs.flights if f.run is not None], out, inputs)
     claims = build_claims(inputs)
     reqs = build_requirements(inputs, claims)
     camps = []
@@ -125,20 +124,46 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
     return rep
 
 
-def _figures(f, out: Path | None, inputs: Inputs):
-    have = set(f.figures)
-    if set(F.FIGURES) - have and out is not None:
-        d = out / "figures" / f.label
+_MAKERS = {"timeline.png": F.fig_timeline, "clearance.png": F.fig_clearance, "keepin.png": F.fig_keepin,
+           "limits.png": F.fig_limits, "thrusters.png": F.fig_thrusters, "view3d.png": F.fig_view3d}
+_JOBS: list = []   # (flight, folder) of the figures to draw; read by forked workers
+
+
+def _draw(k: int):
+    """Draw job ``k``'s missing figures and its interactive view: ({name: path}, plotly JSON)."""
+    f, d = _JOBS[k]
+    made = {}
+    missing = [n for n in F.FIGURES if n not in f.figures]
+    if missing and d is not None:
         d.mkdir(parents=True, exist_ok=True)
         events = F.flight_events(f.run)
-        makers = {"timeline.png": F.fig_timeline, "clearance.png": F.fig_clearance, "keepin.png": F.fig_keepin,
-                  "limits.png": F.fig_limits, "thrusters.png": F.fig_thrusters, "view3d.png": F.fig_view3d}
-        for name in F.FIGURES:
-            if name not in have:
-                f.figures[name] = makers[name](f.run, f.mission, events, d / name)
-    for name, p in f.figures.items():
-        f.figures_rel[name] = inputs.rel(p)
-    f.plotly = F.plotly_view3d(f.run, f.mission)
+        for name in missing:
+            made[name] = _MAKERS[name](f.run, f.mission, events, d / name)
+    return made, F.plotly_view3d(f.run, f.mission).to_json()
+
+
+def _all_figures(flights, out: Path | None, inputs: Inputs):
+    """Figures missing from the run folders go to ``out/figures/<label>/``; two processes when there are several."""
+    global _JOBS
+    _JOBS = [(f, out / "figures" / f.label if out is not None else None) for f in flights]
+    try:
+        results = None
+        workers = min(2, os.cpu_count() or 1, len(_JOBS))
+        if workers > 1 and "fork" in mp.get_all_start_methods():
+            try:
+                with mp.get_context("fork").Pool(workers) as pool:
+                    results = pool.map(_draw, range(len(_JOBS)))
+            except (OSError, mp.ProcessError):
+                results = None   # no second process here: draw them in this one
+        if results is None:
+            results = [_draw(k) for k in range(len(_JOBS))]
+    finally:
+        _JOBS = []
+    for f, (made, spec) in zip(flights, results):
+        f.figures.update(made)
+        f.plotly = spec
+        for name, p in f.figures.items():
+            f.figures_rel[name] = inputs.rel(p)
 
 
 def _campaign_command(c, default) -> str:

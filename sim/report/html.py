@@ -280,7 +280,7 @@ def _flights(rep, plot_ids: list) -> str:
         if f.plotly is not None:
             pid = f"plot3d-{f.label}"
             plot_ids.append(pid)
-            spec = f.plotly.to_json().replace("</", "<\\/")
+            spec = (f.plotly if isinstance(f.plotly, str) else f.plotly.to_json()).replace("</", "<\\/")
             out.append(f"<details class='view3d' data-plot='{e(pid)}'{' open' if first else ''}><summary>interactive 3-D view "
                        f"(drag to rotate)</summary><div id='{e(pid)}' class='plot3d js-view3d'></div>"
                        f"<script type='application/json' id='{e(pid)}-data'>{spec}</script></details>")

@@ -36,7 +36,7 @@ class Flight:
     source: str = "run"        # run | table
     figures: dict = field(default_factory=dict)  # PNG name -> Path
     figures_rel: dict = field(default_factory=dict)  # PNG name -> evidence path (relative to the inputs' base)
-    plotly: object | None = None                  # plotly Figure of the 3-D view
+    plotly: object | None = None                  # the 3-D view: plotly figure JSON (or a Figure)
     mission: object | None = None
     mission_file: Path | None = None
 
