@@ -19,6 +19,11 @@ Usage::
     .venv/bin/python benchmarks/osqp_worst_case.py replay --classes flyby-1-off,corridor-8-keepouts --max-time 120 --out runs/osqp-worst
     .venv/bin/python benchmarks/osqp_worst_case.py replay --from runs/bench-suite
     .venv/bin/python benchmarks/osqp_worst_case.py closed --classes flyby-1-off --max-time 120
+    .venv/bin/python benchmarks/osqp_worst_case.py persist --classes corridor-8-binding
+
+``persist``: the same flights with the controller's OSQP as it is (set up once, ``update()`` and
+warm start every step), with its rho set back to the initial value before every solve, and with a
+fresh setup every step: which of OSQP's carried-over state (rho, scaling) makes the difference.
 
 Writes ``DIR/replay.json`` / ``DIR/closed.json`` and prints the tables (docs/bench.md quotes them).
 """
@@ -178,6 +183,87 @@ def closed(classes, max_time) -> list[dict]:
     return rows
 
 
+class _Persist:
+    """Wraps the controller's OSQP backend: ``mode`` "as is" (only observes), "reset rho" (rho set
+    back to the controller's initial value before every solve) or "fresh setup" (a new OSQP set
+    up on every step's data, as the replay does). Records rho before and after every solve."""
+
+    def __init__(self, ctrl, mode: str):
+        from qpmpc.solvers import OsqpBackend
+
+        self.ctrl, self.mode, self.inner = ctrl, mode, ctrl.backend
+        self.rho0 = ctrl.backend.settings["rho"]
+        self.OsqpBackend = OsqpBackend
+        self.rho_before, self.rho_after = [], []
+        self._rho = self.rho0
+        self.resets = 0
+
+    def update(self, *, Px=None, Ax=None):
+        if self.mode == "fresh setup":
+            limits = dict(max_iter=self.ctrl.settings.max_iter)
+            self.inner = self.OsqpBackend(self.ctrl.qp, **self.ctrl._backend_settings())
+            self.inner.set_limits(**limits)
+            self._rho = self.rho0
+        return self.inner.update(Px=Px, Ax=Ax)
+
+    def warm_start(self, x, y):
+        self.inner.warm_start(x, y)
+
+    def set_limits(self, **kw):
+        self.inner.set_limits(**kw)
+
+    def solve(self):
+        if self.mode == "reset rho" or (self.mode == "reset rho if adapted" and self._rho != self.rho0):
+            self.inner._solver.update_settings(rho=self.rho0)
+            self._rho = self.rho0
+            self.resets += 1
+        self.rho_before.append(self._rho)
+        z, y, res = self.inner.solve()
+        raw = self.inner._raw
+        if raw is not None:
+            self._rho = float(raw.info.rho_estimate) if int(raw.info.rho_updates) else self._rho
+        self.rho_after.append(self._rho)
+        return z, y, res
+
+
+def persist(classes, max_time, modes=("as is", "reset rho", "fresh setup"), overrides=None) -> list[dict]:
+    """Closed loop: the controller's persistent OSQP against a rho reset and a fresh setup per step."""
+    from sim import bench_suite as bs
+
+    rows = []
+    for fc in classes:
+        m = bs.class_mission(fc)
+        for mode in modes:
+            holder = {}
+
+            def make(mission, horizon=bs.SUITE_HORIZON, rate_hz=bs.RATE_HZ, _mode=mode, **ov):
+                c = make_orig(mission, horizon, rate_hz, **ov)
+                c.backend = holder["w"] = _Persist(c, _mode)
+                return c
+
+            make_orig = bs.make_suite_controller
+            bs.make_suite_controller = make
+            try:
+                fl = bs.fly_class(fc, max_time=max_time, mission=m, overrides=overrides)
+            finally:
+                bs.make_suite_controller = make_orig
+            it = np.array([s["iterations"] for s in fl.samples])
+            w = holder["w"]
+            rb = np.array(w.rho_before)
+            st = np.array([x["step_cpu_ms"] for x in fl.samples])
+            row = {"class": fc.name, "mode": mode, "overrides": overrides or {}, "rho_resets": w.resets,
+                   "step_cpu_ms_p50": float(np.median(st)), "step_cpu_ms_p99": float(np.percentile(st, 99)), "steps": len(it), "iters_p50": float(np.median(it)),
+                   "iters_p90": float(np.percentile(it, 90)), "iters_p99": float(np.percentile(it, 99)), "iters_max": int(it.max()),
+                   "at_budget": int((it >= fl.max_iter).sum()), "qp_failures": fl.qp_failures,
+                   "rho_at_solve_p50": float(np.median(rb)), "rho_at_solve_min": float(rb.min()), "rho_at_solve_max": float(rb.max())}
+            rows.append(row)
+            print(f"  {fc.name:<22} {mode:<12} steps {row['steps']:5d} iters p50 {row['iters_p50']:5.0f} p90 {row['iters_p90']:6.0f} "
+                  f"p99 {row['iters_p99']:6.0f} max {row['iters_max']:5d} at budget {row['at_budget']:4d} failures {row['qp_failures']:4d} "
+                  f"rho at solve p50 {row['rho_at_solve_p50']:.3g} [{row['rho_at_solve_min']:.3g}, {row['rho_at_solve_max']:.3g}] "
+                  f"resets {w.resets} CPU p50 {row['step_cpu_ms_p50']:.2f} p99 {row['step_cpu_ms_p99']:.2f} ms {overrides or ''}", flush=True)
+    return rows
+
+
 def table(rows, keys, head) -> str:
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for r in rows:
@@ -189,13 +275,15 @@ def main(argv=None) -> int:
     from sim import bench_suite as bs
 
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("part", choices=("replay", "closed"))
+    ap.add_argument("part", choices=("replay", "closed", "persist"))
     ap.add_argument("--classes", default="flyby-1-off,flyby-4-off,flyby-1-on,corridor-8-keepouts,linger-nominal")
     ap.add_argument("--max-time", type=float, default=None)
     ap.add_argument("--worst", type=int, default=8)
     ap.add_argument("--even", type=int, default=8)
     ap.add_argument("--from", dest="from_dir", default=None)
     ap.add_argument("--out", default="runs/osqp-worst")
+    ap.add_argument("--modes", default="as is,reset rho,fresh setup", help="persist: OSQP modes")
+    ap.add_argument("--overrides", default=None, help="persist: MPCSettings overrides as JSON (an object, or a list of them)")
     a = ap.parse_args(argv)
     problems: list[str] = []
     classes = bs.parse_classes(a.classes, problems)
@@ -217,6 +305,16 @@ def main(argv=None) -> int:
         print(table(rows, ["variant", "class", "problems", "iters_p50", "iters_p90", "iters_max", "solved", "worst_steps_iters_p50",
                            "flight_iters_p50"],
                     ["variant", "class", "problems", "iters p50", "p90", "max", "solved", "worst steps p50", "flight p50"]))
+    elif a.part == "persist":
+        ovs = json.loads(a.overrides) if a.overrides else [None]
+        rows = []
+        for ov in (ovs if isinstance(ovs, list) else [ovs]):
+            rows += persist(classes, a.max_time, tuple(a.modes.split(",")), ov)
+        (out / "persist.json").write_text(json.dumps({"run": header, "rows": rows}, indent=1, default=str))
+        print(table(rows, ["class", "mode", "overrides", "steps", "iters_p50", "iters_p90", "iters_p99", "iters_max", "at_budget", "qp_failures",
+                           "rho_at_solve_p50", "rho_at_solve_min", "rho_at_solve_max"],
+                    ["class", "OSQP", "MPCSettings", "steps", "iters p50", "p90", "p99", "max", "at budget", "QP failures", "rho at solve p50",
+                     "min", "max"]))
     else:
         rows = closed(classes, a.max_time)
         (out / "closed.json").write_text(json.dumps({"run": header, "rows": rows}, indent=1, default=str))

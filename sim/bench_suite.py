@@ -530,9 +530,12 @@ def run_header(argv_command: str, **extra) -> dict:
     try:
         commit = subprocess.run(["git", "-C", str(REPO), "rev-parse", "--short", "HEAD"], capture_output=True, text=True,
                                 timeout=5).stdout.strip() or None
+        dirty = subprocess.run(["git", "-C", str(REPO), "status", "--porcelain", "--untracked-files=no", "--", "qpmpc", "sim",
+                                "safety"], capture_output=True, text=True, timeout=5).stdout.split("\n")
+        dirty = [ln[3:] for ln in dirty if ln.strip()]
     except (OSError, subprocess.SubprocessError):
-        commit = None
-    return {"command": argv_command, "machine": m, "git_commit": commit,
+        commit, dirty = None, None
+    return {"command": argv_command, "machine": m, "git_commit": commit, "git_modified": dirty,
             "started_utc": datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"), **extra}
 
 
