@@ -765,7 +765,9 @@ def plotly_view3d(run: Run, mission, *, max_points: int = _MAX_3D_POINTS):
     lo, hi = focus.min(axis=0) - 3.0, focus.max(axis=0) + 3.0
     span = hi - lo
     axes = {f"{a}axis": dict(range=[float(lo[i]), float(hi[i])], title=f"{a} [m]") for i, a in enumerate("xyz")}
-    fig.update_layout(scene=dict(aspectmode="manual", aspectratio=dict(zip("xyz", (span / span.max()).tolist())), **axes),
+    camera = dict(eye=dict(x=0.5, y=-1.5, z=0.6))   # from -y, as the PNG: the route side of the station
+    fig.update_layout(scene=dict(aspectmode="manual", aspectratio=dict(zip("xyz", (span / span.max()).tolist())),
+                                 camera=camera, **axes),
                       margin=dict(l=0, r=0, t=30, b=0), height=560, title=dict(text=_title(run), font=dict(size=12)),
                       legend=dict(font=dict(size=10)))
     return fig

@@ -138,23 +138,27 @@ def _campaigns(rep) -> str:
     for s in rep.campaigns:
         out.append(f'<h3 id="campaign-{e(s.label)}">{e(s.label)}</h3><div class="ev">evidence: '
                    + " ".join(f"<code>{e(p)}</code>" for p in s.evidence) + f"</div><div class='ev'>command: <code>{e(s.command)}</code></div>")
-        out.append("<table><tr><th>monitor</th><th>fault class</th><th>flights</th><th>outcome</th><th>count</th>"
-                   "<th>rate</th><th>95 % interval</th><th>95 % upper</th></tr>")
+        keys = list(dict.fromkeys(k for g in s.groups for k in g.rates))
+        names = {k: rt.name for g in s.groups for k, rt in g.rates.items()}
+        out.append("<p class='note'>Each cell: count / flights, rate, exact 95 % interval, one-sided 95 % upper bound.</p>"
+                   "<table><tr><th>monitor</th><th>fault class</th><th>flights</th>" + "".join(f"<th>{e(names[k])}</th>" for k in keys) + "</tr>")
         for g in s.groups:
-            for i, (key, rt) in enumerate(g.rates.items()):
+            cells = []
+            for k in keys:
+                rt = g.rates.get(k)
+                if rt is None:
+                    cells.append("<td>-</td>")
+                    continue
                 lo, hi = rt.interval
-                head = (f"<td rowspan='{len(g.rates)}'>{'on' if g.monitor else 'off'}</td><td rowspan='{len(g.rates)}'>"
-                        f"{e(g.fault_class or 'all')}</td><td rowspan='{len(g.rates)}'>{len(g.rows) or g.stated.get('runs')}</td>") if i == 0 else ""
-                out.append(f"<tr>{head}<td>{e(rt.name)}</td><td>{rt.k} / {rt.n}</td><td>{_pct(rt.p)}</td>"
-                           f"<td>{_pct(lo)} .. {_pct(hi)}</td><td>{_pct(rt.upper)}</td></tr>")
+                cells.append(f"<td><b>{rt.k} / {rt.n}</b> ({_pct(rt.p)})<br><span class='note'>{_pct(lo)} .. {_pct(hi)}; "
+                             f"&le; {_pct(rt.upper)}</span></td>")
+            out.append(f"<tr><td>{'on' if g.monitor else 'off'}</td><td>{e(g.fault_class or 'all')}</td>"
+                       f"<td>{len(g.rows) or g.stated.get('runs')}</td>{''.join(cells)}</tr>")
         out.append("</table>")
         for g in s.groups:
             for key, stated, mine in g.mismatches:
                 out.append(f"<p class='note'><b>campaign.json differs from campaign.csv</b> (monitor {'on' if g.monitor else 'off'}): "
                            f"{e(key)} = {e(stated)} stated, {e(mine)} counted.</p>")
-            for key in ("collided_p95_upper", "keepout_violation_p95_upper"):
-                if key in g.stated:
-                    out.append(f"<p class='note'>campaign.json {e(key)} (monitor {'on' if g.monitor else 'off'}): {e(g.stated[key])}</p>")
         if s.worst:
             out.append("<h3>Worst flights</h3><p class='note'>Per monitor setting, worst first: contact, then keep-out depth, "
                        "keep-in excess, smallest clearance.</p><table><tr><th>flight</th><th>monitor</th><th>fault</th>"

@@ -57,14 +57,21 @@ def render_markdown(rep, figure_dir: str | None = "figures") -> str:
     if not rep.campaigns:
         L.append("No campaign among the inputs.")
     for s in rep.campaigns:
-        L += [f"### {s.label}", "", f"Evidence: {', '.join(f'`{x}`' for x in s.evidence)}. Command: `{s.command}`.", "",
-              "Exact (Clopper-Pearson) 95 % intervals and one-sided 95 % upper bounds.", "",
-              "| monitor | fault class | flights | outcome | count | rate | 95 % interval | 95 % upper |", "|---|---|---|---|---|---|---|---|"]
+        L += [f"### {s.label}", "", f"Evidence: {', '.join(f'`{x}`' for x in s.evidence)}. Command: `{s.command}`.", ""]
+        keys = list(dict.fromkeys(k for g in s.groups for k in g.rates))
+        names = {k: rt.name for g in s.groups for k, rt in g.rates.items()}
+        L += ["Each cell: count / flights (rate; exact 95 % interval; one-sided 95 % upper bound).", "",
+              "| monitor | fault class | flights | " + " | ".join(names[k] for k in keys) + " |", "|---|---|---|" + "---|" * len(keys)]
         for g in s.groups:
-            for key, rt in g.rates.items():
+            cells = []
+            for k in keys:
+                rt = g.rates.get(k)
+                if rt is None:
+                    cells.append("-")
+                    continue
                 lo, hi = rt.interval
-                L.append(f"| {'on' if g.monitor else 'off'} | {g.fault_class or 'all'} | {len(g.rows) or g.stated.get('runs')} | {rt.name} | "
-                         f"{rt.k} / {rt.n} | {_pct(rt.p)} | {_pct(lo)} .. {_pct(hi)} | {_pct(rt.upper)} |")
+                cells.append(f"{rt.k} / {rt.n} ({_pct(rt.p)}; {_pct(lo)} .. {_pct(hi)}; <= {_pct(rt.upper)})")
+            L.append(f"| {'on' if g.monitor else 'off'} | {g.fault_class or 'all'} | {len(g.rows) or g.stated.get('runs')} | " + " | ".join(cells) + " |")
         for g in s.groups:
             for key, stated, mine in g.mismatches:
                 L.append(f"\n**campaign.json differs from campaign.csv** (monitor {'on' if g.monitor else 'off'}): {key} = {stated} stated, {mine} counted.")

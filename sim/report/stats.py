@@ -74,6 +74,7 @@ def group_rates(rows: list) -> dict:
     st = [r for r in rows if r.get("stoppable") is True]
     out = {
         "completed": Rate("completed", sum(_is_true(r.get("completed")) for r in rows), n),
+        "triggered": Rate("monitor triggered", sum(_is_true(r.get("triggered")) for r in rows), n),
         "held": Rate("held at rest", sum(_is_true(r.get("held")) for r in rows), n),
         "collided": Rate("collided", sum(_is_true(r.get("collided")) for r in rows), n),
         "keepout_violation": Rate("inside a keep-out", sum((num(r.get("keepout_violation_m")) or 0) > 0 for r in rows), n),
@@ -102,6 +103,10 @@ def campaign_groups(c: Campaign) -> list[Group]:
                 mine = len(rs) if rate is None else g.rates[rate].k
                 if isinstance(v, int) and v != mine:
                     g.mismatches.append((key, v, mine))
+            for key, rate in (("collided_p95_upper", "collided"), ("keepout_violation_p95_upper", "keepout_violation")):
+                v = num(stated.get(key))
+                if v is not None and abs(v - g.rates[rate].upper) > 1e-6:
+                    g.mismatches.append((key, v, round(g.rates[rate].upper, 6)))
         out.append(g)
         classes = sorted({str(r.get("fault_class")) for r in rs if r.get("fault_class") not in (None, "")})
         for fc in classes:
