@@ -362,3 +362,13 @@ def test_figures_of_the_run_folder_are_reused(tmp_path):
     assert all(Path(p).parent == d for p in f.figures.values())
     assert f.figures_rel["timeline.png"] == "run/timeline.png"
     assert not (tmp_path / "rep" / "figures" / "run").exists()
+
+
+def test_triggered_but_not_held_fails_unless_recovered(tmp_path):
+    rows = [campaign_row(i, m) for i in range(3) for m in (True, False)]
+    rows[0].update(held=False)                     # flight 0, monitor on: triggered, never at rest
+    c = _claims(_report(tmp_path, write_campaign(tmp_path / "c1", rows), out="r1"))
+    assert c["G3"].verdict == "not met"
+    rows[0].update(recovered=True)                 # ... unless it held and then resumed
+    c = _claims(_report(tmp_path, write_campaign(tmp_path / "c2", rows), out="r2"))
+    assert c["G3"].verdict == "met"

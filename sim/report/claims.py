@@ -110,6 +110,8 @@ def fault_outcome(f: Flight) -> tuple[str, str]:
         held = f.run is not None and f.run.states and f.run.states[-1] == "hold"
         if rest and held:
             return "pass", f"monitor triggered at {num(mon.get('t_trigger_s'))} s, held at rest at the end"
+        if s.get("recovered") is True and f.run is not None and "hold" in f.run.states:
+            return "pass", f"monitor triggered at {num(mon.get('t_trigger_s'))} s, held, then resumed (recovered)"
         t_trig = num(mon.get("t_trigger_s"))
         t_end = num(s.get("sim_time_s"))
         if rest is None:
@@ -131,6 +133,8 @@ def campaign_outcome(r: dict) -> tuple[str, str]:
         return "pass", "completed"
     if r.get("held") is True:
         return "pass", "held at rest"
+    if r.get("recovered") is True:
+        return "pass", "held, then resumed (recovered)"
     if r.get("triggered") is True:
         return "fail", "triggered but not held at rest when the flight ended"
     return "undecided", "no trigger, not completed"
