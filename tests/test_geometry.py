@@ -271,13 +271,15 @@ def test_controller_selection_keeps_every_ellipsoid_within_reach_on_the_referenc
 def test_selection_is_per_stage_across_a_long_horizon():
     """Two spheres at the two ends of a 10 m horizon, one row: each stage gets the sphere near it
     (a single set for the whole span would give one stage a sphere 10 m away, and leave the other
-    sphere out)."""
+    sphere out). With two rows the union fits and is every stage's set, each sphere in one row."""
     ell = EllipsoidSet(np.array([[0.0, 1.0, 0.0], [10.0, 1.0, 0.0]]), np.repeat(np.eye(3)[None], 2, 0), np.full((2, 3), 0.5))
     p = np.c_[np.linspace(0.0, 10.0, 11), np.zeros(11), np.zeros(11)]
     idx, saturated = select_keepouts(p, ell, 1, 2.0)
     assert idx[0, 0] == 0 and idx[-1, 0] == 1
     assert np.all(idx[4:7, 0] == -1)        # nothing within 2 m of the middle
     assert not saturated
+    idx, saturated = select_keepouts(p, ell, 2, 2.0)
+    assert np.all(idx == [0, 1]) and not saturated
     # with both within reach of one stage and one row, that stage saturates and keeps the nearer
     idx, saturated = select_keepouts(np.array([[4.0, 0.0, 0.0]]), ell, 1, 10.0)
     assert saturated and idx[0, 0] == 0
@@ -285,8 +287,12 @@ def test_selection_is_per_stage_across_a_long_horizon():
 
 def test_select_keepouts_marks_unused_rows():
     ell = EllipsoidSet(np.array([[0.0, 0.0, 0.0]]), np.eye(3)[None], np.ones((1, 3)))
+    idx, saturated = select_keepouts(np.array([[9.5, 0, 0], [9.0, 0, 0]]), ell, 3, 1.0)
+    np.testing.assert_array_equal(idx, [[-1, -1, -1], [-1, -1, -1]])
+    assert not saturated
+    # one stage within reach: the union (fits in the rows) is every stage's set
     idx, saturated = select_keepouts(np.array([[1.5, 0, 0], [9.0, 0, 0]]), ell, 3, 1.0)
-    np.testing.assert_array_equal(idx, [[0, -1, -1], [-1, -1, -1]])
+    np.testing.assert_array_equal(idx, [[0, -1, -1], [0, -1, -1]])
     assert not saturated
     idx, saturated = select_keepouts(np.zeros((2, 3)), EllipsoidSet.from_ellipsoids([]), 2, 1.0)
     assert idx.tolist() == [[-1, -1]] * 2 and not saturated
