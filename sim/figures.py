@@ -123,9 +123,9 @@ def read_run(run_dir) -> Run:
             problems.append(Problem(str(d / "events.json"), "(top level)", f"expected a list, got {type(ev).__name__}"))
         elif ev is not None:
             for i, e in enumerate(ev):
-                if not isinstance(e, dict) or not isinstance(e.get("t"), (int, float)) or not isinstance(e.get("reason"), str):
-                    problems.append(Problem(str(d / "events.json"), f"[{i}]", "expected an object with a number t and a string reason"))
-                else:
+                if not isinstance(e, dict):
+                    problems.append(Problem(str(d / "events.json"), f"[{i}]", f"expected an object, got {type(e).__name__}"))
+                elif _num(e.get("t")) is not None:  # an event at a non-finite time (written as null) has no place on a timeline
                     events.append(e)
     columns, states, qp_status, n_thr = _read_trajectory(d / "trajectory.csv", problems)
     if problems:
