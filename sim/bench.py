@@ -304,6 +304,8 @@ def bench_config(mission: Mission, horizon: int, solver: str, steps: int, *, con
         "solve_ms_p50": _pct(rec["solve"], 50),
         "steps": n,
         "config": config,
+        # the flight class of the suite (sim/bench_suite.py) this configuration is the start of
+        "class": {"reference": "linger-nominal", CORRIDOR_CONFIG: CORRIDOR_CONFIG}.get(config, config),
         "mission": mission.name,
         "linearize_ms_p50": _pct(rec["lin"], 50),
         "build_ms_p50": _pct(rec["build"], 50),
@@ -510,6 +512,7 @@ def run_bench(mission: Mission, horizons: list[int], solvers: list[str], steps: 
         if flyby:
             r = bench_config(mission.with_mode(Mode.FLYBY), FLYBY_HORIZON, solver, steps, config=FLYBY_CONFIG,
                              warmup=warmup, monitor_cls=mon)
+            r["class"] = "flyby-nominal"
             log(f"  {r['config']:<20} {solver:<8} N={FLYBY_HORIZON:<3} step p50 {r['step_ms_p50']:7.2f} ms  p99 {r['step_ms_p99']:7.2f} ms  "
                 f"solve p50 {r['solve_ms_p50']:6.2f} ms  converged {r['converged']:.3f}")
             rows.append(r)

@@ -38,6 +38,7 @@ def test_qpmpc_bench_writes_the_contract_rows(tmp_path):
         assert r["converged"] == 1.0, r
         assert r["qp_failures"] == 0
         assert r["steps"] == 20
+        assert r["class"] in ("linger-nominal", "corridor-8-keepouts", "flyby-nominal") and r["step_ms_max"] >= r["step_ms_p99"]
         assert r["solver"] == "osqp"
         assert isinstance(r["horizon"], int) and isinstance(r["n_keepouts"], int) and isinstance(r["steps"], int)
         assert 0 < r["solve_ms_p50"] <= r["step_ms_p50"] <= r["step_ms_p99"]
