@@ -42,7 +42,7 @@ def main(argv=None) -> int:
         wall, cpu = time.perf_counter() - w0, time.process_time() - c0
         cov = CoverageModel(station, body, cam, 4000, a.seed + 1).measure(plan.positions, plan.quats)
         row = {"body": body, "station": a.station, "wall_s": round(wall, 2), "cpu_s": round(cpu, 2),
-               "points": int(len(plan.positions)), "covering_points": int(plan.chosen.sum()),
+               "points": len(plan.positions), "covering_points": int(plan.chosen.sum()),
                "route_m": round(plan.length_m, 2), "planned_coverage": round(cov.fraction, 4),
                "inspectable_m2": round(cov.inspectable_area_m2, 2), "dropped": plan.dropped}
         rows.append(row)

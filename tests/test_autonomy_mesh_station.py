@@ -6,7 +6,12 @@ import trimesh
 
 from qpmpc.errors import InvalidModelError
 from sim.autonomy.keepouts import balls_inside
-from sim.autonomy.mesh_station import _t_truss, build_station_meshes, load_station_with_meshes, star_prism
+from sim.autonomy.mesh_station import (
+    _t_truss,
+    build_station_meshes,
+    load_station_with_meshes,
+    star_prism,
+)
 from sim.autonomy.meshbody import MeshBody, MeshShape, load_mesh_file
 from sim.files import InputError
 
@@ -21,14 +26,14 @@ def test_the_station_meshes_are_closed_solids_that_do_not_touch():
         assert shape.watertight
         from qpmpc.rotation import quat_to_rot
         placed[name] = shape.vertices @ quat_to_rot(np.array(q)).T + np.array(c)
-    # every pair of bodies is at least 0.3 m apart (vertex to surface: a lower bound is enough here
-    # because the closest features of these shapes are vertices or flat faces)
-    for a in placed:
+    # every pair of bodies is at least 0.3 m apart, measured from each body's vertices to the
+    # other's surface (the nearest features here are vertices facing flat faces or a sphere)
+    for a, verts in placed.items():
         for b in placed:
             if a < b:
                 body_b = MeshBody(b, MeshShape(*_local(meshes[b])), np.array(meshes[b][1], float),
                                   np.array(meshes[b][2], float), _dummy())
-                assert body_b.signed_distance(placed[a]).min() > 0.29, (a, b)
+                assert body_b.signed_distance(verts).min() > 0.29, (a, b)
 
 
 def _local(entry):

@@ -162,7 +162,7 @@ class CoverageModel:
         k = int(self.inspectable.sum())
         a = self.samples.area / n
         return Coverage(self.target.name, float(seen.sum() / k) if k else 0.0, k * a, float(seen.sum()) * a, n, k,
-                        int(len(np.atleast_2d(positions))))
+                        len(np.atleast_2d(positions)))
 
 
 def coverage(station: Station, target: str, cam: CameraSpec, positions, quats, n: int = N_SAMPLES,

@@ -381,3 +381,18 @@ def volume_report(shape: MeshShape, keep: KeepOuts, *, samples: int = 40_000, se
         in_grown[rest] = inside_mesh(shape, X[rest])
     box = float(np.prod(hi - lo))
     return VolumeReport(len(ells), box * in_union.mean(), box * in_grown.mean(), samples)
+
+
+def describe_keep_outs(body, radius: float, samples: int = 10_000, seed: int = 0) -> str:
+    """One ``qpmpc check`` line for a mesh body: its triangles, its keep-out ellipsoids and the
+    volume they add over the mesh grown by ``radius`` (seeded Monte Carlo, :func:`volume_report`)."""
+    from .meshbody import body_keep_outs, world_vertices
+
+    shape = body.shape
+    placed = MeshShape(world_vertices(shape, body.center, body.q), shape.faces, shape.file)
+    kos = body_keep_outs(body)
+    rep = volume_report(placed, KeepOuts(tuple(kos), len(kos), float(radius)), samples=samples, seed=seed)
+    closed = "closed" if shape.watertight else "not closed"
+    return (f"{body.name}: mesh of {len(shape.faces)} triangles ({closed}), {len(kos)} keep-out ellipsoid(s) adding "
+            f"{100 * rep.added_fraction:.0f}% volume over the mesh grown by {radius:g} m "
+            f"({rep.grown_m3:.3g} m^3; Monte Carlo, {samples} samples)")

@@ -24,7 +24,7 @@ from qpmpc.errors import InvalidModelError, QpmpcError
 from qpmpc.station import Body, Box, Capsule, Cylinder, Ellipsoid, Sphere, Station
 
 from .keepouts import balls_inside, mesh_keep_outs, volume_report
-from .meshbody import MeshBody, MeshShape, load_mesh_file
+from .meshbody import MeshBody, load_mesh_file
 
 IDENTITY = [0.0, 0.0, 0.0, 1.0]
 #: local z (the revolve axis) onto S x / S -x
@@ -192,15 +192,26 @@ def mesh_body_from(b: dict, base_dir: str, grow: float, seed: int = 0) -> MeshBo
     return MeshBody(b["name"], shape, body.center, body.q, kos[0], kos)
 
 
-def load_station_with_meshes(path: str, grow: float) -> Station:
+def load_station_with_meshes(path, grow: float, doc: dict | None = None, display: str | None = None,
+                             base_dir: str | None = None) -> Station:
     """A :class:`qpmpc.Station` from a station file whose bodies may be ``shape: mesh``.
+
+    Args:
+        path: the station file (read unless ``doc`` is given).
+        grow: the vehicle radius [m] the keep-outs must hold.
+        doc: the file's parsed document, when the caller has read it already.
+        display: the file's name in error lines (default ``path``).
+        base_dir: where mesh ``file`` names are relative to (default: the station file's folder).
 
     Raises:
         sim.files.InputError: every problem, one line each.
     """
     from sim.files import InputError, Problem, derive_keep_out, read_yaml
 
-    doc = read_yaml(path)
+    if doc is None:
+        doc = read_yaml(path)
+    base_dir = os.path.dirname(os.fspath(path)) if base_dir is None else base_dir
+    path = display or os.fspath(path)
     problems = []
     if not isinstance(doc, dict) or set(doc) - {"name", "bodies"} or "bodies" not in doc or "name" not in doc:
         raise InputError([Problem(path, "(top level)", "expected a mapping with exactly `name` and `bodies`")])
@@ -214,7 +225,7 @@ def load_station_with_meshes(path: str, grow: float) -> Station:
                 raise InvalidModelError("", f"expected a mapping, got {type(b).__name__}")
             kind = b.get("shape")
             if kind == "mesh":
-                bodies.append(mesh_body_from(b, os.path.dirname(path), grow))
+                bodies.append(mesh_body_from(b, base_dir, grow))
                 continue
             if kind not in _PRIMITIVES:
                 raise InvalidModelError("shape", f"expected one of mesh, {', '.join(_PRIMITIVES)}, got {kind!r}")

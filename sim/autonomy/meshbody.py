@@ -113,7 +113,7 @@ def load_mesh_file(path: str, scale: float = 1.0) -> MeshShape:
         raise InvalidModelError("file", f"no such file: {path}")
     try:
         m = trimesh.load(path, force="mesh", process=False)
-    except Exception as exc:  # trimesh raises many kinds on a broken file
+    except Exception as exc:  # noqa: BLE001 - trimesh raises many kinds on a broken file; each is bad input
         raise InvalidModelError("file", f"cannot read {path} as a mesh ({type(exc).__name__}: {exc})") from None
     if not isinstance(m, trimesh.Trimesh) or len(m.faces) == 0:
         raise InvalidModelError("file", f"{path} holds no triangles")
@@ -133,7 +133,7 @@ def world_vertices(shape: MeshShape, center, q) -> np.ndarray:
 # A station body whose true shape is a mesh
 # --------------------------------------------------------------------------------------------
 
-from qpmpc.station import Body, Ellipsoid  # noqa: E402  (after MeshShape, which Body must accept)
+from qpmpc.station import Body, Ellipsoid
 
 
 @dataclass(frozen=True, eq=False)
