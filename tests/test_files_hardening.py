@@ -417,3 +417,16 @@ def test_mission_targets(capsys, tmp_path):
     assert_rejected(capsys, write_yaml(tmp_path, m, "m2.yaml"), "targets[1]", "'DEATH_STAR' is not a body")
     m["targets"] = "HALO"
     assert_rejected(capsys, write_yaml(tmp_path, m, "m3.yaml"), "targets", "expected a list")
+
+
+def test_null_arrival_time_in_linger_mode_is_missing_not_zero(capsys, tmp_path):
+    m = mission_doc()
+    m["inspection_points"][3]["t"] = None
+    assert_rejected(capsys, write_yaml(tmp_path, m, "m.yaml"), "inspection_points[3].t", "required in linger mode")
+
+
+def test_bad_grow_names_the_argument():
+    for grow in (-1.0, float("nan"), "0.3", 100.0):
+        with pytest.raises(InvalidModelError) as ei:
+            load_station("gateway", grow=grow)
+        assert ei.value.field == "grow"

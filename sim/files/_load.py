@@ -315,7 +315,7 @@ def load_station_into(source, problems: list, grow, info: StationInfo, display: 
     if grow is None:
         grow = default_vehicle().radius
     if isinstance(grow, bool) or not isinstance(grow, (int, float)) or not np.isfinite(grow) or not 0 <= grow <= 10:
-        raise ValueError(f"grow must be a number in [0, 10] (the vehicle radius, m), got {grow!r}")
+        raise InvalidModelError("grow", f"must be a number in [0, 10] (the vehicle radius, m), got {grow!r}")
     src, disp, _ = resolve(source, BUILTIN_STATIONS)
     p = Problems(display or disp, problems)
     if doc is None:
@@ -352,7 +352,7 @@ def _mission_from(doc: dict, p: Problems, base: tuple, mode_override, info: Miss
         mode = Mode(doc["mode"])
     if mode is Mode.LINGER and isinstance(doc.get("inspection_points"), list):
         for i, pt in enumerate(doc["inspection_points"][: models.MAX_POINTS]):
-            if isinstance(pt, dict) and "t" not in pt:
+            if isinstance(pt, dict) and pt.get("t") is None:
                 p.add(f"inspection_points[{i}].t", "required in linger mode (the arrival time)")
 
     # the files it names, even when the mission itself has problems (they are reported too)
