@@ -39,6 +39,7 @@ number of numpy calls, not their size).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -97,6 +98,7 @@ class EllipsoidSet:
         # level(): local coordinates scaled by the semi-axes, z = (p - c) @ (R / a)
         object.__setattr__(self, "_scaled_rot", R / a[:, None, :])
         object.__setattr__(self, "_a_min", a.min(axis=1) if E else np.zeros(0))
+        object.__setattr__(self, "_level_bound", {})
 
     @classmethod
     def from_ellipsoids(cls, ellipsoids: list[Ellipsoid] | tuple[Ellipsoid, ...]) -> EllipsoidSet:
@@ -330,9 +332,15 @@ def select_keepouts(p: np.ndarray, ell: EllipsoidSet, k_max: int, reach: float) 
     idx = -np.ones((N, k_max), dtype=int)
     if len(ell) == 0 or k_max == 0:
         return idx, False
-    lvl = ell.level(p)                                               # (N, E)
-    lower = (np.sqrt(lvl) - 1.0) * ell._a_min[None]
-    cand = lower <= reach
+    # lower bound <= reach  <=>  level <= (1 + reach / a_min)^2 (cached per reach)
+    thr = ell._level_bound.get(reach)
+    if thr is None:
+        thr = ell._level_bound[reach] = (1.0 + reach / ell._a_min) ** 2
+    cand = ell.level(p) <= thr                                       # (N, E)
+    union = np.flatnonzero(cand.any(axis=0))
+    if union.size <= k_max:        # no stage can have more (the common case): see below
+        idx[:, : union.size] = union[None]
+        return idx, False
     saturated = False
     over = np.nonzero(cand.sum(axis=1) > k_max)[0]
     if over.size:
@@ -425,6 +433,32 @@ class Polyline:
             self._tube_cache[int(m)] = t
         return t
 
+    def _tube_rows_base(self, m: int):
+        """Per segment (cached): the row normals ``(S, m + 2, 3)`` (polygon, ``t``, ``-t``), their
+        offsets at the segment's start ``(S, m + 2)`` (``d_j . a``, ``t . a``, ``-t . a``),
+        ``(t . a, L, r_a, r_b, -f r_a, L + f r_b, slope, r_a^2, r_b^2)`` as rows ``(9, S)``
+        (``f`` = :data:`TUBE_END_REACH`) and the unit axes ``(S, 3)``."""
+        key = ("rows", int(m))
+        t = self._tube_cache.get(key)
+        if t is None:
+            dirs, off = self.tube(m)
+            S = self.n_segments
+            D = np.empty((S, m + 2, 3))
+            D[:, :m] = dirs
+            D[:, m] = self._axes
+            D[:, m + 1] = -self._axes
+            o = np.empty((S, m + 2))
+            o[:, :m] = off
+            o[:, m] = self._axis_off
+            o[:, m + 1] = -self._axis_off
+            L, ra, rb = self._lengths, self.radii[:-1], self.radii[1:]
+            f = TUBE_END_REACH
+            geo = np.ascontiguousarray(np.stack([self._axis_off, L, ra, rb, -f * ra, L + f * rb, (rb - ra) / L,
+                                                 ra * ra, rb * rb]))
+            t = (D, o, geo, self._axes)
+            self._tube_cache[key] = t
+        return t
+
     @property
     def n_segments(self) -> int:
         return len(self.points) - 1
@@ -489,36 +523,41 @@ def tube_rows(p: np.ndarray, seg: np.ndarray, path: Polyline, m: int, shrink: fl
         ``-t``) and ``(N, m + 2)`` offsets [m].
     """
     seg = np.asarray(seg)
-    a = path._starts.take(seg, axis=0)
-    tax = path._axes.take(seg, axis=0)
-    L = path._lengths.take(seg)
-    r0 = path.radii.take(seg)
-    r1 = path.radii.take(seg + 1)
-    s = _add((p - a) * tax, axis=1)                                  # axial coordinate [m]
-    d0, d1 = TUBE_END_REACH * r0, L + TUBE_END_REACH * r1
-    lo = np.minimum(np.maximum(s - reach, -d0), d1)
-    hi = np.minimum(np.maximum(s + reach, -d0), d1)
-    # the smallest radius allowed over [lo, hi]: the linear radius at the window's ends clamped to
-    # [0, L], and the end balls' sections at the window's ends past a or b
-    slope = (r1 - r0) / L
-    c_lo = np.minimum(np.maximum(lo, 0.0), L)
-    c_hi = np.minimum(np.maximum(hi, 0.0), L)
-    rad = np.minimum(r0 + slope * c_lo, r0 + slope * c_hi)
-    past = np.maximum(hi - L, 0.0)
-    before = np.maximum(-lo, 0.0)
-    rad = np.minimum(rad, np.sqrt(np.maximum(r1 * r1 - past * past, 0.0)))
-    rad = np.minimum(rad, np.sqrt(np.maximum(r0 * r0 - before * before, 0.0)))
-    rho = np.maximum(rad - shrink, 0.0)
-    dirs, off = path.tube(m)
-    n = len(seg)
-    D = np.empty((n, m + 2, 3))
-    e = np.empty((n, m + 2))
-    D[:, :m] = dirs.take(seg, axis=0)
-    e[:, :m] = off.take(seg, axis=0)
-    e[:, :m] += (rho * np.cos(np.pi / m))[:, None]
-    ta = path._axis_off.take(seg)
-    D[:, m] = tax
-    e[:, m] = ta + hi
-    D[:, m + 1] = -tax
-    e[:, m + 1] = -(ta + lo)
-    return D, e
+    Dseg, oseg, geo, axes = path._tube_rows_base(m)
+    g = geo.take(seg, axis=1)                                       # (9, N), see _tube_rows_base
+    # (written with few allocations: on arrays this small the cost is the number of new arrays)
+    s = p * axes.take(seg, axis=0)
+    s = _add(s, axis=1)
+    s -= g[0]                                                        # axial coordinate t . (p - a) [m]
+    # the window [lo, hi] = s -+ reach, clipped to [-f r_a, L + f r_b]
+    w = np.empty((2, len(s)))
+    np.subtract(s, reach, out=w[0])
+    np.add(s, reach, out=w[1])
+    np.maximum(w, g[4], out=w)
+    np.minimum(w, g[5], out=w)
+    lo, hi = w[0], w[1]
+    # the smallest radius allowed over it: the linear radius at the window's end where it is
+    # smaller (clamped to [0, L]), and the end balls' sections at the window's ends before a / past b
+    rad = np.where(g[6] > 0, lo, hi)
+    np.maximum(rad, 0.0, out=rad)
+    np.minimum(rad, g[1], out=rad)
+    rad *= g[6]
+    rad += g[2]
+    ext = np.empty((2, len(s)))
+    np.negative(lo, out=ext[0])                                      # -lo
+    np.subtract(hi, g[1], out=ext[1])                                # hi - L
+    np.maximum(ext, 0.0, out=ext)
+    ext *= ext
+    np.subtract(g[7:9], ext, out=ext)                                # r_a^2 - .., r_b^2 - ..
+    np.maximum(ext, 0.0, out=ext)
+    sec = np.minimum(ext[0], ext[1], out=ext[0])
+    np.sqrt(sec, out=sec)
+    np.minimum(rad, sec, out=rad)
+    rad -= shrink
+    np.maximum(rad, 0.0, out=rad)
+    rad *= math.cos(math.pi / m)
+    e = oseg.take(seg, axis=0)
+    e[:, :m] += rad[:, None]
+    e[:, m] += hi
+    e[:, m + 1] -= lo
+    return Dseg.take(seg, axis=0), e
