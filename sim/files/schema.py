@@ -23,13 +23,12 @@ from . import models
 
 DATA = Path(__file__).resolve().parents[1] / "data"
 SCHEMAS = {"mission": models.MissionFile, "station": models.StationFile, "vehicle": models.VehicleFile}
-BASE_ID = "https://github.com/freeflyer-qpmpc/qpmpc/blob/main/sim/data/"
 
 
 def schema(kind: str) -> dict:
     """The JSON Schema (draft 2020-12) of one file kind."""
     s = SCHEMAS[kind].model_json_schema(mode="validation")
-    return {"$schema": "https://json-schema.org/draft/2020-12/schema", "$id": f"{BASE_ID}{kind}.schema.json", **s}
+    return {"$schema": "https://json-schema.org/draft/2020-12/schema", **s}
 
 
 def text(kind: str) -> str:
