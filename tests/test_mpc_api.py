@@ -374,3 +374,23 @@ def test_a_non_unit_quaternion_on_the_first_step_sends_no_thrust(short_mission):
     assert out.info.used_previous_plan and out.info.result.status is SolveStatus.NON_FINITE
     assert "quaternion" in out.info.result.message and np.all(out.u == 0.0)
     assert math.isnan(out.info.slack["keep_in"])
+
+
+def test_steep_taper_flies_without_keep_in_slack(ref_vehicle):
+    """Issue 9, item 2: a taper from 0.35 m to 3.0 m over 1 m gave the stages near the narrow end
+    a negative apothem (radius at the projection less slope x 0.5), so the keep-in slack was forced
+    on every step. With the rows valid over each stage's window the leg is flown with none."""
+    ball = Body("ball", Sphere(0.5), np.array([0.0, 0.0, -3.0]), IDENT, Ellipsoid(np.array([0.0, 0.0, -3.0]), [0.9, 0.9, 0.9], IDENT))
+    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.35), InspectionPoint(10.0, 0.0, [3.0, 1.0, 0.0], IDENT, 3.0))
+    mission = Mission("taper", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+    ctrl = LingerMPC(mission, 10.0, MPCSettings(horizon=20))
+    plant = Dynamics(RigidBodyModel.from_vehicle(ref_vehicle), 0.1)
+    x = start_state(mission)
+    worst = 0.0
+    for k in range(130):
+        out = ctrl.step(x, 0.1 * k)
+        assert not out.info.used_previous_plan
+        worst = max(worst, out.info.slack["keep_in"])
+        x = plant.step(x, out.u)
+    assert worst <= 1e-6, f"keep-in slack {worst:.3g} m"
+    assert np.linalg.norm(x[0:3] - pts[1].r) < 0.05
