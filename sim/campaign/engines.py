@@ -26,8 +26,10 @@ a row; the parent stops the cluster and exits 130 all the same.
 from __future__ import annotations
 
 import logging
+import multiprocessing
 import os
 import signal
+import sys
 import warnings
 from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -83,7 +85,10 @@ class LocalEngine(Engine):
 
     def run(self, fn, shared, jobs):
         jobs = list(jobs)
-        self._ex = ProcessPoolExecutor(max_workers=self.workers, initializer=_init_worker, initargs=(fn, shared))
+        # fork where the platform has it (Linux): workers start at once with the parent's imports
+        ctx = multiprocessing.get_context("fork") if sys.platform.startswith("linux") else None
+        self._ex = ProcessPoolExecutor(max_workers=self.workers, mp_context=ctx, initializer=_init_worker,
+                                       initargs=(fn, shared))
         # at most 2 x workers flights queued: what is not submitted yet is never lost on an interrupt
         it = iter(jobs)
         pending = {}
