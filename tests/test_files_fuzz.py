@@ -96,7 +96,7 @@ def _parent(doc, path):
 
 
 @st.composite
-def mutated_documents(draw):
+def mutated_documents(draw, as_data: bool = False):
     kind = draw(st.sampled_from(sorted(DOCS)))
     doc = copy.deepcopy(DOCS[kind])
     for _ in range(draw(st.integers(1, 4))):
@@ -120,6 +120,8 @@ def mutated_documents(draw):
             parent[draw(st.one_of(st.sampled_from(KEYS), st.text(max_size=6)))] = draw(values)
         else:
             parent.append(draw(values))
+    if as_data:
+        return doc
     return yaml.dump(doc, Dumper=_NoAliases, allow_unicode=True).encode("utf-8")
 
 
@@ -163,6 +165,25 @@ def test_unmutated_files_are_valid():
 @given(mutated_documents())
 def test_mutated_documents(data):
     assert_contract(data)
+
+
+@FAST
+@given(mutated_documents(as_data=True), st.data())
+def test_aliases_read_as_their_expansion(doc, data):
+    """A document with shared parts, dumped by PyYAML with anchors and aliases, checks exactly as
+    the same document written out in full."""
+    paths = [p for p in _paths(doc) if isinstance(_parent(doc, p)[p[-1]], (list, dict))]
+    if len(paths) >= 2:  # share one part of the document in a second place
+        src, dst = data.draw(st.sampled_from(paths)), data.draw(st.sampled_from(paths))
+        if src[: len(dst)] != dst and dst[: len(src)] != src:
+            _parent(doc, dst)[dst[-1]] = _parent(doc, src)[src[-1]]
+    shared = yaml.dump(doc, allow_unicode=True).encode("utf-8")
+    full = yaml.dump(doc, Dumper=_NoAliases, allow_unicode=True).encode("utf-8")
+    def result(data: bytes):  # line numbers differ between the two texts, nothing else may
+        rc, out, err = run_check(data)
+        return rc, out, re.sub(r" \(line \d+, column \d+\)", "", err)
+
+    assert result(shared) == result(full)
 
 
 @FAST
