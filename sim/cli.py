@@ -81,6 +81,20 @@ MISSING_SIM = "error: qpmpc: the command line needs the simulator: pip install '
 
 
 def main(argv: list[str] | None = None) -> int:
+    try:  # everything, imports included, inside the handlers: an early Ctrl-C is still exit 130
+        return _main(argv)
+    except KeyboardInterrupt:
+        print("interrupted", file=sys.stderr)
+        return 130
+    except BrokenPipeError:  # `qpmpc check FILE | head -1`: the reader left; not an internal error
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except OSError:
+            pass
+        return 141  # 128 + SIGPIPE, as a shell reports it
+
+
+def _main(argv: list[str] | None) -> int:
     logging.basicConfig(level=os.environ.get("QPMPC_LOG", "WARNING"), format="%(levelname)s %(name)s: %(message)s")
     argv = sys.argv[1:] if argv is None else list(argv)
     if any(importlib.util.find_spec(m) is None for m in SIM_MODULES):  # the core install: the library alone
@@ -94,13 +108,14 @@ def main(argv: list[str] | None = None) -> int:
         except UsageError as exc:
             print(_format_usage_error(str(exc)), file=sys.stderr)
             return 2
-        return int(args._module.main(args))
+        code = int(args._module.main(args))
+        sys.stdout.flush()  # a closed pipe shows here, inside the handlers
+        return code
     except InputError as exc:  # invalid input of any command: one line per problem, exit 2
         print(exc.format(), file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
-        print("interrupted", file=sys.stderr)
-        return 130
+    except (KeyboardInterrupt, BrokenPipeError):
+        raise
     except Exception as exc:  # the last line of defence: one line, exit 1
         if os.environ.get("QPMPC_DEBUG"):
             raise
