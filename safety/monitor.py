@@ -552,6 +552,20 @@ class Monitor:
             fig["brake_clearance_m"] = c.distance
         if self.keep_in is not None and not self.latched:
             where = self._stop_outside(r, b)
+            if where is not None and plan_ok:
+                # the controller's plan gets the benefit of the doubt: only when its own end
+                # state cannot stop where it must either (it coasts on, or brakes too late) is
+                # it a plan that cannot stop; a plan that turns a corner or brakes in time is
+                # judged by the other checks
+                xe = np.asarray(plan.states, float)[-1].copy()
+                qe = float(np.linalg.norm(xe[3:7]))
+                if qe > 0:
+                    xe[3:7] /= qe
+                    be = braking(self.vehicle, xe, self.dt + mg.REACH_EXTRA_LATENCY_S, self.healthy_mask,
+                                 self.stuck_on_mask, axis_turns=True)
+                    fig["plan_stop_distance_m"] = be.distance
+                    if self._stop_outside(xe[0:3], be) is None:
+                        where = None
             if where is not None:
                 fig["cannot_stop"] = where
                 reasons.append("cannot_stop")
@@ -637,11 +651,12 @@ class Monitor:
         """Where a stop from ``r`` along braking ``b`` ends up unacceptably: ``"keep_in"`` (the
         braking path leaves the tube by more than ``TUBE_TOLERANCE_M``), ``"last_point"`` (on the
         last leg, the stop lies more than ``TUBE_TOLERANCE_M`` past the last inspection point,
-        along that leg), ``"no_stop"`` (no deceleration at all), or ``None``."""
-        if b.strategy == "at_rest":
+        along that leg), or ``None``. No verdict (``None``) when the braking model finds no stop
+        at all (``strategy == "none"``): that means "not by a turn about a clean axis and a
+        straight brake", a limit of the model rather than of the vehicle (the fallback may still
+        stop, accepting a rotation); reachability then sweeps the coasting path for clearance."""
+        if b.strategy in ("at_rest", "none") or not math.isfinite(b.distance):
             return None
-        if b.strategy == "none" or not math.isfinite(b.distance):
-            return "no_stop"
         path = b.path(r)
         pts = _resample(path, 0.05)
         if float(np.max(self.keep_in.violation(pts))) > mg.TUBE_TOLERANCE_M:

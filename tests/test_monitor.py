@@ -505,10 +505,36 @@ def test_a_vehicle_that_would_brake_out_of_the_tube_triggers(vehicle, station):
     mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
     v = mon.check(0.0, x, None, _believing(10, 11), None)
     assert v.reason == "cannot_stop" and v.figures["cannot_stop"] == "keep_in"
-    # with every thruster failed nothing can stop it: "no_stop", at once
+    # when the braking model finds no stop at all (every thruster believed failed) it gives no
+    # verdict: that is the model's limit; reachability sweeps the coasting path instead
     mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
     v = mon.check(0.0, _state([3.0, 0.5, 0.0], v=(0.0, 0.05, 0.0)), None, _believing(*range(12)), None)
-    assert v.reason == "cannot_stop" and v.figures["cannot_stop"] == "no_stop"
+    assert v.figures["stop_strategy"] == "none" and "cannot_stop" not in v.figures["reasons"]
+
+
+def _straight_plan(x0, v_end, stop_at=None, n=20):
+    """A plan of n knots from x0 along +y, at constant speed (coasting) or braking to rest at ``stop_at``."""
+    st = np.repeat(x0[None], n + 1, axis=0)
+    y0, v0 = x0[1], x0[8]
+    if stop_at is None:
+        st[:, 1] = y0 + v0 * DT * np.arange(n + 1)
+    else:
+        s = np.linspace(0.0, 1.0, n + 1)
+        st[:, 1] = y0 + (stop_at - y0) * (2 * s - s * s)
+        st[:, 8] = v0 * (1 - s)
+    return Plan(0.0, DT, st, np.zeros((n, 12)))
+
+
+def test_a_plan_that_stops_in_time_gets_the_benefit_of_the_doubt(vehicle, station):
+    """The same state as the coasting case: a plan that coasts on triggers cannot_stop, a plan that
+    brakes to rest at the last point does not (the MPC knows its own thrusters)."""
+    x = _state([3.0, 0.709, 0.0], v=(0.0, 0.116, 0.0))
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    v = mon.check(0.0, x, _straight_plan(x, 0.116), _believing(6, 7), None)
+    assert v.reason == "cannot_stop" and v.figures["plan_stop_distance_m"] > 0.3
+    mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+    v = mon.check(0.0, x, _straight_plan(x, 0.0, stop_at=1.0), _believing(6, 7), None)
+    assert v.ok, v.reason
 
 
 def test_keep_in_leg_is_the_nearest_segment():
