@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 import time
 from pathlib import Path
@@ -185,8 +186,10 @@ def closed(classes, max_time) -> list[dict]:
 
 class _Persist:
     """Wraps the controller's OSQP backend: ``mode`` "as is" (only observes), "reset rho" (rho set
-    back to the controller's initial value before every solve) or "fresh setup" (a new OSQP set
-    up on every step's data, as the replay does). Records rho before and after every solve."""
+    back to the controller's initial value before every solve), "reset rho if adapted" (only when
+    the last solve changed it), "clamp rho F" (set back when it has drifted more than a factor F
+    from the initial value) or "fresh setup" (a new OSQP set up on every step's data, as the
+    replay does). Records rho before and after every solve."""
 
     def __init__(self, ctrl, mode: str):
         from qpmpc.solvers import OsqpBackend
@@ -213,7 +216,10 @@ class _Persist:
         self.inner.set_limits(**kw)
 
     def solve(self):
-        if self.mode == "reset rho" or (self.mode == "reset rho if adapted" and self._rho != self.rho0):
+        clamp = self.mode.startswith("clamp rho ")
+        hi = float(self.mode.split()[-1]) if clamp else math.inf
+        if self.mode == "reset rho" or (self.mode == "reset rho if adapted" and self._rho != self.rho0) or \
+                (clamp and not self.rho0 / hi <= self._rho <= self.rho0 * hi):
             self.inner._solver.update_settings(rho=self.rho0)
             self._rho = self.rho0
             self.resets += 1
@@ -251,7 +257,9 @@ def persist(classes, max_time, modes=("as is", "reset rho", "fresh setup"), over
             w = holder["w"]
             rb = np.array(w.rho_before)
             st = np.array([x["step_cpu_ms"] for x in fl.samples])
+            slack = np.array([x["slack_max"] for x in fl.samples], dtype=float)
             row = {"class": fc.name, "mode": mode, "overrides": overrides or {}, "rho_resets": w.resets,
+                   "slack_max_m": float(np.nanmax(slack)), "steps_slack_over_1cm": int(np.sum(slack > 0.01)),
                    "step_cpu_ms_p50": float(np.median(st)), "step_cpu_ms_p99": float(np.percentile(st, 99)), "steps": len(it), "iters_p50": float(np.median(it)),
                    "iters_p90": float(np.percentile(it, 90)), "iters_p99": float(np.percentile(it, 99)), "iters_max": int(it.max()),
                    "at_budget": int((it >= fl.max_iter).sum()), "qp_failures": fl.qp_failures,
@@ -260,7 +268,8 @@ def persist(classes, max_time, modes=("as is", "reset rho", "fresh setup"), over
             print(f"  {fc.name:<22} {mode:<12} steps {row['steps']:5d} iters p50 {row['iters_p50']:5.0f} p90 {row['iters_p90']:6.0f} "
                   f"p99 {row['iters_p99']:6.0f} max {row['iters_max']:5d} at budget {row['at_budget']:4d} failures {row['qp_failures']:4d} "
                   f"rho at solve p50 {row['rho_at_solve_p50']:.3g} [{row['rho_at_solve_min']:.3g}, {row['rho_at_solve_max']:.3g}] "
-                  f"resets {w.resets} CPU p50 {row['step_cpu_ms_p50']:.2f} p99 {row['step_cpu_ms_p99']:.2f} ms {overrides or ''}", flush=True)
+                  f"resets {w.resets} CPU p50 {row['step_cpu_ms_p50']:.2f} p99 {row['step_cpu_ms_p99']:.2f} ms "
+                  f"slack max {row['slack_max_m']:.3f} (> 1 cm on {row['steps_slack_over_1cm']} steps) {overrides or ''}", flush=True)
     return rows
 
 

@@ -693,7 +693,7 @@ def suite_main(args) -> int:
     t_start = time.perf_counter()
     header = run_header(_command_line(args), horizon=SUITE_HORIZON, control_rate_hz=RATE_HZ)
     if src is None:
-        print(f"qpmpc bench --suite: {len(classes)} classes, whole flights (max time {max_time or 'none'}), "
+        print(f"qpmpc bench --suite: {len(classes)} classes, " + (f"flights capped at {max_time:g} s" if max_time else "whole flights") + ", "
               f"{k_steps} QPs per class; solvers {', '.join(solvers)}; out {out}/")
         out.mkdir(parents=True, exist_ok=True)
         try:
