@@ -372,3 +372,12 @@ def test_triggered_but_not_held_fails_unless_recovered(tmp_path):
     rows[0].update(recovered=True)                 # ... unless it held and then resumed
     c = _claims(_report(tmp_path, write_campaign(tmp_path / "c2", rows), out="r2"))
     assert c["G3"].verdict == "met"
+
+
+def test_run_folders_of_the_table_cases_are_recognised(tmp_path):
+    nominal = write_run(tmp_path / "a", summary_over={"completed": True})
+    fault_later = write_run(tmp_path / "b", faulted=True)            # thruster 3 stuck on at 5 s: no Table 1 case
+    rep = _report(tmp_path, nominal, fault_later)
+    req = {r.id: r for r in rep.requirements}
+    assert req["R6.1"].verdict == "met" and req["R6.1"].evidence[0].path == "a/summary.json"
+    assert all(r.verdict == "not evidenced" for k, r in req.items() if k in ("R6.2", "R6.3", "R6.4"))

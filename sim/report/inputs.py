@@ -246,7 +246,7 @@ def _expand(p: Path, problems: list) -> list[tuple[str, Path]]:
 
 
 def _unique(label: str, used: set) -> str:
-    base = "".join(c if c.isalnum() or c in "-_." else "-" for c in label) or "input"
+    base = "".join(c if c.isalnum() or c in "-_.+" else "-" for c in label) or "input"
     lab, i = base, 2
     while lab in used:
         lab, i = f"{base}-{i}", i + 1

@@ -105,13 +105,32 @@ def build_requirements(inputs: Inputs, claims: list) -> list[Requirement]:
     return out
 
 
+def infer_case(f) -> str | None:
+    """The Table 1 case a flight is (``sim.table.CASES``: mode and thrusters stuck off from t = 0, not told), or None.
+
+    Only flights of the reference mission (its name) qualify."""
+    from ..table import CASES
+
+    s = f.summary
+    if s.get("mission") != "gateway-inspection" or s.get("controller_told") is True:
+        return None
+    fail = tuple(s.get("failed_thrusters") or ())
+    if fail and (num(s.get("fail_at_s")) != 0.0 or (s.get("fail_kind") or "off") != "off"):
+        return None
+    for name, kw in CASES.items():
+        if kw["mode"] == s.get("mode") and tuple(kw.get("fail", ())) == fail:
+            return name
+    return None
+
+
 def table_cases(inputs: Inputs) -> list[Requirement]:
     """The paper's Table 1 cases: ours (monitor on, and the monitor-off reference) against the paper's figures."""
     out = []
     cases = {}
     for f in inputs.flights:
-        if f.case:
-            cases.setdefault(f.case.replace("+monitor", ""), []).append(f)
+        case = f.case.replace("+monitor", "") if f.case else infer_case(f)
+        if case:
+            cases.setdefault(case, []).append(f)
     for i, (case, paper) in enumerate(PAPER.items()):
         fl = cases.get(case, [])
         on = [f for f in fl if f.monitor_on is True]
@@ -127,7 +146,7 @@ def table_cases(inputs: Inputs) -> list[Requirement]:
         for f in on:
             coll = f.get("collided")
             comp = f.get("completed")
-            txt.append(f"{f.case}: completed {comp}, collided {coll}")
+            txt.append(f"{f.label}: completed {comp}, collided {coll}")
             bad += coll is not False
             if must_complete:
                 bad += comp is not True
