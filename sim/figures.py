@@ -519,7 +519,7 @@ def fig_keepin(run: Run, mission, events, path: Path) -> Path:
     plt = _plt()
     t = run.t
     k = _thin(len(t), _MAX_PLOT_POINTS)
-    fig, ax = plt.subplots(figsize=(9, 3.2))
+    fig, ax = plt.subplots(figsize=(9, 3.4))
     pos = np.stack([run.col("x"), run.col("y"), run.col("z")], 1)[k]
     lat = run.col("lateral_dev")
     rad = None
@@ -635,7 +635,7 @@ def fig_timeline(run: Run, mission, events, path: Path) -> Path:
 
     t = run.t
     segs = state_segments(t, run.states)
-    fig, ax = plt.subplots(figsize=(9, 3.2))
+    fig, ax = plt.subplots(figsize=(9, 3.4))
     seen = {}
     for a, b, s in segs:
         c = STATE_COLORS.get(s, "#adb5bd")
@@ -654,17 +654,17 @@ def fig_timeline(run: Run, mission, events, path: Path) -> Path:
         n_bad = sum(q not in ("", "solved") for q in run.qp_status)
         ax.text(float(t[0]), 0.1, f" {n_bad} steps with the QP not solved", fontsize=7, va="center", color="#495057")
     if not events:
-        ax.text(0.5, -0.8, "no fault, no monitor event", transform=ax.get_yaxis_transform(), fontsize=8, ha="center", color="#495057")
+        ax.text(0.5, -0.9, "no fault, no monitor event", transform=ax.get_yaxis_transform(), fontsize=8, ha="center", color="#495057")
     ax.set_yticks([0.1, 0.6, 1.4])
     ax.set_yticklabels(["QP not solved", "points passed", "state"])
-    ax.set_ylim(-1.8, 2.0)
+    ax.set_ylim(-2.0, 2.0)
     dt = float(np.median(np.diff(t))) if len(t) > 1 else 0.1
     ax.set_xlim(float(t[0]), float(t[-1]) + dt)
     handles = [Patch(color=c, label=s) for s, c in seen.items()]
     for i, e in enumerate(events):
         c, ls = _EVENT_STYLE.get(e.kind, ("k", ":"))
         ax.axvline(e.t, color=c, ls=ls, lw=1.2)
-        ax.text(e.t, -0.45 - 0.4 * (i % 3), f" {e.t:.1f} s {e.label}", color=c, fontsize=7, va="center",
+        ax.text(e.t, -0.4 - 0.33 * (i % 5), f" {e.t:.1f} s {e.label}", color=c, fontsize=7, va="center",
                 ha="left" if e.t < 0.7 * t[-1] else "right")
     ax.legend(handles=handles, fontsize=7, loc="upper right", ncol=max(1, len(handles)))
     ax.set_xlabel("t [s]")
