@@ -381,3 +381,16 @@ def test_run_folders_of_the_table_cases_are_recognised(tmp_path):
     req = {r.id: r for r in rep.requirements}
     assert req["R6.1"].verdict == "met" and req["R6.1"].evidence[0].path == "a/summary.json"
     assert all(r.verdict == "not evidenced" for k, r in req.items() if k in ("R6.2", "R6.3", "R6.4"))
+
+
+def test_table_with_per_case_run_folders(tmp_path):
+    t = tmp_path / "table"
+    d = write_run(t / "flyby-nominal+monitor", summary_over={"completed": True})
+    s = json.loads((d / "summary.json").read_text())
+    rows = [dict(s, case="flyby-nominal+monitor", paper={}),
+            dict(s, case="flyby-nominal", paper={}, monitor=dict(s["monitor"], enabled=False))]
+    (t / "table.json").write_text(json.dumps(rows))
+    rep = _report(tmp_path, t)
+    by = {f.case: f for f in rep.inputs.flights}
+    assert by["flyby-nominal+monitor"].run is not None and by["flyby-nominal+monitor"].evidence == "table/flyby-nominal+monitor/summary.json"
+    assert by["flyby-nominal"].run is None and by["flyby-nominal"].evidence == "table/table.json#flyby-nominal"
