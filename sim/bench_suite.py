@@ -647,7 +647,8 @@ def suite_markdown(rows: list[dict], header: dict) -> str:
     head = ["class", "mission", "steps", "completed", "step p50", "p99", "max", "> 12.5 ms", "CPU p50", "CPU p99", "solve p50", "solve p99",
             "linearize p50", "build p50", "OSQP update p50", "own Python p50", "iters p50", "p99", "max", "at budget",
             "QP failures", "x real time"]
-    lines = ["# qpmpc bench --suite: the closed loop over whole flights", "",
+    cap = header.get("max_time_s")
+    lines = ["# qpmpc bench --suite: the closed loop " + (f"over the first {cap:g} s of every flight" if cap else "over whole flights"), "",
              f"Command: `{header['command']}`  ", f"Started {header['started_utc']}, commit {header.get('git_commit')}.  ",
              "Machine: " + ", ".join(f"{k}={v}" for k, v in header["machine"].items()), "",
              f"Horizon {SUITE_HORIZON}, {RATE_HZ:g} Hz, RK4 model as the plant, OSQP. Times in ms (wall time of "
@@ -691,7 +692,7 @@ def suite_main(args) -> int:
         return 2
     out = Path(getattr(args, "out", None) or (src if src is not None else "runs/bench"))
     t_start = time.perf_counter()
-    header = run_header(_command_line(args), horizon=SUITE_HORIZON, control_rate_hz=RATE_HZ)
+    header = run_header(_command_line(args), horizon=SUITE_HORIZON, control_rate_hz=RATE_HZ, max_time_s=max_time)
     if src is None:
         print(f"qpmpc bench --suite: {len(classes)} classes, " + (f"flights capped at {max_time:g} s" if max_time else "whole flights") + ", "
               f"{k_steps} QPs per class; solvers {', '.join(solvers)}; out {out}/")
