@@ -744,3 +744,17 @@ def test_keepout_rows_of_slender_ellipsoids_are_within_1e6_m_of_the_exact_distan
         n += int(far.sum())
     assert n > 300
     assert worst <= 1e-6, f"rows up to {worst:.3g} m tighter than the exact distance at aspect {aspect}"
+
+
+def test_selection_when_the_union_overflows_but_no_stage_does():
+    """Three spheres along a 12 m horizon, two rows: the union (3) does not fit, no stage has more
+    than two within reach, so every stage keeps all of its own and nothing saturates."""
+    c = np.array([[0.0, 1.0, 0.0], [6.0, 1.0, 0.0], [12.0, 1.0, 0.0]])
+    ell = EllipsoidSet(c, np.repeat(np.eye(3)[None], 3, 0), np.full((3, 3), 0.5))
+    p = np.c_[np.linspace(0.0, 12.0, 25), np.zeros(25), np.zeros(25)]
+    idx, saturated = select_keepouts(p, ell, 2, 4.0)
+    assert not saturated
+    d = true_distances(p, ell)
+    for k in range(len(p)):
+        within = set(np.nonzero(d[k] <= 4.0)[0].tolist())
+        assert within <= set(idx[k][idx[k] >= 0].tolist()), (k, within, idx[k])

@@ -378,6 +378,31 @@ def test_flown_plans_have_their_soft_rows_rechecked(running, status, group):
     assert ctrl.qp_failures == before + 1
 
 
+@pytest.mark.parametrize("excess, flown", [(0.5e-3, True), (2e-3, False)])
+def test_soft_row_recheck_tolerance_is_the_stated_one(running, excess, flown):
+    """SOFT_ROW_TOL (1e-3 m) is the re-check's tolerance on a soft row, slack included: a keep-in
+    row violated by 0.5 mm is flown, by 2 mm refused."""
+    from qpmpc.mpc import SOFT_ROW_TOL
+
+    assert SOFT_ROW_TOL == 1e-3
+    ctrl, plant, x, t, prev = running
+    real_solve = ctrl.backend.solve
+    r0, r1 = ctrl.rows["tube"]
+
+    def violating():
+        z, y, res = real_solve()
+        Az = ctrl.qp.A.matrix() @ z
+        j = r0 + int(np.argmax(np.isfinite(ctrl.qp.u[r0:r1])))
+        ctrl.qp.u[j] = Az[j] - excess
+        return z, y, res
+
+    ctrl.backend.solve = violating
+    out = ctrl.step(x, t)
+    ctrl.backend.solve = real_solve
+    assert out.info.used_previous_plan is (not flown)
+    assert (out.info.result.status is SolveStatus.SOLVED) is flown
+
+
 def test_flown_inexact_plans_report_their_slack(running):
     ctrl, plant, x, t, prev = running
     real_solve = ctrl.backend.solve
