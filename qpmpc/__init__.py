@@ -18,7 +18,7 @@ from typing import TYPE_CHECKING
 from .builders import (
     initial_state, make_body, make_mission, make_point, make_station, reference_vehicle, simple_mission, simple_station,
 )
-from .errors import InvalidModelError, QpmpcError, ShapeError, SolverError
+from .errors import InvalidArgumentError, InvalidModelError, QpmpcError, ShapeError, SolverError
 from .mission import InspectionPoint, Limits, Mission, Mode
 from .plan import Plan, SolveResult, SolveStatus, StepInfo
 from .station import Body, Box, Capsule, Cylinder, Ellipsoid, Sphere, Station
@@ -73,5 +73,5 @@ __all__ = [
     "initial_state", "make_body", "make_mission", "make_point", "make_station", "reference_vehicle",
     "simple_mission", "simple_station",
     # errors
-    "InvalidModelError", "QpmpcError", "ShapeError", "SolverError",
+    "InvalidArgumentError", "InvalidModelError", "QpmpcError", "ShapeError", "SolverError",
 ]
