@@ -89,6 +89,11 @@ def final_rest(f: Flight) -> bool | None:
     return bool(np.linalg.norm(v) < REST_SPEED_MPS)
 
 
+def _at(t) -> str:
+    t = num(t)
+    return "(time not recorded)" if t is None else f"at {t:.2f} s"
+
+
 def fault_outcome(f: Flight) -> tuple[str, str]:
     """('pass' | 'fail' | 'undecided', why) of a faulted flight with the monitor on."""
     s = f.summary
@@ -109,9 +114,9 @@ def fault_outcome(f: Flight) -> tuple[str, str]:
         rest = final_rest(f)
         held = f.run is not None and f.run.states and f.run.states[-1] == "hold"
         if rest and held:
-            return "pass", f"monitor triggered at {num(mon.get('t_trigger_s'))} s, held at rest at the end"
+            return "pass", f"monitor triggered {_at(mon.get('t_trigger_s'))}, held at rest at the end"
         if s.get("recovered") is True and f.run is not None and "hold" in f.run.states:
-            return "pass", f"monitor triggered at {num(mon.get('t_trigger_s'))} s, held, then resumed (recovered)"
+            return "pass", f"monitor triggered {_at(mon.get('t_trigger_s'))}, held, then resumed (recovered)"
         t_trig = num(mon.get("t_trigger_s"))
         t_end = num(s.get("sim_time_s"))
         if rest is None:

@@ -234,10 +234,10 @@ def flight_facts(f) -> list[tuple[str, str]]:
         out.append(("step_ms p50 / p99 / max", " / ".join(_g(st.get(k), "{:.2f}") for k in ("p50", "p99", "max"))))
     mon = f.monitor
     if mon:
-        out.append(("monitor", "off" if not mon.get("enabled") else (f"triggered at {mon.get('t_trigger_s')} s: {mon.get('reason')}"
+        out.append(("monitor", "off" if not mon.get("enabled") else (f"triggered at {_g(mon.get('t_trigger_s'), '{:.2f}')} s: {mon.get('reason')}"
                                                                      if mon.get("triggered") else "on, no trigger")))
     fail = s.get("failed_thrusters") or []
-    out.append(("fault", f"thrusters {fail} {s.get('fail_kind')} at {s.get('fail_at_s')} s" if fail else "none"))
+    out.append(("fault", f"thrusters {fail} {s.get('fail_kind')} at {_g(s.get('fail_at_s'), '{:.2f}')} s" if fail else "none"))
     if isinstance(s.get("fault_estimate"), dict):
         out.append(("fault_estimate", json.dumps(s["fault_estimate"])))
     return out
