@@ -18,7 +18,9 @@ All functions are vectorized over a leading batch axis (the horizon).
 
 The arrays are tiny, so the cost is the number of numpy calls: the RK4 stages are evaluated in
 a structured form (see :class:`Dynamics`) in which each stage's values and sensitivities come
-from a few small matmuls, and only the rotational sensitivities are chained.
+from a few small matmuls, and only the rotational sensitivities are chained. The same model
+computed the obvious way (full 13 x 13 chain rule through the four stages) is in
+qpmpc/dynamics_reference.py; the tests check the two agree to 1e-12.
 """
 
 from __future__ import annotations
@@ -43,8 +45,6 @@ NX = 13  #: size of the full state
 NDX = 12  #: size of the error state
 R_, Q_, V_, W_ = slice(0, 3), slice(3, 7), slice(7, 10), slice(10, 13)
 DR, DTH, DV, DW = slice(0, 3), slice(3, 6), slice(6, 9), slice(9, 12)
-
-_CONJ = np.diag([-1.0, -1.0, -1.0, 1.0])
 
 
 @dataclass(frozen=True)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from qpmpc import Thruster, Vehicle
+from qpmpc import dynamics_reference as reference
 from qpmpc.dynamics import (
     NDX,
     Dynamics,
@@ -14,15 +15,7 @@ from qpmpc.dynamics import (
     state_error,
     state_retract,
 )
-from qpmpc.rotation import (
-    quat_conj,
-    quat_left,
-    quat_mul,
-    quat_normalize,
-    quat_right,
-    quat_to_rot,
-    skew,
-)
+from qpmpc.rotation import quat_normalize, quat_to_rot
 
 # /work/shared/reference/freeflyer.yaml, inline (the file loader is someone else's module)
 POSITIONS = [(-0.17, 0.0, 0.12), (-0.17, 0.0, -0.12), (0.17, 0.0, 0.12), (0.17, 0.0, -0.12),
@@ -53,79 +46,9 @@ def dyn(vehicle) -> Dynamics:
     return Dynamics(RigidBodyModel.from_vehicle(vehicle), 0.1)
 
 
-# ---- reference: the original (unstructured) implementation, kept to check the fast one -------
-_CONJ4 = np.diag([-1.0, -1.0, -1.0, 1.0])
-
-
-def _xdot_reference(dyn: Dynamics, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    q, w = x[..., 3:7], x[..., 10:13]
-    out = np.empty(x.shape)
-    out[..., 0:3] = x[..., 7:10]
-    out[..., 3:7] = 0.5 * np.einsum("...ij,...j->...i", quat_left(q)[..., :, :3], w)
-    out[..., 7:10] = np.einsum("...ij,...j->...i", quat_to_rot(q), u @ dyn.MF_m.T)
-    out[..., 10:13] = u @ dyn.JinvMt.T - np.cross(w, w @ dyn.J.T) @ dyn.Jinv.T
-    return out
-
-
-def _jac_continuous_reference(dyn: Dynamics, x: np.ndarray, u: np.ndarray):
-    batch = x.shape[:-1]
-    q, w = x[..., 3:7], x[..., 10:13]
-    Fx = np.zeros(batch + (13, 13))
-    Fu = np.zeros(batch + (13, dyn.n_u))
-    Fx[..., 0:3, 7:10] = np.eye(3)
-    Fx[..., 3:7, 3:7] = 0.5 * quat_right(np.concatenate([w, np.zeros(batch + (1,))], axis=-1))
-    Fx[..., 3:7, 10:13] = 0.5 * quat_left(q)[..., :, :3]
-    fq = np.concatenate([u @ dyn.MF_m.T, np.zeros(batch + (1,))], axis=-1)
-    dq = quat_right(quat_mul(fq, quat_conj(q))) + quat_left(quat_mul(q, fq)) @ _CONJ4
-    Fx[..., 7:10, 3:7] = dq[..., :3, :]
-    Fu[..., 7:10, :] = quat_to_rot(q) @ dyn.MF_m
-    Fx[..., 10:13, 10:13] = dyn.Jinv @ (skew(w @ dyn.J.T) - skew(w) @ dyn.J)
-    Fu[..., 10:13, :] = dyn.JinvMt
-    return Fx, Fu
-
-
-def _linearize_reference(dyn: Dynamics, x: np.ndarray, u: np.ndarray, dt=None):
-    """The original ``Dynamics.linearize``: full 13 x 13 Jacobians at the 4 stages, chained."""
-    x = np.asarray(x, dtype=float)
-    u = np.asarray(u, dtype=float)
-    single = x.ndim == 1
-    if single:
-        x, u = x[None], u[None]
-    n = len(x)
-    h = np.broadcast_to(np.asarray(dyn.dt if dt is None else dt, dtype=float), (n,))[:, None]
-    hm = h[:, :, None]
-    k1 = _xdot_reference(dyn, x, u)
-    x2 = x + 0.5 * h * k1
-    k2 = _xdot_reference(dyn, x2, u)
-    x3 = x + 0.5 * h * k2
-    k3 = _xdot_reference(dyn, x3, u)
-    x4 = x + h * k3
-    k4 = _xdot_reference(dyn, x4, u)
-    F, G = _jac_continuous_reference(dyn, np.concatenate([x, x2, x3, x4]), np.concatenate([u, u, u, u]))
-    FG = [np.concatenate([F[i * n:(i + 1) * n], G[i * n:(i + 1) * n]], axis=2) for i in range(4)]
-    KL2 = FG[1] + (0.5 * hm) * (F[n:2 * n] @ FG[0])
-    KL3 = FG[2] + (0.5 * hm) * (F[2 * n:3 * n] @ KL2)
-    KL4 = FG[3] + hm * (F[3 * n:] @ KL3)
-    PG = (hm / 6.0) * (FG[0] + 2.0 * KL2 + 2.0 * KL3 + KL4)
-    PG[:, np.arange(13), np.arange(13)] += 1.0
-    Phi, Gam = PG[:, :, :13], PG[:, :, 13:]
-    xn = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-    qraw = xn[:, 3:7]
-    nq = np.sqrt(np.einsum("ni,ni->n", qraw, qraw))[:, None]
-    qn = qraw / nq
-    xn[:, 3:7] = qn
-    Gin = 0.5 * quat_left(x[:, 3:7])[:, :, :3]
-    Nrm = (np.eye(4) - qn[:, :, None] * qn[:, None, :]) / nq[:, :, None]
-    Gout = 2.0 * quat_left(quat_conj(qn))[:, :3, :] @ Nrm
-    PhiG = np.concatenate([Phi[:, :, 0:3], Phi[:, :, 3:7] @ Gin, Phi[:, :, 7:13], Gam], axis=2)
-    AB = np.empty((n, NDX, NDX + dyn.n_u))
-    AB[:, 0:3] = PhiG[:, 0:3]
-    AB[:, 3:6] = Gout @ PhiG[:, 3:7]
-    AB[:, 6:12] = PhiG[:, 7:13]
-    A, B = AB[:, :, :NDX], AB[:, :, NDX:]
-    if single:
-        return xn[0], A[0], B[0]
-    return xn, A, B
+# ---- the plain reference implementation (qpmpc/dynamics_reference.py) the fast one is checked against
+_xdot_reference = reference.xdot
+_linearize_reference = reference.linearize
 
 
 def _random_state(rng, w_scale=0.3):
@@ -148,6 +71,25 @@ def _fd_jacobians(dyn, x, u, eps=1e-6):
         du[j] = eps
         B[:, j] = (state_error(dyn.step(x, u + du), xn) - state_error(dyn.step(x, u - du), xn)) / (2 * eps)
     return A, B
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_reference_linearize_matches_central_differences(dyn, seed):
+    """The reference implementation is itself right (not only equal to the fast one)."""
+    rng = np.random.default_rng(50 + seed)
+    x = _random_state(rng, 0.5)
+    u = rng.uniform(0.0, 0.5, dyn.n_u)
+    xn, A, B = reference.linearize(dyn, x, u, 0.2)
+    np.testing.assert_allclose(xn, dyn.step(x, u, 0.2), rtol=0, atol=1e-15)
+    d02 = Dynamics(dyn.model, 0.2)
+    A_fd, B_fd = _fd_jacobians(d02, x, u)
+    np.testing.assert_allclose(A, A_fd, rtol=1e-6, atol=1e-6 * np.abs(A).max())
+    np.testing.assert_allclose(B, B_fd, rtol=1e-6, atol=1e-6 * np.abs(B).max())
+    # and xdot against differences of the trajectory: x(h) - x(-h) over 2h, with ZOH input
+    k = reference.xdot(dyn, x, u)
+    e = 1e-6
+    fd = (d02.step(x, u, e) - d02.step(x, u, -e)) / (2 * e)
+    np.testing.assert_allclose(k[[0, 1, 2, 7, 8, 9, 10, 11, 12]], fd[[0, 1, 2, 7, 8, 9, 10, 11, 12]], rtol=0, atol=1e-8)
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2, 3, 4])
@@ -185,7 +127,7 @@ def _random_batch(rng, n, w_scale, u_max=0.5):
     return X, U
 
 
-def _assert_same_linearization(got, want, tol=1e-11):
+def _assert_same_linearization(got, want, tol=1e-12):
     for g, w, name in zip(got, want, ("xn", "A", "B")):
         assert g.shape == w.shape, name
         assert np.abs(g - w).max() <= tol, (name, np.abs(g - w).max())
