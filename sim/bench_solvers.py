@@ -45,7 +45,9 @@ TOL = {"primal": 1e-3, "dual": 1e-3, "gap": 1e-3}
 SOLVER_SETTINGS: dict[str, dict] = {
     "osqp": {"eps_abs": 1e-5, "eps_rel": 0.0, "max_iter": 20000, "time_limit": TIME_LIMIT_S, "polishing": False},
     "clarabel": {"time_limit": TIME_LIMIT_S},
-    "proxqp": {"eps_abs": 1e-5, "eps_rel": 0.0},
+    # ProxQP takes no time limit: its outer iterations are capped instead (a stuck-on-thruster QP
+    # otherwise runs for minutes)
+    "proxqp": {"eps_abs": 1e-5, "eps_rel": 0.0, "max_iter": 1000},
     "piqp": {},
     "highs": {"time_limit": TIME_LIMIT_S},
     "daqp": {},
