@@ -1,18 +1,23 @@
-r"""Thruster effectiveness estimation inside the controller (the controller is never *told*).
+r"""The controller's thruster health estimate (the controller is never *told* of a fault).
 
 Each step the measured state is compared with the model's one-step prediction from the previous
-measured state and the command that was sent. For small errors the velocity and body-rate
-residual is linear in the per-thruster effectiveness error ``delta = eta - 1``:
+measured state and the command that was sent, and :class:`qpmpc.identify.FaultIdentifier` picks
+the most parsimonious explanation of the last few seconds of residuals among: each thruster
+healthy, stuck off, stuck on, or with a thrust scale, plus a mass and an inertia factor (see that
+module for the fit, the penalized score, the persistence rule and excitation).
 
-.. math:: \rho_k = \begin{bmatrix} v - \hat v \\ \omega - \hat\omega \end{bmatrix}
-          \approx \Delta t \begin{bmatrix} R(q) M_F / m \\ J^{-1} M_\tau \end{bmatrix}
-          \mathrm{diag}(u_{k-1})\, \delta = G_k \delta
+What :meth:`ThrusterHealthEstimator.update` returns to the controller is the mask of thrusters
+identified **stuck off** (latching until :meth:`reset`): the MPC plans without them. A thruster
+identified stuck **on** is *not* in that mask: it still produces thrust, a known wrench the MPC
+could use (planning with it is issue 12 item 2); masking it would also not stop it. Declaring the
+*canceller* of a stuck-on thruster failed (what the previous effectiveness estimate did: the
+stuck-on wrench was spread onto the opposite thruster as a negative effectiveness) disables the
+very thruster needed to cancel it; the stuck-on hypothesis explains such a residual with no
+parameter at any command and is chosen instead. Scaled thrusters are reported, not masked.
 
-and ``delta`` is estimated by exponentially forgotten least squares with a small ridge toward 0
-(healthy). A thruster whose effectiveness stays below ``threshold`` while it has been commanded
-enough to tell (``excitation``) for ``confirm`` consecutive steps is declared failed; the
-controller then plans without it. Only stuck-off and weak thrusters are handled here; a stuck-on
-thruster shows as effectiveness above 1 and is left to the runtime monitor.
+The estimate (:meth:`ThrusterHealthEstimator.estimate`, :meth:`fault_estimate`) and the thrusters
+whose state cannot be judged because they were not commanded (:meth:`needs_excitation`) are
+exposed for step records, ``summary.json`` and a recovery supervisor.
 """
 
 from __future__ import annotations
@@ -22,81 +27,85 @@ import math
 import numpy as np
 
 from .dynamics import Dynamics
-from .rotation import quat_to_rot
+from .identify import Estimate, FaultIdentifier
 
 
 class ThrusterHealthEstimator:
-    """Recursive estimate of each thruster's effectiveness from one-step residuals.
+    """Thruster health from one-step residuals, for the MPC.
 
     Args:
-        dynamics: the controller's model (its ``step`` gives the prediction).
+        dynamics: the controller's model (its ``step`` gives the prediction when none is passed).
         dt: control period [s].
-        forgetting: exponential forgetting factor per step (0 < f <= 1).
-        ridge: regularization toward "healthy" [N^2 s^2 units of the normal matrix].
-        threshold: effectiveness below which a thruster is suspected [-].
-        excitation: smallest information (normal-matrix diagonal) to judge a thruster.
-        confirm: consecutive suspect steps before a thruster is declared failed.
+        **identify: passed on to :class:`~qpmpc.identify.FaultIdentifier` (window, noise floors,
+            ``confirm``, ``min_info``, ...).
     """
 
-    def __init__(self, dynamics: Dynamics, dt: float, *, forgetting: float = 0.97, ridge: float = 1e-8,
-                 threshold: float = 0.4, excitation: float = 2e-7, confirm: int = 3):
+    def __init__(self, dynamics: Dynamics, dt: float, **identify):
         self.dyn = dynamics
         self.dt = float(dt)
-        n = dynamics.n_u
-        self.n = n
-        self.forgetting = forgetting
-        self.ridge = ridge
-        self.threshold = threshold
-        self.excitation = excitation
-        self.confirm = confirm
-        self.H = np.zeros((n, n))
-        self.g = np.zeros(n)
-        self.eta = np.ones(n)
-        self.count = np.zeros(n, dtype=int)
-        self.failed = np.zeros(n, dtype=bool)
-        self._Gw = dynamics.JinvMt * self.dt  # rate rows (constant)
-        self._GF = dynamics.MF_m * self.dt  # force rows in B (rotated each step)
-        self._G = np.empty((6, n))
-        self._ridge_eye = ridge * np.eye(n)
+        m = dynamics.model
+        self.n = dynamics.n_u
+        self.identifier = FaultIdentifier(m.allocation, m.mass, m.inertia, self.dt, **identify)
+        self.failed = np.zeros(self.n, dtype=bool)
 
-    def reset(self):
-        self.H[:] = 0.0
-        self.g[:] = 0.0
-        self.eta[:] = 1.0
-        self.count[:] = 0
+    def reset(self) -> None:
+        self.identifier.reset()
         self.failed[:] = False
 
     def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x_now: np.ndarray, pred: np.ndarray | None = None) -> np.ndarray:
-        """Fold in one step; returns the mask of thrusters declared failed (latching).
+        """Fold in one step; returns the mask of thrusters identified stuck off (latching).
 
         ``pred`` is the model's prediction ``f(x_prev, u_prev)`` over one control period when the
         caller has it already (the MPC computes it in its batched linearization).
         """
-        if not (math.isfinite(float(x_prev.sum() + u_prev.sum() + x_now.sum()))):
+        if not math.isfinite(float(np.sum(x_prev) + np.sum(u_prev) + np.sum(x_now))):
             return self.failed
         if pred is None:
             pred = self.dyn.step(x_prev, u_prev, self.dt)
-        rho = x_now[7:13] - pred[7:13]
-        G = self._G
-        G[:3] = quat_to_rot(x_prev[3:7]) @ self._GF
-        G[3:] = self._Gw
-        G *= u_prev[None, :]
-        f = self.forgetting
-        self.H *= f
-        self.H += G.T @ G
-        self.g *= f
-        self.g += G.T @ rho
-        Hd = np.diag(self.H)
-        delta = np.linalg.solve(self.H + self._ridge_eye, self.g)
-        self.eta = 1.0 + delta
-        judged = Hd >= self.excitation
-        suspect = judged & (self.eta < self.threshold) & ~self.failed
-        self.count = np.where(suspect, self.count + 1, np.where(judged, 0, self.count))
-        newly = self.count >= self.confirm
-        if np.any(newly):
-            self.failed |= newly
-            # a failed thruster no longer informs the fit of the others
-            self.H[newly, :] = 0.0
-            self.H[:, newly] = 0.0
-            self.g[newly] = 0.0
+        held = self.identifier.update(x_prev, u_prev, x_now, pred)
+        for h in held:
+            kind, j = self.identifier.describe(h)
+            if kind == "off":
+                self.failed[j] = True
         return self.failed
+
+    # ---- what was identified ------------------------------------------------------------------
+    def estimate(self) -> dict[int, Estimate]:
+        """``{thruster: Estimate(kind, value, confidence)}`` of the thrusters not healthy."""
+        return self.identifier.estimate()
+
+    def fault_estimate(self) -> dict[str, str]:
+        """The contract's ``fault_estimate`` (``{"3": "off" | "on" | "scale:<F>"}``)."""
+        return self.identifier.fault_estimate()
+
+    def vehicle_estimate(self) -> dict[str, Estimate]:
+        """The identified mass and inertia factors (true / model), when they explain the residual."""
+        return self.identifier.vehicle_estimate()
+
+    def needs_excitation(self) -> np.ndarray:
+        """``(n,)`` bool: thrusters whose off/scale state the recent residuals cannot tell."""
+        return self.identifier.needs_excitation()
+
+    @property
+    def stuck_on(self) -> np.ndarray:
+        """``(n,)`` bool: thrusters identified stuck on (not in the failed mask, see the module)."""
+        s = np.zeros(self.n, dtype=bool)
+        for j, e in self.estimate().items():
+            s[j] = e.kind == "on"
+        return s
+
+    @property
+    def eta(self) -> np.ndarray:
+        """``(n,)`` thrust effectiveness under the estimate: 1 healthy, 0 off, the factor when
+        scaled, ``nan`` stuck on (its thrust does not follow the command)."""
+        e = np.ones(self.n)
+        for j, est in self.estimate().items():
+            e[j] = float("nan") if est.kind == "on" else est.value
+        return e
+
+    @property
+    def H(self) -> np.ndarray:
+        """``(n, n)`` information of the thrusters' off signatures over the window (noise units^2)."""
+        _, E = self.identifier._stack()
+        G = E[:, :self.n]
+        return G.T @ G

@@ -1,0 +1,306 @@
+"""Fault identification (qpmpc/identify.py, qpmpc/health.py) against the faults that fooled the
+old effectiveness estimate: a stuck-on thruster whose opposite ("canceller") got declared failed.
+
+Open loop on the controller's own RK4 model as the plant (fast), with seeded commands; the
+MuJoCo sweep of the 12 stuck-on flights is benchmarks/identify_sweep.py and the slow test at the end.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qpmpc.dynamics import Dynamics, RigidBodyModel, make_state
+from qpmpc.health import ThrusterHealthEstimator
+from qpmpc.identify import FaultIdentifier, IdentificationError
+
+DT = 0.1
+
+
+@pytest.fixture(scope="module")
+def model(ref_vehicle):
+    return RigidBodyModel.from_vehicle(ref_vehicle)
+
+
+def _canceller(M, j):
+    cos = (M.T @ M[:, j]) / (np.linalg.norm(M, axis=0) * np.linalg.norm(M[:, j]))
+    return int(np.argmin(cos))
+
+
+def _commands(rng, n, f_max, k, density=0.3):
+    """Seeded sparse commands, as a controller sends them (most thrusters idle)."""
+    u = rng.uniform(0.0, f_max, size=(k, n))
+    return np.where(rng.random((k, n)) < density, u, 0.0)
+
+
+def _fly(model, commands, fault, *, onset=0, plant_model=None, x0=None, est=None, adapt=None):
+    """Open loop: the model predicts, a faulted copy flies. ``fault(u) -> u_true``.
+    ``adapt(k, u) -> u`` may change the command from the onset on (a controller reacting).
+    Returns the estimator and the per-step (fault_estimate, failed) history."""
+    dyn = Dynamics(model, DT)
+    plant = Dynamics(plant_model or model, DT)
+    est = est or ThrusterHealthEstimator(dyn, DT)
+    x = make_state([0, 0, 0], [0, 0, 0, 1]) if x0 is None else x0
+    hist = []
+    for k, u in enumerate(commands):
+        if adapt is not None and k >= onset:
+            u = adapt(k, u)
+        u_true = fault(u) if k >= onset else u
+        x1 = plant.step(x, u_true)
+        failed = est.update(x, u, x1).copy()
+        hist.append((est.fault_estimate(), failed))
+        x = x1
+    _fly.last_x = x
+    return est, hist
+
+
+@pytest.mark.parametrize("j", range(12))
+def test_stuck_on_is_identified_and_its_canceller_never_declared_failed(model, j):
+    M = np.asarray(model.allocation)
+    c = _canceller(M, j)
+    assert np.allclose(M[:, c], -M[:, j])  # the reference layout: opposite pairs
+    rng = np.random.default_rng(100 + j)
+    U = _commands(rng, 12, 0.5, 60)
+
+    def stuck(u):
+        v = u.copy()
+        v[j] = 0.5
+        return v
+
+    # after the onset the "controller" leans on the canceller: from step 25 it commands it to
+    # exactly f_max - u_j, the one command under which "canceller off" fits as well as "j on"
+    def adapt(k, u):
+        v = u.copy()
+        if k >= 25:
+            v[j] = 0.0
+            v[c] = 0.5
+        return v
+
+    est, hist = _fly(model, U[:24], stuck, onset=20, adapt=adapt)
+    assert est.fault_estimate() == {str(j): "on"} and est.estimate()[j].confidence > 0.99
+    est, more = _fly(model, U[24:], stuck, onset=0, adapt=lambda k, u: adapt(k + 24, u), est=est,
+                     x0=_fly.last_x)
+    hist += more
+    first = next(k for k, (fe, _) in enumerate(hist) if fe.get(str(j)) == "on")
+    assert 20 <= first <= 23, first  # within 4 steps of the onset (confirm = 3)
+    assert all(fe == {} for fe, _ in hist[:20])
+    assert all(fe == {str(j): "on"} for fe, _ in hist[first:]), hist[first:]
+    assert not any(f.any() for _, f in hist)  # nothing in the failed mask, ever
+    e = est.estimate()[j]
+    assert e.kind == "on" and abs(e.value - 0.5) < 1e-3
+    # the last window (all after step 25) cannot tell "j on" from "c off": the confidence says so,
+    # and the estimate the onset settled is held
+    assert 0.3 < e.confidence < 0.7
+    assert est.stuck_on[j] and est.stuck_on.sum() == 1
+    assert np.isnan(est.eta[j]) and np.all(np.delete(est.eta, j) == 1.0)
+
+
+def test_the_old_bug_case_stuck_on_with_the_canceller_never_commanded(model):
+    """T7 on while the canceller T5 sits idle: the old estimate turned the residual into a negative
+    effectiveness of T5 and declared it failed. Held commands, coasting, then a burn."""
+    U = np.zeros((50, 12))
+    U[30:, 0] = 0.2
+    U[30:, 8] = 0.1
+
+    def stuck(u):
+        v = u.copy()
+        v[7] = 0.5
+        return v
+
+    _, hist = _fly(model, U, stuck, onset=10)
+    assert hist[-1][0] == {"7": "on"}
+    assert not any(f.any() for _, f in hist)
+
+
+def test_stuck_off_from_the_start_is_identified_off_and_masked(model):
+    rng = np.random.default_rng(7)
+    U = _commands(rng, 12, 0.5, 40)
+    U[:, 3] = rng.uniform(0.1, 0.5, 40)  # thruster 3 is commanded: its absence shows
+
+    def off(u):
+        v = u.copy()
+        v[3] = 0.0
+        return v
+
+    est, hist = _fly(model, U, off)
+    first = next(k for k, (fe, _) in enumerate(hist) if fe.get("3") == "off")
+    assert first <= 3
+    assert hist[-1][0] == {"3": "off"}
+    assert np.flatnonzero(hist[-1][1]).tolist() == [3]
+    assert all(set(np.flatnonzero(f)) <= {3} for _, f in hist)
+    assert est.eta[3] == 0.0 and est.estimate()[3].confidence > 0.99
+
+
+def test_a_thrust_scale_is_identified_with_its_value(model):
+    rng = np.random.default_rng(11)
+    U = _commands(rng, 12, 0.5, 50)
+    U[:, 0] = rng.uniform(0.05, 0.5, 50)
+
+    def half(u):
+        v = u.copy()
+        v[0] *= 0.5
+        return v
+
+    est, hist = _fly(model, U, half, onset=10)
+    e = est.estimate()
+    assert set(e) == {0} and e[0].kind == "scale"
+    assert abs(e[0].value - 0.5) < 0.02
+    assert est.fault_estimate()["0"].startswith("scale:0.5")
+    assert not any(f.any() for _, f in hist)  # scaled, not failed
+    assert abs(est.eta[0] - 0.5) < 0.02
+
+
+def test_nominal_commands_identify_nothing(model):
+    rng = np.random.default_rng(3)
+    U = _commands(rng, 12, 0.5, 80, density=0.5)
+    est, hist = _fly(model, U, lambda u: u)
+    assert all(fe == {} for fe, _ in hist)
+    assert not any(f.any() for _, f in hist)
+    assert est.vehicle_estimate() == {}
+    np.testing.assert_allclose(est.eta, 1.0)
+
+
+@pytest.mark.parametrize("mass_scale", [0.9, 1.1])
+def test_a_mass_mismatch_is_a_mass_factor_not_thruster_faults(model, mass_scale):
+    rng = np.random.default_rng(5)
+    U = _commands(rng, 12, 0.5, 60, density=0.5)
+    heavy = RigidBodyModel(model.mass * mass_scale, model.inertia, model.allocation)
+    est, hist = _fly(model, U, lambda u: u, plant_model=heavy)
+    assert est.estimate() == {}
+    assert not any(f.any() for _, f in hist)
+    v = est.vehicle_estimate()
+    assert "mass_scale" in v and abs(v["mass_scale"].value - mass_scale) < 0.01
+
+
+def test_an_idle_thruster_needs_excitation_and_its_failure_shows_once_commanded(model):
+    rng = np.random.default_rng(9)
+    U = _commands(rng, 12, 0.5, 60)
+    U[:, 4] = 0.0
+    U[40:, 4] = 0.3  # excited from step 40
+
+    def off(u):
+        v = u.copy()
+        v[4] = 0.0
+        return v
+
+    dyn = Dynamics(model, DT)
+    est = ThrusterHealthEstimator(dyn, DT)
+    est, hist = _fly(model, U[:40], off, est=est)
+    assert est.needs_excitation()[4]  # never commanded: cannot be judged
+    assert hist[-1][0] == {} and not hist[-1][1].any()
+    x = make_state([0, 0, 0], [0, 0, 0, 1])
+    plant = Dynamics(model, DT)
+    for u in U[40:]:
+        x1 = plant.step(x, off(u))
+        failed = est.update(x, u, x1)
+        x = x1
+    assert np.flatnonzero(failed).tolist() == [4]
+    assert not est.needs_excitation()[4]
+
+
+def test_a_failed_thruster_stays_identified_when_no_longer_commanded(model):
+    """The controller stops commanding a thruster it plans without; the estimate carries it."""
+    rng = np.random.default_rng(13)
+    U = _commands(rng, 12, 0.5, 70)
+    U[:20, 2] = 0.4
+    U[20:, 2] = 0.0
+
+    def off(u):
+        v = u.copy()
+        v[2] = 0.0
+        return v
+
+    est, hist = _fly(model, U, off)
+    assert hist[-1][0] == {"2": "off"} and np.flatnonzero(hist[-1][1]).tolist() == [2]
+    assert np.isnan(est.estimate()[2].confidence)  # carried: no evidence in the window
+
+
+def test_four_stuck_off(model):
+    rng = np.random.default_rng(17)
+    dead = [0, 2, 7, 9]
+    U = _commands(rng, 12, 0.5, 40, density=0.6)
+    U[:, dead] = rng.uniform(0.1, 0.5, (40, 4))
+
+    def off(u):
+        v = u.copy()
+        v[dead] = 0.0
+        return v
+
+    _, hist = _fly(model, U, off)
+    assert hist[-1][0] == {str(i): "off" for i in dead}
+    assert np.flatnonzero(hist[-1][1]).tolist() == dead
+
+
+def test_reset_forgets(model):
+    U = np.full((10, 12), 0.0)
+    est, _ = _fly(model, U, lambda u: np.where(np.arange(12) == 1, 0.5, u))
+    assert est.fault_estimate() == {"1": "on"}
+    est.reset()
+    assert est.fault_estimate() == {} and not est.failed.any()
+
+
+def test_bad_arguments_name_the_argument(model):
+    with pytest.raises(IdentificationError, match="allocation"):
+        FaultIdentifier(np.zeros((5, 3)), 1.0, np.eye(3), DT)
+    with pytest.raises(IdentificationError, match="mass"):
+        FaultIdentifier(model.allocation, -1.0, model.inertia, DT)
+    with pytest.raises(IdentificationError, match="window"):
+        FaultIdentifier(model.allocation, model.mass, model.inertia, DT, window=0)
+    fi = FaultIdentifier(model.allocation, model.mass, model.inertia, DT)
+    x = make_state([0, 0, 0], [0, 0, 0, 1])
+    with pytest.raises(IdentificationError, match="u_prev"):
+        fi.update(x, np.zeros(3), x, x)
+    # a non-finite step is skipped, not folded in
+    bad = x.copy()
+    bad[0] = np.nan
+    assert fi.update(x, np.zeros(12), bad, x) == () and fi.rows == 0
+
+
+def _agree(vehicle, model, U, fault, onset, steps_after=8):
+    """Feed the same residual steps to the monitor's isolator and to the controller's estimate;
+    return both explanations ``{thruster: kind}`` at the end."""
+    from safety.monitor import FaultIsolator
+
+    iso = FaultIsolator(vehicle, DT)
+    dyn = Dynamics(model, DT)
+    est = ThrusterHealthEstimator(dyn, DT)
+    x = make_state([0, 0, 0], [0, 0, 0, 1])
+    suspected: dict = {}
+    for k, u in enumerate(U[:onset + steps_after]):
+        x1 = dyn.step(x, fault(u) if k >= onset else u)
+        res = iso.update(x, u, x1, DT, prior=suspected)
+        if res.suspects:
+            suspected = dict(res.suspects)
+        est.update(x, u, x1)
+        x = x1
+    mine = {j: e.kind for j, e in est.estimate().items()}
+    return suspected, mine
+
+
+@pytest.mark.parametrize("j", range(12))
+def test_the_monitor_isolator_and_the_controller_estimate_agree_on_stuck_on(ref_vehicle, model, j):
+    rng = np.random.default_rng(200 + j)
+    U = _commands(rng, 12, 0.5, 30)
+
+    def stuck(u):
+        v = u.copy()
+        v[j] = 0.5
+        return v
+
+    monitor, controller = _agree(ref_vehicle, model, U, stuck, onset=10)
+    assert monitor == controller == {j: "on"}
+
+
+@pytest.mark.parametrize("dead", [(3,), (0, 2, 7, 9)])
+def test_the_monitor_isolator_and_the_controller_estimate_agree_on_stuck_off(ref_vehicle, model, dead):
+    rng = np.random.default_rng(300 + len(dead))
+    U = _commands(rng, 12, 0.5, 30, density=0.6)
+    U[:, list(dead)] = rng.uniform(0.1, 0.5, (30, len(dead)))
+
+    def off(u):
+        v = u.copy()
+        v[list(dead)] = 0.0
+        return v
+
+    monitor, controller = _agree(ref_vehicle, model, U, off, onset=10)
+    assert monitor == controller == {i: "off" for i in dead}
