@@ -126,7 +126,7 @@ class FaultIdentifier:
                  ang_accel_floor: float = 1e-2, rel_err: float = 0.02, confirm: int = 3, min_info: float = 9.0,
                  max_faults: int = 4, stuck_extra: float = 2.0, vehicle_params: bool = True,
                  onset_energy: float = 36.0, min_stuck_force: float = 0.05,
-                 scale_range: tuple = (0.0, 1.5), mass_range: tuple = (0.5, 2.0)):
+                 scale_range: tuple = (0.0, 1.5), mass_range: tuple = (0.25, 4.0)):
         M = np.asarray(allocation, dtype=float)
         if M.ndim != 2 or M.shape[0] != 6 or M.shape[1] < 1 or not np.all(np.isfinite(M)):
             raise IdentificationError(f"allocation: expected a finite (6, n) matrix, got shape {M.shape}")

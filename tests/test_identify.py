@@ -304,3 +304,54 @@ def test_the_monitor_isolator_and_the_controller_estimate_agree_on_stuck_off(ref
 
     monitor, controller = _agree(ref_vehicle, model, U, off, onset=10)
     assert monitor == controller == {i: "off" for i in dead}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("j, canceller", [(7, 5), (0, 2), (3, 1)])
+def test_mujoco_stuck_on_the_issue_12_cases(reference_mission, j, canceller):
+    """Issue 12's measured cases (T7 on -> T5 declared off; T0 -> T2; T3 -> T1), on the MuJoCo
+    plant: the stuck-on thruster is identified "on" within 1 s and nothing is declared failed."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "identify_sweep.py"
+    spec = importlib.util.spec_from_file_location("identify_sweep", path)
+    sweep = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(sweep)
+
+    r = sweep.run(reference_mission, "on", j, 20.0, 35.0, monitor=False)
+    assert r["canceller"] == canceller
+    assert r["t_identified_s"] is not None and r["t_identified_s"] <= 1.0, r
+    assert r["declared_failed"] == [] and not r["canceller_declared_failed"], r
+    assert r["final_estimate"] == {str(j): "on"}, r
+
+
+@pytest.mark.parametrize("mass_scale, inertia_scale", [(2.0, 0.5), (0.5, 2.0), (1.9, 0.55)])
+def test_campaign_corner_mass_and_inertia_are_factors_not_faults(model, mass_scale, inertia_scale):
+    """The campaign disperses plant mass and inertia over 0.5..2 of the model's."""
+    for seed in range(3):
+        rng = np.random.default_rng(seed)
+        U = _commands(rng, 12, 0.5, 80, density=0.5)
+        plant = RigidBodyModel(model.mass * mass_scale, model.inertia * inertia_scale, model.allocation)
+        est, hist = _fly(model, U, lambda u: u, plant_model=plant)
+        assert not any(f.any() for _, f in hist), seed
+        assert est.estimate() == {}, seed
+        v = est.vehicle_estimate()
+        assert abs(v["mass_scale"].value - mass_scale) < 0.02 * mass_scale
+        assert abs(v["inertia_scale"].value - inertia_scale) < 0.02 * inertia_scale
+
+
+def test_a_same_direction_pair_off_is_not_an_infinite_mass(model):
+    """Only T4 and T5 (both +y) commanded and both dead: an unbounded mass factor would explain
+    it with one parameter; factors stay within mass_range, so the pair is identified off."""
+    U = np.zeros((30, 12))
+    U[:, 4] = U[:, 5] = np.linspace(0.1, 0.4, 30)
+
+    def off(u):
+        v = u.copy()
+        v[[4, 5]] = 0.0
+        return v
+
+    est, hist = _fly(model, U, off, onset=5)
+    assert est.fault_estimate() == {"4": "off", "5": "off"}
+    assert np.flatnonzero(hist[-1][1]).tolist() == [4, 5]
