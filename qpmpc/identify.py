@@ -167,6 +167,7 @@ class FaultIdentifier:
         # scale, mass and inertia columns (one unit of their parameter).
         self.H = 3 * n + 2
         self.MASS, self.INERTIA = 3 * n, 3 * n + 1
+        self._thr = np.array([self._thruster(h) for h in range(self.H)])  # what each hypothesis is about
         self.reset()
 
     # ---- state --------------------------------------------------------------------------------
@@ -337,12 +338,18 @@ class FaultIdentifier:
             th = v[free] / np.where(d[free] > 0, d[free], 1.0)
             ok = (d[free] > 0) & np.array([self._plausible(2 * n + i, t) for i, t in enumerate(th)])
             gain[free] = np.where(ok, v[free] * th, -np.inf)
-        for h in range(self.H):
-            if not allowed[h] or h in S or self._conflicts(S, h):
-                gain[h] = -np.inf
-            else:
-                gain[h] -= self._cost(h)
+        gain -= self._costs()
+        ok = allowed.copy()
+        if S:
+            ok &= ~np.isin(self._thr, self._thr[list(S)])
+        gain[~ok] = -np.inf
         return gain
+
+    def _costs(self) -> np.ndarray:
+        pen = math.log(max(self.rows, 2))
+        c = np.full(self.H, 2.0 * pen)
+        c[:2 * self.n] = pen + self.stuck_extra
+        return c
 
     def _fresh(self, Y, E, allowed):
         S: list = []
