@@ -324,6 +324,10 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         summary["impulse_floor_Ns"] = floor
         summary["impulse_over_floor"] = float(plant.impulse_Ns / floor)
     summary["mission_warnings"] = mission_warnings(mission)
+    if mission.targets:  # camera coverage of each body the mission inspects (issue 15)
+        from .autonomy.coverage import flight_coverage
+
+        summary["coverage"] = flight_coverage(mission, cols, rows)
     events = [] if monitor is None else _jsonable(list(getattr(monitor, "events", [])))
     if not cfg.timing:
         events = _untimed(events)
