@@ -117,7 +117,8 @@ class Mission:
         # all points against each body at once (hundreds of points x bodies stay fast); the
         # first problem in point-major order is reported, as a point-by-point loop would
         P = np.array([p.r for p in pts])
-        levels = np.array([b.keep_out.level(P) for b in self.station.bodies])        # (bodies, points)
+        levels = np.array([np.min([e.level(P) for e in (getattr(b, "keep_outs", ()) or (b.keep_out,))], axis=0)
+                           for b in self.station.bodies])                            # (bodies, points)
         dists = np.array([b.signed_distance(P) for b in self.station.bodies])
         for i, p in enumerate(pts):
             if p.r_in <= rho:

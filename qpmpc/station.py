@@ -155,7 +155,8 @@ class Station:
 
     @property
     def keep_outs(self) -> tuple[Ellipsoid, ...]:
-        return tuple(b.keep_out for b in self.bodies)
+        # a body may carry several ellipsoids (a mesh body: ``keep_outs``), each one a keep-out
+        return tuple(e for b in self.bodies for e in (getattr(b, "keep_outs", ()) or (b.keep_out,)))
 
     def signed_distance(self, p: np.ndarray) -> np.ndarray:
         """Smallest signed distance [m] from points ``p`` to any body (< 0 inside one)."""

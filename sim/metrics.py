@@ -56,8 +56,7 @@ def ellipsoid_depth(p: np.ndarray, center: np.ndarray, R: np.ndarray, a: np.ndar
 def keepout_depth(mission: Mission, p: np.ndarray) -> np.ndarray:
     """Largest depth inside any keep-out ellipsoid, per point."""
     out = np.zeros(len(p))
-    for b in mission.station.bodies:
-        e = b.keep_out
+    for e in mission.station.keep_outs:  # every ellipsoid of every body (several for a mesh body)
         out = np.maximum(out, ellipsoid_depth(p, e.center, e.rotation, e.semi_axes))
     return out
 
