@@ -108,9 +108,9 @@ def _shape_counts(station: Station) -> str:
     names = {Sphere: "sphere", Cylinder: "cylinder", Capsule: "capsule", Box: "box"}
     counts: dict = {}
     for b in station.bodies:
-        k = names[type(b.shape)]
+        k = names.get(type(b.shape), "mesh")
         counts[k] = counts.get(k, 0) + 1
-    return ", ".join(f"{n} {k}{'es' if k == 'box' and n != 1 else ('s' if n != 1 else '')}" for k, n in counts.items())
+    return ", ".join(f"{n} {k}{'es' if k in ('box', 'mesh') and n != 1 else ('s' if n != 1 else '')}" for k, n in counts.items())
 
 
 def _g(x: float) -> str:
@@ -124,6 +124,11 @@ def _station_lines(s: Station, info: StationInfo) -> list[str]:
     if info.given:
         out.append(f"{info.given} keep-out ellipsoids given in the file (each checked to enclose its shape grown "
                    f"by {_g(info.grow)} m)")
+    for b in s.bodies:
+        if hasattr(b.shape, "faces"):  # a mesh body (issue 15): its ellipsoids and the volume they add
+            from sim.autonomy.keepouts import describe_keep_outs
+
+            out.append(describe_keep_outs(b, info.grow))
     return out
 
 

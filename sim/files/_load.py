@@ -322,8 +322,24 @@ def load_station_into(source, problems: list, grow, info: StationInfo, display: 
         doc = _read(src, p.file, p)
     if doc is None:
         return None
+    if _has_mesh(doc):  # `shape: mesh` bodies (issue 15): read by sim.autonomy, same error lines
+        from sim.autonomy.mesh_station import load_station_with_meshes
+
+        base = os.path.dirname(os.fspath(src)) if isinstance(src, (str, os.PathLike)) else "."
+        try:
+            s = load_station_with_meshes(src, grow, doc=doc, display=p.file, base_dir=base)
+        except InputError as e:
+            problems.extend(e.problems)
+            return None
+        info.grow = float(grow)
+        return s
     s = _station_from(doc, p, grow, info)
     return s if p.count == 0 else None
+
+
+def _has_mesh(doc) -> bool:
+    bodies = doc.get("bodies") if isinstance(doc, dict) else None
+    return isinstance(bodies, list) and any(isinstance(b, dict) and b.get("shape") == "mesh" for b in bodies)
 
 
 # --------------------------------------------------------------------------------------------
