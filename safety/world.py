@@ -79,6 +79,12 @@ def fcl_geometry(shape):
         return fcl.Cylinder(float(shape.radius), float(shape.length))
     if isinstance(shape, Capsule):
         return fcl.Capsule(float(shape.radius), float(shape.length))
+    if hasattr(shape, "vertices") and hasattr(shape, "faces"):  # a triangle mesh: a BVH of its faces
+        m = fcl.BVHModel()
+        m.beginModel(len(shape.vertices), len(shape.faces))
+        m.addSubModel(np.asarray(shape.vertices, dtype=float), np.asarray(shape.faces, dtype=np.int32))
+        m.endModel()
+        return m
     raise TypeError(f"no FCL geometry for shape {type(shape).__name__}")
 
 
