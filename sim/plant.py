@@ -178,18 +178,36 @@ def _shape_geom(shape) -> tuple[str, np.ndarray]:
         return "capsule", np.array([shape.radius, 0.5 * shape.length])
     if isinstance(shape, Box):  # full edge lengths
         return "box", 0.5 * np.asarray(shape.size, dtype=float)
+    if hasattr(shape, "vertices") and hasattr(shape, "faces"):  # a mesh: an <asset> mesh, no size
+        return "mesh", np.zeros(0)
     raise TypeError(f"unknown station shape {type(shape).__name__}")
+
+
+def _mesh_asset(name: str, shape) -> str:
+    """An MJCF ``<mesh>`` asset with the vertices and faces inline (visual: station geoms never collide)."""
+    v = " ".join(repr(float(x)) for x in np.asarray(shape.vertices, dtype=float).ravel())
+    f = " ".join(str(int(i)) for i in np.asarray(shape.faces).ravel())
+    return f'    <mesh name={quoteattr(name)} vertex="{v}" face="{f}" inertia="shell"/>'
+
+
+def _assets_block(assets: list) -> str:
+    return "" if not assets else "  <asset>\n" + "\n".join(assets) + "\n  </asset>\n"
 
 
 def build_mjcf(vehicle: Vehicle, station: Station, physics_dt: float) -> str:
     """The MJCF text of the plant: the vehicle as a free body with thruster actuators, the station as static geoms."""
     J = np.asarray(vehicle.inertia, dtype=float)
     full = [J[0, 0], J[1, 1], J[2, 2], J[0, 1], J[0, 2], J[1, 2]]
-    station_geoms = []
+    station_geoms, assets = [], []
     for b in station.bodies:
         gtype, size = _shape_geom(b.shape)
+        if gtype == "mesh":
+            assets.append(_mesh_asset("mesh/" + b.name, b.shape))
+            shape_attr = f'mesh={quoteattr("mesh/" + b.name)}'
+        else:
+            shape_attr = f'size="{_f(size)}"'
         station_geoms.append(
-            f'    <geom name={quoteattr("station/" + b.name)} type="{gtype}" size="{_f(size)}" '
+            f'    <geom name={quoteattr("station/" + b.name)} type="{gtype}" {shape_attr} '
             f'pos="{_f(b.center)}" quat="{_f(to_mujoco(b.q))}" contype="0" conaffinity="0" '
             f'group="1" rgba="0.7 0.7 0.75 1"/>')
     sites, acts = [], []
@@ -204,7 +222,7 @@ def build_mjcf(vehicle: Vehicle, station: Station, physics_dt: float) -> str:
   <compiler angle="radian" inertiafromgeom="false" alignfree="false"/>
   <option timestep="{_f(physics_dt)}" gravity="0 0 0" integrator="RK4" density="0" viscosity="0"
           wind="0 0 0" magnetic="0 0 0"/>
-  <worldbody>
+{_assets_block(assets)}  <worldbody>
 {nl.join(station_geoms)}
     <body name="vehicle" pos="0 0 0">
       <freejoint name="vehicle" align="false"/>
