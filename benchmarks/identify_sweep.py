@@ -3,8 +3,9 @@
 Flies ``missions/gateway.yaml`` as a flyby (monitor off unless ``--monitor``) and records what the
 controller's health estimate (qpmpc/health.py, qpmpc/identify.py) held at every step. Reports, per
 flight: the time from the fault's onset to the correct hypothesis, the thrusters declared failed
-(the controller's mask), whether a healthy thruster was ever declared failed, and whether the
-canceller of a stuck-on thruster was.
+(the controller's mask) and when, whether a healthy thruster was declared failed, and whether the
+canceller of a stuck-on thruster was. Declarations after the propellant tank ran dry (a
+stuck-on thruster can empty it) are listed but not counted as false: no thruster gives thrust then.
 
     .venv/bin/python benchmarks/identify_sweep.py [--max-time S] [--monitor] [--only on|off|scale|nominal]
 """
@@ -45,24 +46,30 @@ def run(mission, kind, j, fail_at, max_time, monitor, scale=0.5):
         health.ThrusterHealthEstimator.update = orig
     want = None if j is None else ("on" if kind == "on" else "off" if kind == "off" else "scale")
     t_ok = None
-    ever_failed = set()
+    first_failed: dict[int, float] = {}
     for k, (fe, failed) in enumerate(log):
         t = (k + 1) / RATE  # the estimate after the measurement at t (first residual at 0.1 s)
-        ever_failed |= set(failed)
+        for i in failed:
+            first_failed.setdefault(int(i), round(t, 2))
         got = fe.get(str(j), "") if j is not None else ""
         if want and t_ok is None and t >= fail_at and got.split(":")[0] == want:
             t_ok = round(t - fail_at, 2)
-    healthy_failed = sorted(ever_failed - ({j} if kind == "off" and j is not None else set()))
+    s = res.summary
+    # with an empty tank no thruster gives thrust: "off" is then the truth, not a false alarm
+    empty = s.get("propellant_empty_at_s")
+    ever_failed = set(first_failed)
+    before = {i for i, t in first_failed.items() if empty is None or t <= empty}
+    healthy_failed = sorted(before - ({j} if kind == "off" and j is not None else set()))
     M = np.array(mission.vehicle.allocation)
     canceller = None
     if kind == "on" and j is not None:
         cos = (M.T @ M[:, j]) / (np.linalg.norm(M, axis=0) * np.linalg.norm(M[:, j]))
         canceller = int(np.argmin(cos))
-    s = res.summary
     return {"kind": kind, "thruster": j, "fail_at": fail_at, "t_identified_s": t_ok,
             "final_estimate": log[-1][0] if log else {}, "declared_failed": sorted(ever_failed),
+            "first_declared_s": {str(i): t for i, t in sorted(first_failed.items())}, "tank_empty_at_s": empty,
             "healthy_declared_failed": healthy_failed, "canceller": canceller,
-            "canceller_declared_failed": canceller in ever_failed if canceller is not None else None,
+            "canceller_declared_failed": canceller in before if canceller is not None else None,
             "collided": s.get("collided"), "completed": s.get("completed"), "wall_s": round(wall, 1)}
 
 
