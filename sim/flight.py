@@ -285,6 +285,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         "keepin_violation_m": float(np.max(s["keepin_excess"])),
         "speed_max_mps": float(np.max(s["speed"])),
         "control_rate_hz": float(cfg.rate_hz),
+        "seed": int(cfg.seed),
         "step_ms": _step_stats(arr),
         "timing": bool(cfg.timing),
         "qp_failures": int(controller.qp_failures),
@@ -488,8 +489,12 @@ def _remove_empty(dirs) -> None:
             pass
 
 
-def write_outputs(result: FlightResult, out: Path):
+def write_outputs(result: FlightResult, out: Path, *, figures_of=None):
     """Write ``summary.json``, ``trajectory.csv`` and ``events.json`` into the folder ``out``.
+
+    ``figures_of``: the flown :class:`~qpmpc.Mission`, to draw the flight's figures beside them
+    (``sim.figures``: clearance, keep-in, limits, thrusters, state timeline, 3-D view; PNG);
+    None writes no figures (campaigns).
 
     Everything goes into a temporary folder beside ``out`` first, moved into place at the end
     (one rename), so ``out`` holds either the whole run or nothing, even when interrupted.
@@ -511,6 +516,10 @@ def write_outputs(result: FlightResult, out: Path):
                 w.writerow([f"{v:.9g}" if isinstance(v, float) else v for v in r])
         with open(tmp / "events.json", "w") as f:
             json.dump(_jsonable(result.events), f, indent=2)
+        if figures_of is not None:
+            from .figures import write_flight_figures
+
+            write_flight_figures(tmp, figures_of, interactive=False)
         os.chmod(tmp, 0o755)  # mkdtemp makes it private; a results folder is an ordinary one
         if out.is_dir():
             out.rmdir()  # empty (checked above); fails if something appeared meanwhile
@@ -567,6 +576,8 @@ def add_arguments(r) -> None:
                    help="output folder (default runs/<mission name>; when that holds an earlier run, the first "
                    "free runs/<mission name>-2, -3, ... is used and named). A named --out that already holds "
                    "files is refused (exit 2): runs are never overwritten")
+    r.add_argument("--no-figures", action="store_true",
+                   help="write no figures (PNG) beside the results (they take a few seconds)")
     r.add_argument("--no-timing", action="store_true",
                    help="leave the wall clock out: trajectory.csv's step_ms column is 0 and the summary's "
                    "timings are null, so identical runs give byte-identical files")
@@ -654,7 +665,8 @@ def run_main(args) -> int:
     except PlantDiverged as exc:
         print(f"error: simulation: {exc}; the flight is not physical, no results written", file=sys.stderr)
         return 1
-    write_outputs(result, out)
+    result.summary["mission_file"] = os.path.abspath(args.mission)  # the report re-reads it (geometry, provenance)
+    write_outputs(result, out, figures_of=None if args.no_figures else mission)
     s = result.summary
 
     def ms(v):
@@ -667,7 +679,7 @@ def run_main(args) -> int:
           f"qp_failures={s['qp_failures']} monitor={'triggered: ' + str(s['monitor']['reason']) if s['monitor']['triggered'] else ('on' if s['monitor']['enabled'] else 'off')}")
     if args.out is None and out != Path("runs") / mission.name:
         print(f"runs/{mission.name} holds an earlier run (never overwritten): writing to {out} instead")
-    print(f"results in {out}/ (summary.json, trajectory.csv, events.json)")
+    print(f"results in {out}/ (summary.json, trajectory.csv, events.json{'' if args.no_figures else ', figures *.png'})")
     return 0
 
 
