@@ -394,3 +394,23 @@ def test_table_with_per_case_run_folders(tmp_path):
     by = {f.case: f for f in rep.inputs.flights}
     assert by["flyby-nominal+monitor"].run is not None and by["flyby-nominal+monitor"].evidence == "table/flyby-nominal+monitor/summary.json"
     assert by["flyby-nominal"].run is None and by["flyby-nominal"].evidence == "table/table.json#flyby-nominal"
+
+
+def test_a_campaign_row_of_a_flight_that_raised_is_read_and_kept_apart(tmp_path):
+    # campaign rows of flights that raised carry their error and empty figures (sim/campaign/flights.py)
+    from sim.report.inputs import read_campaign_csv
+
+    path = tmp_path / "campaign.csv"
+    path.write_text("index,monitor,collided,keepout_violation_m,min_clearance_m,error\n"
+                    "0,True,False,0.0,1.07,\n"
+                    "1,False,,,,RuntimeError: solver exploded\n", encoding="utf-8")
+    problems: list = []
+    rows = read_campaign_csv(path, problems)
+    assert problems == []
+    assert [r["index"] for r in rows] == [0, 1]
+    assert rows[1]["error"] == "RuntimeError: solver exploded"
+    # a row without an error still needs a real verdict
+    path.write_text("index,monitor,collided,keepout_violation_m,min_clearance_m,error\n0,True,,0.0,1.07,\n", encoding="utf-8")
+    problems = []
+    assert read_campaign_csv(path, problems) == []
+    assert [p.format() for p in problems] == [f"error: {path}: collided (row 2): must be True or False"]

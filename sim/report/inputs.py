@@ -180,12 +180,15 @@ def read_campaign_csv(path: Path, problems: list) -> list:
             problems.append(Problem(str(path), f"(row {k + 2})", "the number of fields differs from the header"))
             return []
         t = {key: _cell(v) for key, v in r.items()}
-        if not isinstance(t["monitor"], bool) or not isinstance(t["collided"], bool):
-            problems.append(Problem(str(path), f"(row {k + 2})", "monitor and collided must be True or False"))
+        if not isinstance(t["monitor"], bool):
+            problems.append(Problem(str(path), f"monitor (row {k + 2})", "must be True or False"))
             return []
         if t.get("error") not in (None, ""):
             out.append(t)  # a flight that raised: its figures are empty (never counted, listed apart)
             continue
+        if not isinstance(t["collided"], bool):
+            problems.append(Problem(str(path), f"collided (row {k + 2})", "must be True or False"))
+            return []
         for c in ("keepout_violation_m", "min_clearance_m"):
             if not isinstance(t[c], (int, float)) or isinstance(t[c], bool):
                 problems.append(Problem(str(path), f"{c} (row {k + 2})", f"not a number: {r[c]!r}"))
