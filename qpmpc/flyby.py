@@ -12,7 +12,10 @@ Both are linear in ``(p, s)``, so ``q_c |e_c|^2 + q_l e_l^2 = e^T W e`` with
 ``-q_l t`` (position-progress) and ``q_l`` (progress) are rewritten every step (``Px``). The cost
 also rewards progress (``-q_prog dt_k v_s``), tracks the path's attitude and the velocity
 ``t v_s``, and keeps every input, keep-out, keep-in, thrust and velocity term of linger mode,
-through the same :class:`~qpmpc.mpc.SequentialMPC` machinery.
+through the same :class:`~qpmpc.mpc.SequentialMPC` machinery: the cost is the
+:class:`~qpmpc.costs.Contouring` strategy, the progress bound ``s_k <= length`` the
+:class:`~qpmpc.constraints.ProgressBounds` constraint, and the progress dynamics rows belong to
+:class:`~qpmpc.constraints.DynamicsRows`.
 
 The virtual progress is re-anchored each step to the measured position's projection on the
 path, clipped so that it never decreases and never runs ahead of the plan.
@@ -24,19 +27,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .dynamics import NDX
+from .constraints import ProgressBounds
+from .costs import Contouring
 from .errors import InvalidArgumentError
 from .mission import Mission
-from .mpc import (
-    _SETTINGS_RANGES,
-    MPCSettings,
-    SequentialMPC,
-    _check_mission,
-    _check_settings,
-)
+from .mpc import SequentialMPC
 from .path import BlendedPath
-from .qp import SparseBuilder
-from .rotation import quat_error
+from .settings import _SETTINGS_RANGES, MPCSettings, _check_mission, _check_settings
 
 
 @dataclass(frozen=True)
@@ -109,39 +106,12 @@ class FlybyMPC(SequentialMPC):
         self._s_anchor = 0.0
         super().__init__(mission, control_rate_hz, settings, **kw)
 
-    # ---- layout ------------------------------------------------------------------------------
-    def _build_cost_pattern(self, P: SparseBuilder):
-        N, nuu, nu = self.N, self.nuu, self.nu
-        kk1 = np.arange(1, N + 1)
-        diag = np.r_[np.arange(3, NDX), NDX]  # attitude, velocity, rate, progress
-        P.add("x_diag", (self.ix(kk1)[:, None] + diag[None]).ravel(), (self.ix(kk1)[:, None] + diag[None]).ravel())
-        iu, ju = np.triu_indices(3)
-        P.add("pos_blk", (self.ix(kk1)[:, None] + iu[None]).ravel(), (self.ix(kk1)[:, None] + ju[None]).ravel())
-        P.add("pos_s", (self.ix(kk1)[:, None] + np.arange(3)[None]).ravel(), np.repeat(self.ix(kk1) + NDX, 3))
-        kk = np.arange(N)
-        ud = (self.iu(kk)[:, None] + np.arange(nuu)[None]).ravel()
-        P.add("u_diag", ud, ud)
-        a = (self.iu(kk[:-1])[:, None] + np.arange(nu)[None]).ravel()
-        b = (self.iu(kk[1:])[:, None] + np.arange(nu)[None]).ravel()
-        P.add("du_off", a, b)
-        sl = self.isl(1, 0) + np.arange(3 * N)
-        P.add("slack", sl, sl)
-        self._triu = (iu, ju)
+    # ---- the QP's parts ---------------------------------------------------------------------
+    def _constraints(self):
+        return super()._constraints() + [ProgressBounds(self.path_length)]
 
-    def _fill_constant_cost(self, P: SparseBuilder):
-        st, N, nu = self.settings, self.N, self.nu
-        wt = np.ones(N)
-        wt[-1] = st.terminal_factor
-        self._wt = wt
-        w = np.r_[np.full(3, st.q_att), np.full(3, st.q_vel), np.full(3, st.q_rate), st.q_lag]
-        self._Wd = w[None, :] * wt[:, None]
-        P.values[P.blocks["x_diag"]] = self._Wd.ravel()
-        ud = np.zeros((N, self.nuu))
-        ud[:, :nu] = st.r_u + st.r_du * np.r_[np.full(N - 1, 2.0), 1.0][:, None]
-        ud[:, nu] = st.r_vs
-        P.values[P.blocks["u_diag"]] = ud.ravel()
-        P.values[P.blocks["du_off"]] = -st.r_du
-        P.values[P.blocks["slack"]] = st.slack_l2
+    def _cost(self):
+        return Contouring(self.settings, self.bpath, self.knot_dt)
 
     # ---- hooks -------------------------------------------------------------------------------
     def _initial_guess(self, x, t):
@@ -162,47 +132,11 @@ class FlybyMPC(SequentialMPC):
         self._s_anchor = s0
         return s0
 
-    def _vs_bounds(self):
-        return 0.0, self.bpath.speed_limit(self._sbar[:-1])
+    def _speed_bounds(self, ctx):
+        """Bounds of the progress speed per stage: ``[0, speed_limit(sbar_k)]``."""
+        return 0.0, self.bpath.speed_limit(ctx.sbar[:-1])
 
     def _box_limits(self, tk):
         s = self._sbar[1:]
         end = s >= self.path_length - self.settings.end_zone
         return np.where(end, self.settings.hold_speed, self.v_max), np.full(len(tk), self.w_max)
-
-    def _stage_cost(self, tk, xb, ub, err):
-        st, N, nu, nd = self.settings, self.N, self.nu, self.nd
-        sb = self._sbar[1:]
-        gam, tan, _ = self.bpath._eval(sb)
-        pbar = xb[1:, 0:3]
-        e0 = pbar - gam
-        qc, ql = st.q_contour, st.q_lag
-        wt = self._wt
-        # W = qc I - (qc - ql) t t^T, per stage
-        W = qc * np.eye(3)[None] - (qc - ql) * tan[:, :, None] * tan[:, None, :]
-        W *= wt[:, None, None]
-        iu, ju = self._triu
-        P = self.qp.P
-        P.values[P.blocks["pos_blk"]] = W[:, iu, ju].ravel()
-        P.values[P.blocks["pos_s"]] = (-ql * wt[:, None] * tan).ravel()
-        q = self.qp.q
-        qx = np.zeros((N + 1, nd))
-        qx[1:, 0:3] = np.einsum("nij,nj->ni", W, e0)
-        qx[1:, NDX] = -ql * wt * np.einsum("ni,ni->n", tan, e0)
-        vs = ub[:, nu]
-        qref = self.bpath.attitude(sb)
-        wref = self.bpath.attitude_rate(sb, vs)
-        qx[1:, 3:6] = self._Wd[:, 0:3] * quat_error(xb[1:, 3:7], qref)
-        qx[1:, 6:9] = self._Wd[:, 3:6] * (xb[1:, 7:10] - tan * vs[:, None])
-        qx[1:, 9:12] = self._Wd[:, 6:9] * (xb[1:, 10:13] - wref)
-        q[: (N + 1) * nd] = qx.ravel()
-        gu = np.zeros((N, self.nuu))
-        gu[:, :nu] = self._input_gradient(ub)
-        # progress reward, shaped: -q_prog dt v_s plus r_vs/2 (v_s - vlim(sbar))^2, whose
-        # unconstrained optimum sits at the speed limit, so the limit's bound row is rarely
-        # active (a linear reward pressing on an active bound makes ADMM crawl, as with slacks)
-        gu[:, nu] = st.r_vs * (vs - self.bpath.speed_limit(self._sbar[:-1])) - st.q_prog * self.knot_dt
-        o = (N + 1) * nd
-        q[o: o + N * self.nuu] = gu.ravel()
-        q[self.isl(1, 0): self.isl(1, 0) + 3 * N] = st.slack_l1
-        return P.data()

@@ -19,7 +19,7 @@ import numpy as np
 import pytest
 from _helpers import RaisingSolve
 
-import qpmpc.mpc as mpc_mod
+import qpmpc.constraints.keepout as keepout_mod
 from qpmpc.mpc import LingerMPC, MPCSettings
 from qpmpc.plan import SolveResult, SolveStatus
 from qpmpc.qp import QPData
@@ -35,7 +35,7 @@ class HalfspaceSpy:
     """Records the keep-out rows the controller builds each step (G p >= h where active)."""
 
     def __init__(self):
-        self.orig = mpc_mod.keepout_halfspaces
+        self.orig = keepout_mod.keepout_halfspaces
         self.last = None
 
     def __call__(self, p, ell, idx, margin):
@@ -46,7 +46,7 @@ class HalfspaceSpy:
 
 def closed_loop(mission, steps, monkeypatch, **settings):
     spy = HalfspaceSpy()
-    monkeypatch.setattr(mpc_mod, "keepout_halfspaces", spy)
+    monkeypatch.setattr(keepout_mod, "keepout_halfspaces", spy)
     ctrl = LingerMPC(mission, 10.0, MPCSettings(**settings))
     recs = []
     for t, x, out, ms in fly_model(ctrl, mission, steps):
