@@ -15,6 +15,8 @@ class                     rows                            kind   slack group
 :class:`ProgressBounds`   ``prog`` (flyby)                bound  --
 :class:`SlackSigns`       ``slack``                       slack  --
 ========================  ==============================  =====  ===========
+
+Opt-in: :class:`PointingCone` (camera pointing, soft with its own slack group or hard).
 """
 
 from .base import Constraint, StepContext
@@ -22,9 +24,10 @@ from .boxes import VelocityRateBoxes
 from .dynamics import DynamicsRows, check_mask, structural_mask
 from .inputs import InputBounds
 from .keepout import KeepOutRows
+from .pointing import PointingCone
 from .progress import ProgressBounds
 from .slacks import SlackSigns
 from .tube import KeepInTube
 
-__all__ = ["Constraint", "DynamicsRows", "InputBounds", "KeepInTube", "KeepOutRows", "ProgressBounds",
+__all__ = ["Constraint", "DynamicsRows", "InputBounds", "KeepInTube", "KeepOutRows", "PointingCone", "ProgressBounds",
            "SlackSigns", "StepContext", "VelocityRateBoxes", "check_mask", "structural_mask"]
