@@ -70,6 +70,7 @@ def run(mission, kind, j, fail_at, max_time, monitor, scale=0.5):
             "first_declared_s": {str(i): t for i, t in sorted(first_failed.items())}, "tank_empty_at_s": empty,
             "healthy_declared_failed": healthy_failed, "canceller": canceller,
             "canceller_declared_failed": canceller in before if canceller is not None else None,
+            "monitor_suspected": (s.get("monitor") or {}).get("suspected"),
             "collided": s.get("collided"), "completed": s.get("completed"), "wall_s": round(wall, 1)}
 
 

@@ -355,3 +355,42 @@ def test_a_same_direction_pair_off_is_not_an_infinite_mass(model):
     est, hist = _fly(model, U, off, onset=5)
     assert est.fault_estimate() == {"4": "off", "5": "off"}
     assert np.flatnonzero(hist[-1][1]).tolist() == [4, 5]
+
+
+@pytest.mark.parametrize("j", [7, 0, 3])
+def test_closed_loop_mpc_on_the_model_plant_keeps_the_canceller(ref_vehicle, j):
+    """The MPC flying the RK4 model with thruster j stuck on from 1 s (it fights the wrench with
+    the canceller): its estimate says "j on", and it never plans without a thruster."""
+    from qpmpc import (
+        Body,
+        Ellipsoid,
+        InspectionPoint,
+        Limits,
+        Mission,
+        Mode,
+        Sphere,
+        Station,
+    )
+    from qpmpc.mpc import LingerMPC, MPCSettings
+    from sim.bench import start_state
+
+    ident = np.array([0.0, 0.0, 0.0, 1.0])
+    ball = Body("ball", Sphere(1.0), np.zeros(3), ident, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], ident))
+    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], ident, 0.5), InspectionPoint(8.0, 0.0, [3.0, 0.6, 0.0], ident, 0.5))
+    mission = Mission("short", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+    ctrl = LingerMPC(mission, 10.0, MPCSettings(horizon=10))
+    plant = Dynamics(RigidBodyModel.from_vehicle(ref_vehicle), DT)
+    x = start_state(mission)
+    first = None
+    for k in range(40):
+        out = ctrl.step(x, DT * k)
+        assert out.info.believed_failed == (), (k, out.info.believed_failed)
+        u = np.array(out.u, dtype=float)
+        if k >= 10:
+            u[j] = ref_vehicle.f_max[j]
+        x = plant.step(x, u)
+        if first is None and ctrl.estimator.fault_estimate() == {str(j): "on"}:
+            first = k
+    assert first is not None and first <= 13, first
+    assert ctrl.estimator.fault_estimate() == {str(j): "on"}
+    assert not ctrl.inferred_failed.any()
