@@ -28,6 +28,7 @@ if TYPE_CHECKING:  # the lazy names below, for type checkers and IDEs
     from .dynamics import Dynamics, RigidBodyModel
     from .flyby import FlybyMPC, FlybySettings
     from .mpc import ControlOutput, LingerMPC, MPCSettings, SequentialMPC
+    from .constraints.pointing import PointingCone
     from .qp import QPRecord
 
 __version__ = "0.1.0"
@@ -43,6 +44,7 @@ _LAZY = {
     "Dynamics": ".dynamics",
     "RigidBodyModel": ".dynamics",
     "QPRecord": ".qp",
+    "PointingCone": ".constraints.pointing",
 }
 
 
@@ -61,7 +63,7 @@ def __dir__():
 
 __all__ = [
     # controllers (lazy)
-    "ControlOutput", "FlybyMPC", "FlybySettings", "LingerMPC", "MPCSettings", "SequentialMPC",
+    "ControlOutput", "FlybyMPC", "FlybySettings", "LingerMPC", "MPCSettings", "PointingCone", "SequentialMPC",
     # model and QP record (lazy)
     "Dynamics", "QPRecord", "RigidBodyModel",
     # mission types
