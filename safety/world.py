@@ -25,6 +25,12 @@ What was checked about python-fcl 0.7 (and is pinned by ``tests/test_world.py``)
   deepest penetration is found, not just the first one.
 * Capsule-versus-box/cylinder distance (a swept sphere as a capsule) goes through GJK and was
   found up to 1.4e-3 m too *large*; the sweep therefore samples spheres instead.
+* A triangle mesh is a BVH of its *faces*: FCL measures the distance to the surface, so a sphere
+  wholly inside a closed mesh is reported clear of it, and its sphere-mesh penetration depths are
+  per triangle. A mesh body's clearance is therefore the centre's exact distance to the faces (a
+  point query) minus the radius, signed for a watertight mesh by containment (ray parity against
+  the faces, our own test, majority of three fixed directions): inside, ``-(d_centre + radius)``,
+  the depth that separates them, as for the primitives.
 """
 
 from __future__ import annotations
@@ -40,6 +46,8 @@ from qpmpc.station import Box, Capsule, Cylinder, Sphere, Station
 
 #: The smallest distance the broad-phase callback reports back to FCL [m] (see module notes).
 _PRUNE_FLOOR = 1e-9
+#: Radius of the sphere that stands for a point in FCL's distance queries [m].
+_POINT_RADIUS = 1e-9
 
 
 class Clearance(NamedTuple):
@@ -88,6 +96,45 @@ def fcl_geometry(shape):
     raise TypeError(f"no FCL geometry for shape {type(shape).__name__}")
 
 
+class _ClosedMesh:
+    """Point containment in a watertight triangle mesh body, by ray parity (no FCL, no trimesh)."""
+
+    #: three fixed directions drawn at random once (seed 20261215): unlike "nice" directions
+    #: such as (1, 1, 1) they meet a mesh's edges and vertices only by coincidence, where a hit
+    #: would count twice; the majority of the three votes covers that coincidence
+    _DIRS = np.array([[0.60117213, -0.77298831, 0.20268483],
+                      [-0.38693948, 0.06347722, 0.91991765],
+                      [-0.38080321, 0.53884256, -0.75142372]])
+
+    def __init__(self, body):
+        tri = np.asarray(body.shape.vertices, dtype=float)[np.asarray(body.shape.faces, dtype=np.int64)]
+        self._a = tri[:, 0]
+        self._e1 = tri[:, 1] - tri[:, 0]
+        self._e2 = tri[:, 2] - tri[:, 0]
+        self._lo, self._hi = tri.reshape(-1, 3).min(axis=0), tri.reshape(-1, 3).max(axis=0)
+        self._center = np.asarray(body.center, dtype=float)
+        self._rot = np.asarray(body.rotation, dtype=float)
+
+    def contains(self, p: np.ndarray) -> bool:
+        x = (np.asarray(p, dtype=float) - self._center) @ self._rot  # S -> the mesh's local frame
+        if np.any(x < self._lo) or np.any(x > self._hi):
+            return False
+        votes = 0
+        for d in self._DIRS:  # Moeller-Trumbore, all faces at once
+            h = np.cross(d, self._e2)
+            det = np.einsum("ij,ij->i", self._e1, h)
+            ok = np.abs(det) > 1e-14
+            inv = np.where(ok, 1.0 / np.where(ok, det, 1.0), 0.0)
+            sv = x - self._a
+            u = inv * np.einsum("ij,ij->i", sv, h)
+            qv = np.cross(sv, self._e1)
+            v = inv * (qv @ d)
+            t = inv * np.einsum("ij,ij->i", self._e2, qv)
+            hits = ok & (u >= 0) & (v >= 0) & (u + v <= 1) & (t > 0)
+            votes += int(np.count_nonzero(hits)) % 2
+        return votes >= 2
+
+
 def _point(p, field: str = "p") -> np.ndarray:
     a = np.asarray(p, dtype=float)
     if a.shape != (3,):
@@ -120,7 +167,11 @@ class FclWorld:
         self._names = tuple(b.name for b in station.bodies)
         self._geoms = []
         self._objects = []
+        #: body index -> _ClosedMesh (watertight) or None, for the mesh bodies (see module notes)
+        self._meshes = {}
         for body in station.bodies:
+            if hasattr(body.shape, "vertices") and hasattr(body.shape, "faces"):
+                self._meshes[len(self._geoms)] = _ClosedMesh(body) if getattr(body.shape, "watertight", False) else None
             g = fcl_geometry(body.shape)
             o = fcl.CollisionObject(g, fcl.Transform(np.array(body.rotation), np.array(body.center)))
             self._geoms.append(g)
@@ -153,6 +204,8 @@ class FclWorld:
 
         def callback(body_obj, query_obj, _data):
             d, i = self._pair(body_obj, query_obj)
+            if i in self._meshes:
+                d = self._mesh_clearance(body_obj, i, p, r)
             if d < best[0]:
                 best[0], best[1] = d, i
             return False, max(best[0], _PRUNE_FLOOR)
@@ -177,6 +230,21 @@ class FclWorld:
             c = cres.contacts[0]
             i = self._index.get(id(c.o1), self._index.get(id(c.o2), -1))
         return -float(depth), i
+
+    def _mesh_clearance(self, body_obj, i: int, p: np.ndarray, r: float) -> float:
+        """A mesh body's clearance, signed by containment: the centre's exact distance to the faces
+        (FCL, a point query) minus ``r``, or, with the centre inside a closed mesh, minus that
+        distance plus ``r`` (FCL's own sphere-mesh penetration depths are per triangle, not the
+        separating depth)."""
+        self.narrow_calls += 1
+        res = fcl.DistanceResult()
+        dc = float(fcl.distance(body_obj, fcl.CollisionObject(fcl.Sphere(_POINT_RADIUS), fcl.Transform(p)),
+                                fcl.DistanceRequest(), res)) + _POINT_RADIUS
+        dc = max(dc, 0.0)
+        closed = self._meshes[i]
+        if closed is not None and closed.contains(p):
+            return -(dc + r)
+        return dc - r
 
     def normal(self, p, radius: float, *, step: float = 1e-4) -> np.ndarray:
         """Outward unit normal at ``p``: the gradient of :meth:`clearance` (central differences of

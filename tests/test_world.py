@@ -215,3 +215,34 @@ def test_bad_point_raises_clear_error(bad):
         w.clearance(bad, RHO)
     with pytest.raises(ShapeError):
         w.clearance([0, 0, 5.0], -1.0)
+
+
+def test_a_sphere_inside_a_closed_mesh_is_an_overlap_not_clear():
+    # FCL measures a mesh as a BVH of its faces: without the containment test a sphere wholly
+    # inside a closed mesh body was reported clear of it. The same box as a mesh and as a
+    # primitive must agree, inside and out.
+    import trimesh
+
+    from qpmpc.station import Body, Box, Ellipsoid, Station
+    from sim.autonomy.meshbody import MeshBody, MeshShape
+    from safety.world import FclWorld
+
+    q = np.array([0.0, 0.0, np.sin(0.3), np.cos(0.3)])
+    c = np.array([1.0, -2.0, 0.5])
+    tm = trimesh.creation.box(extents=(4.0, 2.0, 3.0))
+    mesh = MeshShape(np.asarray(tm.vertices), np.asarray(tm.faces, dtype=np.int64))
+    assert mesh.watertight
+    ko = Ellipsoid(c, [3.5, 2.5, 3.0], q)
+    w_mesh = FclWorld(Station("m", (MeshBody("BOX", mesh, c, q, ko, keep_outs=(ko,)),)))
+    w_prim = FclWorld(Station("p", (Body("BOX", Box([4.0, 2.0, 3.0]), c, q, ko),)))
+    R = Body("BOX", Box([4.0, 2.0, 3.0]), c, q, ko).rotation
+    rng = np.random.default_rng(7)
+    local = np.vstack([[0.0, 0.0, 0.0], [1.5, 0.4, -1.0],            # deep inside (whole sphere inside)
+                       rng.uniform(-1.9, 1.9, (20, 3)) * [1, 0.5, 0.75],  # inside
+                       [2.6, 0.0, 0.0], [0.0, 1.45, 0.0], [3.0, 2.0, 2.0]])  # outside
+    for x in local:
+        p = c + R @ x
+        dm = w_mesh.clearance(p, 0.1).distance
+        dp = w_prim.clearance(p, 0.1).distance
+        assert dm == pytest.approx(dp, abs=1e-6), (x, dm, dp)
+    assert w_mesh.clearance(c, 0.1).distance == pytest.approx(-1.1, abs=1e-9)  # 1 m to the nearest face + radius
