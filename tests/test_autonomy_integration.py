@@ -83,3 +83,24 @@ def test_a_short_flight_reports_the_coverage_of_its_target(tmp_path):
     assert set(s["coverage"]) == {"HAB_A"}
     assert 0.0 < s["coverage"]["HAB_A"] < 0.5  # 3 s at the first point: one view of a 100 m^2 module
     assert s["collided"] is False
+
+
+def test_a_primitive_beside_meshes_gets_its_given_keep_out_checked(tmp_path, capsys):
+    # a station with mesh bodies is read by sim.autonomy; a primitive's given keep-out there must
+    # be checked against the grown shape exactly as sim.files checks it (issue 9 item 8)
+    import shutil
+
+    import yaml
+
+    src = os.path.dirname(STATION)
+    for f in os.listdir(src):
+        shutil.copy(os.path.join(src, f), tmp_path / f)
+    doc = yaml.safe_load(open(STATION))
+    doc["bodies"].append({"name": "TANK", "shape": "cylinder", "center": [40.0, 0.0, 0.0], "q": [0, 0, 0, 1],
+                          "radius": 2.1, "length": 4.0,
+                          "keep_out": {"center": [40.0, 0.0, 0.0], "semi_axes": [1.0, 1.0, 1.0], "q": [0, 0, 0, 1]}})
+    bad = tmp_path / "station.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    assert cli(["check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert f"error: {bad}: bodies[{len(doc['bodies']) - 1}].keep_out: does not enclose body 'TANK'" in err, err

@@ -206,7 +206,9 @@ def load_station_with_meshes(path, grow: float, doc: dict | None = None, display
     Raises:
         sim.files.InputError: every problem, one line each.
     """
+    from qpmpc.station import keep_out_shortfall
     from sim.files import InputError, Problem, derive_keep_out, read_yaml
+    from sim.files._load import KEEP_OUT_TOLERANCE
 
     if doc is None:
         doc = read_yaml(path)
@@ -235,7 +237,17 @@ def load_station_with_meshes(path, grow: float, doc: dict | None = None, display
                 raise InvalidModelError("", f"unknown key(s) {unknown}")
             shape = cls(*(b[k] for k in keys))
             center, q = b["center"], b.get("q", IDENTITY)
-            ko = _ellipsoids(b["keep_out"], "keep_out")[0] if "keep_out" in b else derive_keep_out(shape, center, q, grow)
+            if "keep_out" in b:
+                ko = _ellipsoids(b["keep_out"], "keep_out")[0]
+                # the same exact check as sim.files applies to a primitive's given keep-out
+                short, where = keep_out_shortfall(shape, center, q, ko, grow)
+                if short > KEEP_OUT_TOLERANCE * (1.0 + float(np.max(ko.semi_axes))):
+                    raise InvalidModelError("keep_out", f"does not enclose body '{b['name']}' grown by the vehicle radius "
+                                            f"{grow:g} m: the grown {kind} reaches {short:.4g} m outside it (near "
+                                            f"[{', '.join(f'{x:.3f}' for x in where)}] in S); enlarge it, or leave "
+                                            "`keep_out` out to have one derived")
+            else:
+                ko = derive_keep_out(shape, center, q, grow)
             bodies.append(Body(b["name"], shape, center, q, ko))
         except InvalidModelError as exc:
             problems.append(Problem(path, exc.prefixed(field).field, exc.problem))
