@@ -100,3 +100,29 @@ def test_editor_schema_comment_line_is_accepted(tmp_path):
     p = tmp_path / "m.yaml"
     p.write_text(text)
     assert read_yaml(p) == yaml.safe_load(FILES["mission"].read_text())
+
+
+def test_schema_accepts_every_committed_station_mesh_bodies_included():
+    v = validator("station")
+    stations = [p for p in sorted((REPO / "missions").rglob("*.yaml")) if "bodies" in read_yaml(p)]
+    assert any(b.get("shape") == "mesh" for p in stations for b in read_yaml(p)["bodies"])  # the mesh station
+    for p in stations:
+        assert list(v.iter_errors(read_yaml(p))) == [], p
+
+
+def test_a_mesh_station_goes_through_the_same_models(tmp_path):
+    # a mesh body with an unknown key and a bad scale: the same error lines as any body
+    from sim.files import InputError, load_station
+
+    src = REPO / "missions" / "mesh_station" / "station.yaml"
+    doc = read_yaml(src)
+    doc["bodies"][0]["scale"] = -1.0
+    doc["bodies"][0]["colour"] = "red"
+    bad = tmp_path / "station.yaml"
+    bad.write_text(yaml.safe_dump(doc))
+    with pytest.raises(InputError) as e:
+        load_station(bad)
+    lines = e.value.format().splitlines()
+    assert any(l.startswith(f"error: {bad}: bodies[0].scale: ") for l in lines), lines
+    assert any(l.startswith(f"error: {bad}: bodies[0].colour: ") for l in lines), lines
+    assert list(validator("station").iter_errors(doc))  # the published schema says the same

@@ -322,8 +322,11 @@ def load_station_into(source, problems: list, grow, info: StationInfo, display: 
         doc = _read(src, p.file, p)
     if doc is None:
         return None
-    if _has_mesh(doc):  # `shape: mesh` bodies (issue 15): read by sim.autonomy, same error lines
+    if _has_mesh(doc):  # `shape: mesh` bodies (issue 15): the same schema, then built by sim.autonomy
         from sim.autonomy.mesh_station import load_station_with_meshes
+
+        if p.validate(models.StationFile, doc) is None:
+            return None
 
         base = os.path.dirname(os.fspath(src)) if isinstance(src, (str, os.PathLike)) else "."
         try:

@@ -269,8 +269,21 @@ class BoxBody(_BodyBase):
     size: SizeVector
 
 
-SHAPE_MODELS = {"sphere": SphereBody, "cylinder": CylinderBody, "capsule": CapsuleBody, "box": BoxBody}
-BodyModel = Annotated[SphereBody | CylinderBody | CapsuleBody | BoxBody, Field(discriminator="shape")]
+class MeshBody(_Model):
+    """A triangle mesh body (issue 15; built by ``sim.autonomy``): one keep-out or several."""
+
+    name: Name
+    shape: Literal["mesh"]
+    file: Annotated[str, Field(min_length=1, max_length=4096,
+                               description="an STL, OBJ or PLY file, relative to the station file")]
+    center: Position
+    q: Quaternion = IDENTITY
+    scale: Annotated[float, Field(gt=0.0, le=1e3, allow_inf_nan=False, description="factor applied to the mesh's coordinates")] = 1.0
+    keep_out: EllipsoidModel | Annotated[list[EllipsoidModel], Field(min_length=1, max_length=64)] | None = None
+
+
+SHAPE_MODELS = {"sphere": SphereBody, "cylinder": CylinderBody, "capsule": CapsuleBody, "box": BoxBody, "mesh": MeshBody}
+BodyModel = Annotated[SphereBody | CylinderBody | CapsuleBody | BoxBody | MeshBody, Field(discriminator="shape")]
 
 
 class StationFile(_Model):
