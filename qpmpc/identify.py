@@ -108,7 +108,12 @@ class FaultIdentifier:
         accel_floor: velocity-residual noise floor, as an acceleration [m/s^2].
         ang_accel_floor: rate-residual noise floor [rad/s^2].
         rel_err: the model's relative error on the commanded acceleration [-].
-        confirm: consecutive steps a new set must win before it is adopted.
+        confirm: consecutive steps a new set must win before it is adopted. 1: the monitor's residual
+            check holds after three unexplained steps, so the controller must name a stuck-off
+            thruster (what it tells the monitor as ``believed_failed``) before that; with 3 it came
+            at 0.6 s and a flyby that can fly on without thruster 0 was held at 0.4 s
+            (tests/test_identify_monitor_race.py). The hysteresis and the held-set rule, not this
+            count, keep the canceller of a stuck-on thruster (tests/test_identify.py).
         min_info: signature energy (noise units squared) a thruster's off/scale hypotheses need.
         max_faults: most thruster faults in one set.
         stuck_extra: extra cost of a stuck (off or on) member (score units).
@@ -123,7 +128,7 @@ class FaultIdentifier:
     """
 
     def __init__(self, allocation, mass, inertia, dt, *, window: int = 30, accel_floor: float = 2e-3,
-                 ang_accel_floor: float = 1e-2, rel_err: float = 0.02, confirm: int = 3, min_info: float = 9.0,
+                 ang_accel_floor: float = 1e-2, rel_err: float = 0.02, confirm: int = 1, min_info: float = 9.0,
                  max_faults: int = 4, stuck_extra: float = 2.0, vehicle_params: bool = True,
                  onset_energy: float = 36.0, min_stuck_force: float = 0.05,
                  scale_range: tuple = (0.0, 1.5), mass_range: tuple = (0.25, 4.0)):

@@ -298,6 +298,10 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         },
         "failed_thrusters": list(cfg.fail),
         "controller_inferred_failed": [int(i) for i in np.nonzero(getattr(controller, "inferred_failed", np.zeros(0, bool)))[0]],
+        # what the vehicle identified at the end (contract: {"3": "off" | "on" | "scale:<F>"}); {} when it
+        # runs no identification (MPCSettings.estimate_health off)
+        "fault_estimate": (dict(controller.estimator.fault_estimate()) if getattr(controller, "estimator", None) is not None
+                           else {}),
         "fail_at_s": float(cfg.fail_at) if cfg.fail else None,
         "fail_kind": cfg.fail_kind if cfg.fail else None,
         "fail_scale": float(cfg.fail_scale) if (cfg.fail and cfg.fail_kind == "scale") else None,

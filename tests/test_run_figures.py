@@ -33,3 +33,12 @@ def test_no_figures_writes_only_the_results(tmp_path):
     r = _run("--out", str(out), "--no-figures")
     assert r.returncode == 0, r.stderr
     assert sorted(p.name for p in out.iterdir()) == ["events.json", "summary.json", "trajectory.csv"]
+
+
+def test_summary_reports_what_the_vehicle_identified(tmp_path):
+    # thruster 0 stuck off from t = 0 and not told: the identification names it (contract key fault_estimate)
+    out = tmp_path / "flight"
+    r = _run("--out", str(out), "--fail", "0", "--no-figures", "--max-time", "8")
+    assert r.returncode == 0, r.stderr
+    s = json.loads((out / "summary.json").read_text())
+    assert s["fault_estimate"] == {"0": "off"}, s["fault_estimate"]
