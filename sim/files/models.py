@@ -24,6 +24,8 @@ from pydantic_core import PydanticCustomError
 
 from qpmpc import InvalidModelError, ranges
 from qpmpc._checks import finite_matrix, finite_vector, unit_quaternion
+
+from ._yaml import _kind as kind  # one wording of a value's kind for the reader and the models
 from qpmpc.ranges import Range
 from qpmpc.vehicle import direction, inertia_problem
 
@@ -44,20 +46,6 @@ def short(v, n: int = 60) -> str:
     return r if len(r) <= n else r[: n - 3] + "..."
 
 
-def kind(v) -> str:
-    if isinstance(v, dict):
-        return "a mapping"
-    if isinstance(v, list):
-        return "a list"
-    if isinstance(v, str):
-        return "a string"
-    if isinstance(v, bool):
-        return "a boolean"
-    if v is None:
-        return "nothing (null)"
-    if isinstance(v, (int, float)):
-        return "a number"
-    return type(v).__name__
 
 
 # --------------------------------------------------------------------------------------------
