@@ -38,6 +38,7 @@ from pathlib import Path
 import numpy as np
 
 from .files import InputError, Problem
+from .metrics import ellipsoid_distance  # signed distance to an ellipsoid (also sim.figures.ellipsoid_distance)
 
 #: PNG files written by :func:`write_flight_figures`, in reading order, with their captions.
 _LINES = " (vertical lines: fault onset red dashed, monitor trigger orange, later monitor events grey, hold purple)"
@@ -295,27 +296,6 @@ def _keepouts(body):
     if isinstance(extra, (list, tuple)) and extra:
         return list(extra)
     return [ko]
-
-
-def ellipsoid_distance(p: np.ndarray, center, R, a) -> np.ndarray:
-    """Signed Euclidean distance [m] of points ``p`` (``(M, 3)``) to an ellipsoid's surface (< 0 inside)."""
-    y = (np.asarray(p, float) - center) @ R
-    a = np.asarray(a, float)
-    a2 = a**2
-    lvl = np.sum((y / a) ** 2, axis=1)
-    outside = lvl >= 1.0
-    # nearest boundary point y_i a_i^2 / (a_i^2 + lam): lam > 0 outside, in (-a_min^2, 0] inside
-    lo = np.where(outside, 0.0, -a2.min() * (1 - 1e-12))
-    hi = np.where(outside, np.linalg.norm(y, axis=1) * a.max() + 1e-12, 0.0)
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        g = np.sum(a2 * y**2 / (a2 + mid[:, None]) ** 2, axis=1) - 1.0
-        lo = np.where(g > 0, mid, lo)
-        hi = np.where(g > 0, hi, mid)
-    lam = 0.5 * (lo + hi)
-    ys = y * a2 / (a2 + lam[:, None])
-    d = np.linalg.norm(ys - y, axis=1)
-    return np.where(outside, d, -d)
 
 
 def keepout_distance(mission, p: np.ndarray) -> np.ndarray:

@@ -25,12 +25,22 @@ def polyline_distance(points: np.ndarray, radii: np.ndarray, p: np.ndarray):
     return best, rad
 
 
-def ellipsoid_depth(p: np.ndarray, center: np.ndarray, R: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """Depth [m] of points inside an ellipsoid (distance to its boundary), 0 outside.
+def _nearest_boundary(y: np.ndarray, a2: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Nearest boundary points ``y_i a_i^2 / (a_i^2 + lam)`` of points ``y`` (ellipsoid frame), with
+    ``lam`` the root in ``[lo, hi]`` of ``sum a_i^2 y_i^2 / (a_i^2 + lam)^2 - 1``, decreasing there
+    (``lam > 0`` outside, in ``(-a_min^2, 0]`` inside); found by bisection."""
+    for _ in range(100):
+        # g decreases in lam: g > 0 means the root lies to the right
+        mid = 0.5 * (lo + hi)
+        g = np.sum(a2 * y**2 / (a2 + mid[:, None]) ** 2, axis=1) - 1.0
+        lo = np.where(g > 0, mid, lo)
+        hi = np.where(g > 0, hi, mid)
+    lam = 0.5 * (lo + hi)
+    return y * a2 / (a2 + lam[:, None])
 
-    For ``y = R^T (p - c)`` inside, the nearest boundary point is ``y_i a_i^2 / (a_i^2 + lam)`` with
-    ``lam`` in ``(-a_min^2, 0]`` the root of a decreasing function there; found by bisection.
-    """
+
+def ellipsoid_depth(p: np.ndarray, center: np.ndarray, R: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """Depth [m] of points inside an ellipsoid (distance to its boundary), 0 outside."""
     y = (p - center) @ R
     lvl = np.sum((y / a) ** 2, axis=1)
     depth = np.zeros(len(p))
@@ -39,18 +49,21 @@ def ellipsoid_depth(p: np.ndarray, center: np.ndarray, R: np.ndarray, a: np.ndar
         return depth
     a2 = a**2
     yi = y[ins]
-    lo = np.full(ins.size, -a2.min() * (1 - 1e-12))
-    hi = np.zeros(ins.size)
-    for _ in range(100):
-        # g decreases in lam on (-a_min^2, 0]: g > 0 means the root lies to the right
-        mid = 0.5 * (lo + hi)
-        g = np.sum(a2 * yi**2 / (a2 + mid[:, None]) ** 2, axis=1) - 1.0
-        lo = np.where(g > 0, mid, lo)
-        hi = np.where(g > 0, hi, mid)
-    lam = 0.5 * (lo + hi)
-    ys = yi * a2 / (a2 + lam[:, None])
+    ys = _nearest_boundary(yi, a2, np.full(ins.size, -a2.min() * (1 - 1e-12)), np.zeros(ins.size))
     depth[ins] = np.linalg.norm(ys - yi, axis=1)
     return depth
+
+
+def ellipsoid_distance(p: np.ndarray, center, R, a) -> np.ndarray:
+    """Signed Euclidean distance [m] of points ``p`` (``(M, 3)``) to an ellipsoid's surface (< 0 inside)."""
+    y = (np.asarray(p, float) - center) @ R
+    a = np.asarray(a, float)
+    a2 = a**2
+    outside = np.sum((y / a) ** 2, axis=1) >= 1.0
+    lo = np.where(outside, 0.0, -a2.min() * (1 - 1e-12))
+    hi = np.where(outside, np.linalg.norm(y, axis=1) * a.max() + 1e-12, 0.0)
+    d = np.linalg.norm(_nearest_boundary(y, a2, lo, hi) - y, axis=1)
+    return np.where(outside, d, -d)
 
 
 def keepout_depth(mission: Mission, p: np.ndarray) -> np.ndarray:
