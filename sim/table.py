@@ -1,8 +1,14 @@
 """``qpmpc table``: the paper's four cases (and the monitor-on rows) flown on the reference mission.
 
 Writes ``DIR/table.json`` (one row per case: the summary.json keys of that flight and the
-paper's figures under ``paper``), ``DIR/table.md`` and ``DIR/trajectories.png``. Flights run in
-parallel over two processes; each is deterministic.
+paper's figures under ``paper``), ``DIR/table.md``, ``DIR/trajectories.png`` and one run folder per
+case, ``DIR/<case>/`` (``summary.json``, ``trajectory.csv``, ``events.json`` and, unless
+``--no-figures``, the flight's figures: what ``qpmpc run`` writes), so ``qpmpc report DIR`` can show
+each flight's state timeline and decide from the trajectory whether a held vehicle came to rest.
+Flights run in parallel over two processes; each is deterministic.
+
+As with ``qpmpc run``, an earlier table is never overwritten: a named ``--out`` that holds files is
+an error (exit 2); the default ``runs/table`` moves on to the first free ``runs/table-2``, ... .
 """
 
 from __future__ import annotations
@@ -67,14 +73,24 @@ def is_reference_route(mission) -> bool:
         return False
 
 
+def case_folder(name: str, monitor: bool) -> str:
+    """The run folder of a case inside the table's folder (the case's name: ``flyby-nominal+monitor``)."""
+    return name + ("+monitor" if monitor else "")
+
+
 def _fly_case(job):
-    name, kw, monitor, mission_path, max_time = job
+    name, kw, monitor, mission_path, max_time, out, figures = job
+    import os
+
     from .files import load_mission
-    from .flight import FlightConfig, fly
+    from .flight import FlightConfig, fly, write_outputs
 
     mission = load_mission(mission_path)
     cfg = FlightConfig(monitor=monitor, max_time=max_time, **kw)
     res = fly(mission, cfg)
+    res.summary["mission_file"] = os.path.abspath(mission_path)
+    res.summary["case"] = case_folder(name, monitor)
+    write_outputs(res, Path(out) / case_folder(name, monitor), figures_of=mission if figures else None)
     pos = np.array([r[1:4] for r in res.rows])
     states = [r[res.columns.index("state")] for r in res.rows]
     return name, monitor, res.summary, pos, states
@@ -82,20 +98,33 @@ def _fly_case(job):
 
 def add_arguments(t) -> None:
     """Arguments of ``qpmpc table``."""
-    t.add_argument("--out", default="runs/table")
+    t.add_argument("--out", default=None,
+                   help="output folder (default runs/table; when that holds an earlier table, the first free "
+                   "runs/table-2, -3, ... is used). A named --out that already holds files is an error")
     t.add_argument("--mission", default=None)
+    t.add_argument("--no-figures", action="store_true", help="write no per-flight figures (faster)")
+
 
 def table_main(args) -> int:
     from .files import load_mission
 
     mission_path = Path(args.mission) if args.mission else default_mission_path()
     mission = load_mission(mission_path)  # InputError -> exit 2 in sim.cli
-    out = Path(args.out)
+    from .flight import OutputError, prepare_output
+
+    try:
+        out = prepare_output(args.out, fresh=False) if args.out is not None else prepare_output(Path("runs") / "table", fresh=True)
+    except OutputError as exc:
+        print(f"error: (command line): --out: {exc}", file=sys.stderr)
+        return 2
+    if args.out is None and out != Path("runs") / "table":
+        print(f"runs/table holds an earlier table (never overwritten): writing to {out} instead", file=sys.stderr)
     out.mkdir(parents=True, exist_ok=True)
     jobs = []
     for name, kw in CASES.items():
         for monitor in (False, True):
-            jobs.append((name, kw, monitor, str(mission_path), 330.0 if "failure" in name else None))
+            jobs.append((name, kw, monitor, str(mission_path), 330.0 if "failure" in name else None, str(out),
+                         not getattr(args, "no_figures", False)))
     results = []
     with ProcessPoolExecutor(max_workers=2) as ex:
         for i, r in enumerate(ex.map(_fly_case, jobs)):
@@ -121,7 +150,7 @@ def table_main(args) -> int:
     except Exception as exc:  # the figure is a convenience; the table stands without it
         print(f"warning: figure not written: {type(exc).__name__}: {exc}", file=sys.stderr)
     print((out / "table.md").read_text())
-    print(f"results in {out}/ (table.json, table.md, trajectories.png)")
+    print(f"results in {out}/ (table.json, table.md, trajectories.png, and a run folder per case)")
     return 0
 
 

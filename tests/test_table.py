@@ -44,7 +44,7 @@ class _Inline(Executor):
 
 
 def _fake_case(job):
-    name, kw, monitor, mission_path, max_time = job
+    name, kw, monitor, mission_path, max_time, out, figures = job
     s = {"completed": True, "collided": False, "lateral_dev_mean_m": 0.01, "lateral_dev_max_m": 0.02, "impulse_Ns": 12.5,
          "inspect_time_s": 170.0, "min_clearance_m": 1.0, "keepout_violation_m": 0.0, "keepin_violation_m": 0.0,
          "step_ms": {"p50": 2.0, "p99": 4.0}, "monitor": {"enabled": monitor, "triggered": False}}
@@ -70,3 +70,49 @@ def test_table_shows_the_papers_figures_only_for_the_reference_route(tmp_path, c
         assert "10.29" not in md and "165.6" not in md and "0.025" not in md
         assert "not the paper's reference route" in md
         assert "not the reference route" in capsys.readouterr().err
+
+
+def test_a_named_out_holding_files_is_refused_and_left_alone(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(table, "ProcessPoolExecutor", _Inline)
+    monkeypatch.setattr(table, "_fly_case", _fake_case)
+    monkeypatch.setattr(table, "plot_trajectories", lambda *a, **k: None)
+    out = tmp_path / "table"
+    out.mkdir()
+    (out / "table.json").write_text("[]")
+    assert main(["table", "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert "--out" in err and "never overwritten" in err
+    assert (out / "table.json").read_text() == "[]"
+
+
+def test_the_default_out_moves_on_to_a_free_folder(tmp_path, capsys, monkeypatch):
+    monkeypatch.setattr(table, "ProcessPoolExecutor", _Inline)
+    monkeypatch.setattr(table, "_fly_case", _fake_case)
+    monkeypatch.setattr(table, "plot_trajectories", lambda *a, **k: None)
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "runs" / "table").mkdir(parents=True)
+    (tmp_path / "runs" / "table" / "table.json").write_text("[]")
+    assert main(["table", "--mission", str(REFERENCE)]) == 0
+    assert (tmp_path / "runs" / "table" / "table.json").read_text() == "[]"
+    assert len(json.loads((tmp_path / "runs" / "table-2" / "table.json").read_text())) == 8
+    assert "table-2" in capsys.readouterr().err
+
+
+def test_each_case_writes_a_run_folder_the_report_reads(tmp_path, monkeypatch):
+    """A real (short) case flight: its run folder holds what `qpmpc run` writes, and the report
+    takes the table's flights from those folders (trajectory and events), not from table.json."""
+    from sim.report.inputs import load_inputs
+
+    out = tmp_path / "t"
+    out.mkdir()
+    name, monitor, s, pos, states = table._fly_case(("flyby-nominal", dict(mode="flyby"), True, str(REFERENCE), 3.0,
+                                                    str(out), False))
+    d = out / "flyby-nominal+monitor"
+    assert sorted(p.name for p in d.iterdir()) == ["events.json", "summary.json", "trajectory.csv"]
+    summ = json.loads((d / "summary.json").read_text())
+    assert summ["case"] == "flyby-nominal+monitor" and summ["inspect_time_s"] == s["inspect_time_s"]
+    assert Path(summ["mission_file"]) == REFERENCE
+    (out / "table.json").write_text(json.dumps([{"case": "flyby-nominal+monitor", **s}]))
+    inp = load_inputs([out])
+    assert len(inp.flights) == 1 and inp.flights[0].run is not None
+    assert inp.flights[0].source == "table" and inp.flights[0].case == "flyby-nominal+monitor"
