@@ -35,6 +35,9 @@ from .mpc import SequentialMPC
 from .path import BlendedPath
 from .settings import _SETTINGS_RANGES, MPCSettings, _check_mission, _check_settings
 
+#: after a hold, the progress is searched from this far behind where it stood [m]
+RESUME_BACK_M = 1.0
+
 
 @dataclass(frozen=True)
 class FlybySettings(MPCSettings):
@@ -98,13 +101,18 @@ class FlybyMPC(SequentialMPC):
         if settings is not None and not isinstance(settings, FlybySettings):
             raise InvalidArgumentError("settings", f"expected FlybySettings (or None), got {type(settings).__name__}")
         settings = settings or FlybySettings()
-        self.bpath = BlendedPath(mission.positions, np.array([p.q for p in mission.points]),
-                                 np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,
-                                 v_max=mission.limits.v_max, w_max=mission.limits.w_max, a_brake=settings.a_brake,
-                                 a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel)
+        self.bpath = self._blended_path(mission, settings, mission.limits.v_max, mission.limits.w_max)
         self.path_length = self.bpath.length
         self._s_anchor = 0.0
+        self._s_resume: float | None = None
         super().__init__(mission, control_rate_hz, settings, **kw)
+
+    @staticmethod
+    def _blended_path(mission, settings, v_max, w_max) -> BlendedPath:
+        return BlendedPath(mission.positions, np.array([p.q for p in mission.points]),
+                           np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,
+                           v_max=v_max, w_max=w_max, a_brake=settings.a_brake,
+                           a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel)
 
     # ---- the QP's parts ---------------------------------------------------------------------
     def _constraints(self):
@@ -116,8 +124,31 @@ class FlybyMPC(SequentialMPC):
     # ---- hooks -------------------------------------------------------------------------------
     def _initial_guess(self, x, t):
         xs = np.tile(x, (self.N + 1, 1))
-        self._s_anchor = self._project(x[0:3], 0.0)
+        if self._s_resume is not None:  # resume(): the progress it found
+            self._s_anchor, self._s_resume = self._s_resume, None
+        else:  # the first step (anchor 0), or a restart after a jump: near the last progress
+            self._s_anchor = self._project(x[0:3], self._s_anchor)
         return xs, np.zeros((self.N, self.nuu)), np.full(self.N + 1, self._s_anchor)
+
+    def _resume_mode(self, x, t):
+        """Progress after a hold: the nearest point of the path to the vehicle, searched from
+        ``RESUME_BACK_M`` behind the last progress up to the next inspection point not yet passed
+        (the vehicle may have drifted or braked past where the progress stood; it never skips a
+        point it has not passed and never goes back to the start)."""
+        s_prev = self._s_anchor
+        sp = self.bpath.s_points
+        ahead = sp[sp > s_prev + 1e-9]
+        s_hi = float(ahead[0]) if ahead.size else self.path_length
+        s_lo = max(s_prev - RESUME_BACK_M, 0.0)
+        s = np.linspace(s_lo, s_hi, max(int(np.ceil((s_hi - s_lo) / 0.005)) + 1, 2))
+        d = np.linalg.norm(self.bpath.position(s) - x[0:3], axis=1)
+        self._s_resume = float(s[int(np.argmin(d))])
+        self._s_anchor = self._s_resume
+
+    def _limits_changed(self):
+        """The progress-speed profile with the new limits (same geometry: the blends do not depend on them)."""
+        self.bpath = self._blended_path(self.mission, self.settings, self.v_max, self.w_max)
+        self.cost.bpath = self.bpath
 
     def _project(self, p: np.ndarray, s_guess: float, window: float = 0.6) -> float:
         s = np.clip(s_guess + np.linspace(-window, window, 121), 0.0, self.path_length)

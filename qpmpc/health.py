@@ -52,17 +52,20 @@ class ThrusterHealthEstimator:
         self.identifier.reset()
         self.failed[:] = False
 
-    def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x_now: np.ndarray, pred: np.ndarray | None = None) -> np.ndarray:
+    def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x_now: np.ndarray, pred: np.ndarray | None = None,
+               dt: float | None = None) -> np.ndarray:
         """Fold in one step; returns the mask of thrusters identified stuck off (latching).
 
-        ``pred`` is the model's prediction ``f(x_prev, u_prev)`` over one control period when the
-        caller has it already (the MPC computes it in its batched linearization).
+        ``pred`` is the nominal model's prediction ``f(x_prev, u_prev)`` over the step when the
+        caller has it already (the MPC computes it in its batched linearization); ``dt`` the
+        step's span [s] (default the control period).
         """
         if not math.isfinite(float(np.sum(x_prev) + np.sum(u_prev) + np.sum(x_now))):
             return self.failed
+        h = self.dt if dt is None else float(dt)
         if pred is None:
-            pred = self.dyn.step(x_prev, u_prev, self.dt)
-        held = self.identifier.update(x_prev, u_prev, x_now, pred)
+            pred = self.dyn.step(x_prev, u_prev, h)
+        held = self.identifier.update(x_prev, u_prev, x_now, pred, dt=None if dt is None else h)
         for h in held:
             kind, j = self.identifier.describe(h)
             if kind == "off":
@@ -77,6 +80,12 @@ class ThrusterHealthEstimator:
     def fault_estimate(self) -> dict[str, str]:
         """The contract's ``fault_estimate`` (``{"3": "off" | "on" | "scale:<F>"}``)."""
         return self.identifier.fault_estimate()
+
+    def parameters(self) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """What the plan needs from the held estimate, without the confidences:
+        ``(on_force (n,) [N] (0: not stuck on), thrust_scale (n,) (1: not scaled; an "off"
+        thruster stays 1 here, it is in the failed mask), mass_scale, inertia_scale)``."""
+        return self.identifier.parameters()
 
     def vehicle_estimate(self) -> dict[str, Estimate]:
         """The identified mass and inertia factors (true / model), when they explain the residual."""

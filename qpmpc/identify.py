@@ -493,6 +493,26 @@ class FaultIdentifier:
                 out[j] = Estimate(kind, self._value(h), conf.get(h, float("nan")))
         return out
 
+    def parameters(self) -> tuple:
+        """``(on_force (n,), thrust_scale (n,), mass_scale, inertia_scale)`` of the held set
+        (0 / 1 / 1 / 1 where nothing is held); cheap (no confidences)."""
+        on = np.zeros(self.n)
+        scale = np.ones(self.n)
+        ms = js = 1.0
+        for h in self.held:
+            kind, j = self.describe(h)
+            if kind == "on":
+                on[j] = max(self._value(h), 0.0)
+            elif kind == "scale":
+                v = self._value(h)
+                if j == "mass":
+                    ms = v
+                elif j == "inertia":
+                    js = v
+                else:
+                    scale[j] = v
+        return on, scale, ms, js
+
     def vehicle_estimate(self) -> dict:
         """``{"mass_scale": Estimate, "inertia_scale": Estimate}`` for those identified (true/model)."""
         conf = self._confidences()

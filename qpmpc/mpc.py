@@ -81,6 +81,12 @@ __all__ = ["QUAT_NORM_TOL", "SOFT_ROW_TOL", "ControlOutput", "LingerMPC", "MPCSe
 GROUPS = BASE_SLACK_GROUPS  #: the slack groups every controller has (its historical name)
 #: a measured quaternion whose norm is off 1 by more than this is refused (a failed step)
 QUAT_NORM_TOL = 1e-3
+#: a one-step residual for the identification spans at most this many control periods (a longer
+#: gap between two measurements is not paired: the command was not held over it as one step)
+MAX_RESIDUAL_PERIODS = 3.0
+#: the planning model is rebuilt when an identified factor (thrust scale, mass, inertia) or a
+#: stuck-on force moves by more than this fraction from the value it was built with
+FAULT_MODEL_TOL = 0.02
 
 
 @dataclass(frozen=True)
@@ -160,6 +166,18 @@ class SequentialMPC:
         self._new_backend()
         self._u_prev = np.zeros(self.nu)
         self._x_prev: np.ndarray | None = None
+        self._t_prev: float | None = None  # time of _x_prev (the identification's pairing)
+        self._t_last: float | None = None  # latest time given to step / observe / resume
+        self._t_stepped: float | None = None  # latest time given to step
+        # the planning model: the nominal one until the identification names a fault
+        self.plan_dyn = self.dyn
+        self._fault_key: tuple = ((), (), False, False)
+        self.stuck_on_force = np.zeros(self.nu)  #: identified stuck-on force [N] (0: not stuck on)
+        self.thrust_scale = np.ones(self.nu)  #: identified thrust factor the plan's B uses
+        self.mass_scale = 1.0  #: identified true / model mass the plan uses
+        self.inertia_scale = 1.0  #: identified true / model inertia the plan uses
+        self._u_lo = np.zeros(self.nu)
+        self._u_hi = self.f_max.copy()
         self.estimator = None
         if st.estimate_health:
             from .health import ThrusterHealthEstimator
@@ -226,6 +244,7 @@ class SequentialMPC:
             raise InvalidArgumentError("healthy", f"expected {self.nu} booleans (True = usable), got {np.asarray(healthy).tolist()!r}")
         self.told_healthy = h.astype(bool)
         self.health = self.told_healthy & ~self.inferred_failed
+        self._refresh_bounds()
 
     @property
     def believed_failed(self) -> tuple:
@@ -236,6 +255,89 @@ class SequentialMPC:
     def knot_times(self) -> np.ndarray:
         """Offsets of the knots from the plan's start [s], shape ``(N + 1,)``."""
         return self._knot_times
+
+    # ---- what a recovery supervisor uses ---------------------------------------------------------
+    def observe(self, x, t, u_sent) -> None:
+        """The controller was not stepped this period: fold in the measurement anyway.
+
+        ``x`` is the measured 13-state at ``t`` [s] and ``u_sent`` the command that was sent over
+        ``[t - dt, t)`` (by the fallback or a supervisor). The identification gets the one-step
+        residual from the previous measurement (of a step or an observe) under ``u_sent``, exactly
+        as :meth:`step` forms it, and ``(x, t, u_sent)`` become what the next ``step`` /
+        ``observe`` pairs with: a ``step`` at a later time pairs the last observed state with the
+        last observed command unless it is given ``u_sent=`` (what was really sent since); a
+        ``step`` at the same ``t`` forms no residual (the pair was folded in here). An unusable
+        ``x`` (non-finite, quaternion norm off) forms no residual and is not paired with.
+        The plan is left as it is (:meth:`resume` forgets it).
+
+        Raises :class:`~qpmpc.errors.InvalidArgumentError` for a ``t`` that is not finite or is
+        earlier than the latest step / observe, an ``x`` that is not 13 numbers, or a ``u_sent``
+        that is not ``n`` finite forces within ``[0, f_max]``.
+        """
+        t = self._check_time(t)
+        x = _check_state_shape(x)
+        u = self._check_command(u_sent, "u_sent")
+        self._t_last = t
+        if _state_problem(x):
+            self._x_prev, self._t_prev, self._u_prev = None, t, u
+            return
+        gap = self._pairing(t)
+        self._u_prev = u
+        if gap is not None:
+            self._identify(x, gap, None)
+        self._x_prev, self._t_prev = x.copy(), t
+
+    def needs_excitation(self) -> np.ndarray:
+        """``(n,)`` bool: thrusters whose off/scale state the identification cannot judge yet
+        (not commanded enough recently); all False without an estimator."""
+        if self.estimator is None:
+            return np.zeros(self.nu, dtype=bool)
+        return np.asarray(self.estimator.needs_excitation(), dtype=bool).copy()
+
+    @property
+    def fault_estimate(self) -> dict:
+        """The identification's ``{"3": "off" | "on" | "scale:<F>"}`` (``{}`` without an estimator)."""
+        return {} if self.estimator is None else dict(self.estimator.fault_estimate())
+
+    @property
+    def limits(self) -> tuple[float, float]:
+        """The velocity and body-rate limits the plans use ``(v_max, w_max)`` [m/s, rad/s]."""
+        return self.v_max, self.w_max
+
+    def set_limits(self, v_max=None, w_max=None) -> None:
+        """Degraded limits for the following plans: each velocity component [m/s] and body rate
+        [rad/s]. ``None`` keeps that limit as it is; a value must be a finite number > 0 and not
+        above the mission's (:class:`~qpmpc.errors.InvalidArgumentError` otherwise). Pass the
+        mission's values to restore them. Flyby's progress-speed profile is rebuilt with them."""
+        lim = self.mission.limits
+        v = self.v_max if v_max is None else argument_number("v_max", v_max, low=0.0, low_open=True, high=lim.v_max)
+        w = self.w_max if w_max is None else argument_number("w_max", w_max, low=0.0, low_open=True, high=lim.w_max)
+        if (v, w) != (self.v_max, self.w_max):
+            self.v_max, self.w_max = v, w
+            self._limits_changed()
+
+    def resume(self, x, t) -> None:
+        """Plan again from the measured state ``x`` at ``t`` after a hold.
+
+        Forgets the plan and its warm start, not the identification nor what :meth:`set_health`
+        was told (nor :meth:`set_limits`). Flyby: the progress continues from the vehicle's
+        projection on the path near the last progress (never back to the start, never past an
+        inspection point not yet passed). Linger: the rest of the schedule is re-timed from ``t``
+        (the arrivals still to come shift by the time spent since the last step, and later if the
+        leg from where the vehicle is cannot be flown in time; ``schedule.delays``). The next
+        :meth:`step` may be at ``t``. Raises :class:`~qpmpc.errors.InvalidArgumentError` for a bad
+        ``t`` or an ``x`` that is not a usable 13-state.
+        """
+        t = self._check_time(t)
+        x = _check_state_shape(x)
+        problem = _state_problem(x)
+        if problem:
+            raise InvalidArgumentError("x", f"cannot resume from it: {problem}")
+        x = x.copy()
+        x[3:7] /= np.linalg.norm(x[3:7])
+        self.traj.clear()
+        self._resume_mode(x, t)
+        self._t_last = t
 
     def reset(self):
         """Forget the plan, the warm start, the solver's internal state and the health estimate.
@@ -252,15 +354,22 @@ class SequentialMPC:
         self.traj.clear()
         self._u_prev = np.zeros(self.nu)
         self._x_prev = None
+        self._t_prev = self._t_last = self._t_stepped = None
         self.qp_failures = 0
         self.qp_inexact = 0
         if self.estimator is not None:
             self.estimator.reset()
         self.inferred_failed[:] = False
         self.health = self.told_healthy.copy()
+        self._set_fault_model(np.zeros(self.nu), np.ones(self.nu), 1.0, 1.0)
+        self._refresh_bounds()
 
-    def step(self, x, t) -> ControlOutput:
+    def step(self, x, t, u_sent=None) -> ControlOutput:
         """One control step from the measured 13-state ``x`` at time ``t`` [s].
+
+        ``u_sent``: the command really sent since the previous step / observe, when it was not
+        the one that returned (a supervisor's); it is what the identification's residual and the
+        input-rate cost pair with (default: the last command returned or observed).
 
         Raises :class:`~qpmpc.errors.InvalidArgumentError` for a ``t`` that is not a finite real
         number or is earlier than the previous step's, and for an ``x`` that is not 13 real
@@ -273,6 +382,9 @@ class SequentialMPC:
         t_start = time.perf_counter()
         t = self._check_time(t)
         x = _check_state_shape(x)
+        if u_sent is not None:
+            self._u_prev = self._check_command(u_sent, "u_sent")
+        self._t_last = self._t_stepped = t
         problem = _state_problem(x)
         if problem:
             return self._blind_step(t, t_start, SolveResult(SolveStatus.NON_FINITE, message=problem))
@@ -282,17 +394,114 @@ class SequentialMPC:
             info = self._iterate(x, t, t_start, it)
             if isinstance(info, ControlOutput):  # a failed solve: the shifted previous plan
                 return info
-        u0 = np.clip(self.traj.ubar[0, :self.nu], 0.0, self.f_max * self.health)
+        u0 = self._command(self.traj.ubar[0, :self.nu])
         self._u_prev = u0
-        self._x_prev = x.copy()
+        self._x_prev, self._t_prev = x.copy(), t
         return ControlOutput(u0.copy(), self.traj.plan(t, self.dt), info)
 
     def _check_time(self, t) -> float:
         t = argument_number("t", t)
-        if self.traj.t_plan is not None and t < self.traj.t_plan:
-            raise InvalidArgumentError("t", f"time went backwards: {t!r} s after a step at {self.traj.t_plan!r} s "
+        last = self._t_last if self._t_last is not None else self.traj.t_plan
+        if self.traj.t_plan is not None and last is not None:
+            last = max(last, self.traj.t_plan)
+        if last is not None and t < last:
+            raise InvalidArgumentError("t", f"time went backwards: {t!r} s after a step at {last!r} s "
                                             "(call reset() to start again)")
         return t
+
+    def _check_command(self, u, name: str) -> np.ndarray:
+        try:
+            if isinstance(u, (str, bytes)):
+                raise TypeError
+            arr = np.array(u, dtype=float)
+        except (TypeError, ValueError, OverflowError):
+            raise InvalidArgumentError(name, f"expected {self.nu} thruster forces [N], got {u!r}") from None
+        if arr.shape != (self.nu,) or not np.all(np.isfinite(arr)):
+            raise InvalidArgumentError(name, f"expected {self.nu} finite thruster forces [N], got {np.asarray(u).tolist()!r}")
+        if np.any(arr < -1e-9) or np.any(arr > self.f_max + 1e-9):
+            raise InvalidArgumentError(name, f"forces must be within [0, f_max] per thruster, got {arr.tolist()!r}")
+        return np.clip(arr, 0.0, self.f_max)
+
+    # ---- the identification and the planning model it gives ------------------------------------
+    def _pairing(self, t: float) -> float | None:
+        """The residual's span ``t - t_prev`` [s] if the previous measurement pairs with ``t``."""
+        if self.estimator is None or self._x_prev is None or self._t_prev is None:
+            return None
+        gap = t - self._t_prev
+        if not gap > 1e-9 or gap > MAX_RESIDUAL_PERIODS * self.control_dt * (1.0 + 1e-9):
+            return None
+        return gap
+
+    def _identify(self, x: np.ndarray, gap: float, pred) -> bool:
+        """Fold one residual (previous measurement and command -> ``x`` over ``gap``) into the
+        estimate; update the mask and the planning model. True if the planning model changed."""
+        failed = self.estimator.update(self._x_prev, self._u_prev, x, pred=pred, dt=gap)
+        if np.any(failed & ~self.inferred_failed):
+            self.inferred_failed = failed.copy()
+            self.health = self.told_healthy & ~self.inferred_failed
+        changed = self._set_fault_model(*self.estimator.parameters())
+        self._refresh_bounds()
+        return changed
+
+    def _set_fault_model(self, on_force, scale, mass_scale, inertia_scale) -> bool:
+        """Plan with the identified vehicle: the thrust scales in ``B``, the mass and inertia
+        factors in the model, the stuck-on forces as fixed inputs. Rebuilt only when a member
+        appears or goes, or a value moves by more than :data:`FAULT_MODEL_TOL`."""
+        on_force = np.asarray(on_force, dtype=float)
+        scale = np.asarray(scale, dtype=float)
+        key = (tuple(np.flatnonzero(on_force > 0)), tuple(np.flatnonzero(scale != 1.0)), mass_scale != 1.0, inertia_scale != 1.0)
+
+        def moved(a, b):
+            return np.any(np.abs(np.asarray(a) - np.asarray(b)) > FAULT_MODEL_TOL * np.maximum(np.abs(b), 1e-9))
+
+        if key == self._fault_key and not (moved(on_force, self.stuck_on_force) or moved(scale, self.thrust_scale)
+                                           or moved(mass_scale, self.mass_scale) or moved(inertia_scale, self.inertia_scale)):
+            return False
+        self._fault_key = key
+        self.stuck_on_force = on_force.copy()
+        self.thrust_scale = scale.copy()
+        self.mass_scale, self.inertia_scale = float(mass_scale), float(inertia_scale)
+        nominal = not (any(key[:2]) or key[2] or key[3])
+        if nominal:
+            self.plan_dyn = self.dyn
+        else:
+            m = self.dyn.model
+            self.plan_dyn = Dynamics(RigidBodyModel(m.mass * self.mass_scale, np.asarray(m.inertia) * self.inertia_scale,
+                                                    np.asarray(m.allocation) * self.thrust_scale[None, :]), self.dt)
+        self.traj.dyn = self.plan_dyn
+        self._on_fault_model()
+        return True
+
+    def _on_fault_model(self) -> None:
+        """Hook: the planning model changed (the costs' weights may depend on it)."""
+
+    def _refresh_bounds(self) -> None:
+        """The thrust bounds the QP plans with: ``[0, f_max]`` for a usable thruster, ``[0, 0]``
+        for one known or identified off, ``[F, F]`` for one identified stuck on at ``F`` (its
+        wrench is known and cannot be commanded away: a fixed input, so its cost terms are
+        constant and do not shape the plan)."""
+        hi = self.f_max * self.health
+        lo = np.zeros(self.nu)
+        on = self.stuck_on_force > 0
+        hi[on] = lo[on] = self.stuck_on_force[on]
+        self._u_lo, self._u_hi = lo, hi
+        tr = self.traj
+        if tr.ubar is not None:
+            np.clip(tr.ubar[:, :self.nu], lo, hi, out=tr.ubar[:, :self.nu])
+
+    @property
+    def degraded(self) -> bool:
+        """True once the plan uses fewer or different thrusters than the nominal vehicle's."""
+        return bool(np.any(~self.health) or np.any(self.stuck_on_force > 0) or np.any(self.thrust_scale != 1.0))
+
+    def _command(self, u_plan: np.ndarray) -> np.ndarray:
+        """The command sent for the plan's first input: within ``[0, f_max]``, 0 for a thruster
+        planned without, and 0 for one stuck on (its force is the plan's fixed input, not a
+        command). A scaled thruster's planned input is already its command (the scale is in
+        the plan's ``B``), so it delivers what the plan assumed."""
+        u = np.clip(u_plan, 0.0, self.f_max * self.health)
+        u[self.stuck_on_force > 0] = 0.0
+        return u
 
     # ---- one step ------------------------------------------------------------------------------
     def _shift(self, x: np.ndarray, t: float) -> None:
@@ -301,12 +510,13 @@ class SequentialMPC:
         if tr.xbar is not None and t - tr.t_plan > self._knot_times[-1]:
             # a jump past the plan's end: nothing of the old plan is left to shift (and shifting
             # would integrate once per knot of the gap). Start again from the reference, keeping
-            # the health estimate; no residual across the gap.
+            # the health estimate; no residual across the gap (_pairing: too long), unless observe()
+            # kept the pairing fresh.
             tr.clear()
-            self._x_prev = None
             tr.start(self._restart_guess(x, t), t)
         elif tr.xbar is None:
             tr.start(self._initial_guess(x, t), t)
+            self._refresh_bounds()
         else:
             tr.shift_warm_start(tr.shift(t))
 
@@ -318,13 +528,14 @@ class SequentialMPC:
         xb, ub = tr.xbar, tr.ubar
         # on the first iteration also the one-step prediction of the measured state from the
         # previous measurement and command (for the thruster health estimate)
-        predict = it == 0 and self.estimator is not None and self._x_prev is not None
-        xf_all, Ak, Bk = tr.linearize((self._x_prev, self._u_prev) if predict else None)
-        if predict:
-            failed = self.estimator.update(self._x_prev, self._u_prev, x, pred=xf_all[N + 1])
-            if np.any(failed & ~self.inferred_failed):
-                self.inferred_failed = failed.copy()
-                self.health = self.health & ~failed
+        # (the batched prediction is the nominal model's: only while the plan uses it, over one period)
+        gap = self._pairing(t) if it == 0 else None
+        batched = gap is not None and self.plan_dyn is self.dyn and abs(gap - self.control_dt) <= 1e-6 * self.control_dt
+        xf_all, Ak, Bk = tr.linearize((self._x_prev, self._u_prev) if batched else None)
+        if gap is not None and self._identify(x, gap, xf_all[N + 1] if batched else None):
+            # the planning model changed: linearize with it (inputs projected on its bounds)
+            xf_all, Ak, Bk = tr.linearize(None)
+            xb, ub = tr.xbar, tr.ubar
         tk = t + self._knot_times[1:]
         ref = self.cost.reference(tk)
         # every error state of the step in one call: the initial-state error x (-) xbar_0, the
@@ -335,7 +546,8 @@ class SequentialMPC:
             E = state_error(np.concatenate([x[None], xf_all[:N], xb[1:]]), np.concatenate([xb, ref]))
         tl1 = time.perf_counter()
         ctx = StepContext(t, tk, x, xb, ub, xb[1:, 0:3], Ak, Bk, E, tr.sbar,
-                          self._s_measured(x) if self.n_s else None, self.health, self._u_prev)
+                          self._s_measured(x) if self.n_s else None, self.health, self._u_prev,
+                          self._u_lo, self._u_hi)
         for c in self.constraints:
             c.update(ctx)
         Px = self.cost.update(ctx)
@@ -363,7 +575,7 @@ class SequentialMPC:
             # rows: a usable, suboptimal plan. Not solved to tolerance, so it still counts.
             self.qp_failures += 1
             self.qp_inexact += 1
-        tr.read_back(z, y, self.f_max * self.health)
+        tr.read_back(z, y, self._u_hi, self._u_lo)
         smax = z[self.layout.slack_slice].reshape(N, self.layout.n_slack).max(axis=0)
         slack = {g: max(float(smax[i]), 0.0) for i, g in enumerate(self._slack_groups)}
         for c in self._reporting:
@@ -391,11 +603,12 @@ class SequentialMPC:
         info = StepInfo(res, True, {g: float("nan") for g in self._slack_groups}, 1e3 * lin_s, 1e3 * build_s, total, 1,
                         believed_failed=self.believed_failed)
         self._x_prev = None if x is None else x.copy()
+        self._t_prev = t
         if tr.xbar is None:  # nothing to fall back on yet: no thrust
             self._u_prev = np.zeros(self.nu)
             return ControlOutput(np.zeros(self.nu), Plan(t, self.dt, np.full((self.N + 1, 13), np.nan),
                                                          np.zeros((self.N, self.nu)), offsets=self._knot_times.copy()), info)
-        u0 = np.clip(np.nan_to_num(tr.ubar[0, :self.nu], nan=0.0), 0.0, self.f_max * self.health)
+        u0 = self._command(np.nan_to_num(tr.ubar[0, :self.nu], nan=0.0))
         self._u_prev = u0
         return ControlOutput(u0.copy(), tr.plan(t, self.dt), info)
 
@@ -431,6 +644,12 @@ class SequentialMPC:
         _, seg, _ = self.path.distance(pbar)
         return seg
 
+    def _limits_changed(self) -> None:
+        """Hook: :meth:`set_limits` changed ``v_max`` / ``w_max`` (the boxes read them each step)."""
+
+    def _resume_mode(self, x: np.ndarray, t: float) -> None:
+        """Hook of :meth:`resume`: the mode's own state (progress, schedule) after the plan is cleared."""
+
     # ---- the plan's state under its historical names (tests and tools read them) ---------------
     _xbar = property(lambda self: self.traj.xbar, lambda self, v: setattr(self.traj, "xbar", v))
     _ubar = property(lambda self: self.traj.ubar, lambda self, v: setattr(self.traj, "ubar", v))
@@ -439,6 +658,12 @@ class SequentialMPC:
     _z_prev = property(lambda self: self.traj.z_prev)
     _maskA = property(lambda self: self._dyn_rows.maskA)
     _maskB = property(lambda self: self._dyn_rows.maskB)
+
+
+def _copy_schedule(sch):
+    import copy
+
+    return copy.copy(sch)
 
 
 def _check_state_shape(x) -> np.ndarray:
@@ -472,7 +697,67 @@ class LingerMPC(SequentialMPC):
         _check_mission(mission)
         self.schedule = LingerSchedule(mission)
         self._leg_cache: tuple[np.ndarray | None, np.ndarray | None] = (None, None)
+        # the mission point each point of the current schedule is (-1: where a resume started),
+        # and the latest scheduled arrival of every mission point (for the per-leg delays)
+        self._sched_index = list(range(len(mission.points)))
+        self._arrivals = np.array(self.schedule.arrivals, dtype=float)
         super().__init__(mission, control_rate_hz, settings, **kw)
+
+    def _resume_mode(self, x, t):
+        """Re-time the rest of the schedule from ``t``.
+
+        The hold began at the last step. The point the vehicle was flying to (or lingering at)
+        is the target: flown to from where the vehicle is, asked to arrive at its scheduled time
+        plus the delay (later if that leg cannot be flown in time within the current limits); a
+        linger interrupted by the hold is finished after it. Every later arrival shifts by the
+        delay too. ``schedule.delays`` stays one number per mission leg: the growth of the
+        arrival's lateness over the leg, so ``total_delay`` is the last arrival's lateness."""
+        from .mission import InspectionPoint, Limits
+        from .reference import LingerSchedule
+
+        sch = self.schedule
+        t_hold = self._t_stepped if self._t_stepped is not None else t
+        delay = max(t - t_hold, 0.0)
+        nleg = len(sch.legs)
+        th = np.array([t_hold])
+        li = int(sch.leg_index(th)[0])
+        pts, idx = sch.points, self._sched_index
+        if t_hold < sch.legs[0].t_dep:
+            target, remaining = 0, sch.legs[0].t_dep - t_hold
+        elif bool(sch.holding(th, np.array([li]))[0]):
+            target = li + 1
+            remaining = (sch.legs[li + 1].t_dep if li + 1 < nleg else sch.t_end) - t_hold
+        else:
+            target, remaining = li + 1, None
+        p = pts[target]
+        if remaining is None and float(np.linalg.norm(x[0:3] - p.r)) < 1e-3:
+            remaining = p.t_l  # on the point already: just linger
+        if remaining is not None:
+            remaining = max(float(remaining), 0.0)
+            new_pts = [InspectionPoint(t, remaining, p.r, p.q, p.r_in)]
+            new_idx = [idx[target]]
+        else:
+            new_pts = [InspectionPoint(t, 0.0, x[0:3], x[3:7], p.r_in),
+                       InspectionPoint(sch.arrivals[target] + delay, p.t_l, p.r, p.q, p.r_in)]
+            new_idx = [-1, idx[target]]
+        for k in range(target + 1, len(pts)):
+            q = pts[k]
+            new_pts.append(InspectionPoint(sch.arrivals[k] + delay, q.t_l, q.r, q.q, q.r_in))
+            new_idx.append(idx[k])
+        if len(new_pts) < 2:
+            # lingering at the last point: only the end moves
+            new = _copy_schedule(sch)
+            new.t_end = t + remaining
+        else:
+            new = LingerSchedule(self.mission, points=new_pts, limits=Limits(self.v_max, self.w_max))
+            for k, m in enumerate(new_idx):
+                if m >= 0 and not (k == 0 and remaining is not None):  # a point already reached keeps its arrival
+                    self._arrivals[m] = new.arrivals[k]
+        lateness = self._arrivals - np.array([q.t for q in self.mission.points])
+        new.delays = tuple(float(d) for d in np.diff(lateness))
+        self.schedule = new
+        self._sched_index = new_idx if len(new_pts) >= 2 else idx
+        self._leg_cache = (None, None)
 
     def _cost(self) -> Cost:
         return LingerTracking(self.settings, self._reference_states)

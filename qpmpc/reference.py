@@ -47,11 +47,14 @@ class LingerSchedule:
         a_ref: acceleration of the reference profile [m/s^2] (well below what the thrusters give).
         speed_factor: fraction of the speed limit along each leg the reference may use.
         rate_factor: fraction of ``w_max`` the reference body rate may use.
+        points, limits: fly these points with these limits instead of the mission's (a re-timed
+            rest of the schedule, :meth:`LingerMPC.resume <qpmpc.mpc.LingerMPC>`).
     """
 
-    def __init__(self, mission: Mission, *, a_ref: float = 0.03, speed_factor: float = 0.85, rate_factor: float = 0.7):
-        pts = mission.points
-        lim = mission.limits
+    def __init__(self, mission: Mission, *, a_ref: float = 0.03, speed_factor: float = 0.85, rate_factor: float = 0.7,
+                 points=None, limits=None):
+        pts = mission.points if points is None else tuple(points)
+        lim = mission.limits if limits is None else limits
         self.points = pts
         legs: list[Leg] = []
         delays = []

@@ -176,10 +176,10 @@ class Trajectory:
         self.x_ext = xf_all[N]
         return xf_all, A_all[:N], B_all[:N]
 
-    def read_back(self, z: np.ndarray, y: np.ndarray, u_high: np.ndarray) -> None:
+    def read_back(self, z: np.ndarray, y: np.ndarray, u_high: np.ndarray, u_low=0.0) -> None:
         """Take the QP's solution: the N + 1 knots and, corrected to first order for the new last
         knot and input, the extension past the end, retracted in one call; thrusts clipped to
-        ``[0, u_high]``. The solution becomes the next warm start's source."""
+        ``[u_low, u_high]``. The solution becomes the next warm start's source."""
         lay = self.lay
         N, nu, nd = self.N, self.nu, lay.nd
         xb, ub = self.xbar, self.ubar
@@ -193,7 +193,7 @@ class Trajectory:
         self.xbar = Xn[:N + 1]
         self.x_ext = Xn[N + 1]
         self.ubar = ub + dU
-        np.clip(self.ubar[:, :nu], 0.0, u_high, out=self.ubar[:, :nu])
+        np.clip(self.ubar[:, :nu], u_low, u_high, out=self.ubar[:, :nu])
         if self.sbar is not None:
             self.sbar = self.sbar + dX[:, NDX]
         self.z_prev, self.y_prev = z, y

@@ -51,6 +51,8 @@ class StepContext:
             ``f(xbar_k, ubar_k) (-) xbar_{k+1}``, then (linger) ``xbar_k (-) ref_k`` for k = 1..N.
         sbar: the plan's progress (flyby; None in linger mode); s0: the measured progress anchor.
         health: the thruster mask the QP plans with; u_prev: the last applied command.
+        u_low, u_high: ``(nu,)`` bounds of the planned thrusts (None: ``0`` and ``f_max * health``);
+            a thruster identified stuck on at ``F`` has both at ``F`` (a known, fixed input).
     """
 
     t: float
@@ -66,6 +68,8 @@ class StepContext:
     s0: float | None
     health: np.ndarray
     u_prev: np.ndarray
+    u_low: np.ndarray | None = None
+    u_high: np.ndarray | None = None
 
 
 class Constraint:

@@ -1,4 +1,5 @@
-"""Thrust bounds (hard): ``0 <= ubar + du <= f_max * health``, and the flyby progress speed's."""
+"""Thrust bounds (hard): ``0 <= ubar + du <= f_max * health`` (a thruster identified stuck on at
+``F``: ``ubar + du = F``, a known input), and the flyby progress speed's."""
 
 from __future__ import annotations
 
@@ -41,7 +42,12 @@ class InputBounds(Constraint):
     def update(self, ctx: StepContext) -> None:
         nu = self._nu
         lo, hi = self._lo, self._hi
-        hi[:, :nu] = self.f_max * ctx.health
+        if ctx.u_high is None:
+            hi[:, :nu] = self.f_max * ctx.health
+            lo[:, :nu] = 0.0
+        else:
+            hi[:, :nu] = ctx.u_high
+            lo[:, :nu] = ctx.u_low
         if self.speed_bounds is not None:
             lo[:, nu], hi[:, nu] = self.speed_bounds(ctx)
         np.subtract(lo, ctx.ub, out=self._l)

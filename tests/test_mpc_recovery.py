@@ -1,0 +1,293 @@
+"""The controller interface a recovery supervisor uses (issue 12): observe() while the MPC is not
+stepped, the identification passthroughs, set_limits() and resume() after a hold."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qpmpc.dynamics import Dynamics, RigidBodyModel
+from qpmpc.errors import InvalidArgumentError
+from qpmpc.flyby import FlybyMPC, FlybySettings
+from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
+from qpmpc.mpc import LingerMPC, MPCSettings
+from qpmpc.station import Body, Ellipsoid, Sphere, Station
+from sim.bench import start_state
+
+IDENT = np.array([0.0, 0.0, 0.0, 1.0])
+DT = 0.1
+
+
+@pytest.fixture(scope="module")
+def short_mission(ref_vehicle):
+    """A sphere station (radius 1 m) and two points 0.6 m apart, arrival at t = 8 s."""
+    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
+    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.5), InspectionPoint(8.0, 0.0, [3.0, 0.6, 0.0], IDENT, 0.5))
+    return Mission("short", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+
+
+@pytest.fixture(scope="module")
+def three_points(ref_vehicle):
+    """Three points on an L (1.2 m, then 1.2 m), for flyby progress and linger re-timing."""
+    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
+    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.5),
+           InspectionPoint(15.0, 3.0, [3.0, 1.2, 0.0], IDENT, 0.5),
+           InspectionPoint(35.0, 2.0, [3.0, 1.2, 1.2], IDENT, 0.5))
+    return Mission("ell", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+
+
+def _plant(mission):
+    return Dynamics(RigidBodyModel.from_vehicle(mission.vehicle), DT)
+
+
+def _excite(n, k, f):
+    """A command that fires one opposed-ish pattern: thruster k % n at f (a fallback's)."""
+    u = np.zeros(n)
+    u[k % n] = f
+    return u
+
+
+# ---------------------------------------------------------------------------------------------
+# observe
+# ---------------------------------------------------------------------------------------------
+def test_observe_identifies_a_fault_while_the_mpc_is_not_stepped(short_mission):
+    """The fallback flies (the MPC is not stepped) and commands thrusters 2 and 5 in turn; 2 is
+    stuck off: observe() folds the residuals in and the controller names it."""
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    plant = _plant(short_mission)
+    x = start_state(short_mission)
+    ctrl.observe(x, 0.0, np.zeros(ctrl.nu))
+    for k in range(1, 30):
+        u = _excite(ctrl.nu, 2 + 3 * (k % 2), 0.3)  # sent over [t_{k-1}, t_k)
+        delivered = u.copy()
+        delivered[2] = 0.0
+        x = plant.step(x, delivered)
+        ctrl.observe(x, DT * k, u)
+    assert ctrl.fault_estimate == {"2": "off"}, ctrl.fault_estimate
+    assert ctrl.believed_failed == (2,)
+    mask = ctrl.needs_excitation()
+    assert mask.dtype == bool and mask.shape == (ctrl.nu,) and not mask[2] and not mask[5]
+    # the next step plans without it
+    out = ctrl.step(x, 3.0)
+    assert out.u[2] == 0.0 and np.all(out.plan.inputs[:, 2] == 0.0)
+
+
+@pytest.mark.parametrize("pattern", [lambda k: k % 2 == 0, lambda k: k < 10 or k > 25, lambda k: k % 3 == 0])
+def test_no_stale_pairing_between_steps_and_observes(short_mission, pattern):
+    """Observe gets the command sent over the period just ended; a step after an observe pairs
+    the last observed state with the command sent since, given as ``u_sent``. On a perfect plant
+    nothing is identified and no thruster is masked (a stale pairing shows as faults)."""
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    plant = _plant(short_mission)
+    x = start_state(short_mission)
+    u_prev = np.zeros(ctrl.nu)  # the command sent over the period just ended
+    rng = np.random.default_rng(11)
+    for k in range(60):
+        t = DT * k
+        if pattern(k):
+            u_next = ctrl.step(x, t, u_sent=u_prev).u
+        else:
+            ctrl.observe(x, t, u_prev)
+            u_next = rng.uniform(0.0, 0.4, ctrl.nu) * (rng.random(ctrl.nu) < 0.3)  # a supervisor's
+        u_prev = u_next
+        x = plant.step(x, u_next)
+    assert ctrl.estimator.identifier.rows > 0 and ctrl.estimator.H.diagonal().max() > 9.0
+    assert ctrl.fault_estimate == {}
+    assert ctrl.believed_failed == ()
+
+
+def test_observe_at_irregular_gaps_uses_the_real_span(short_mission):
+    """Measurements two periods apart (the command held over both) pair with their real span."""
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    x = start_state(short_mission)
+    rng = np.random.default_rng(3)
+    m = RigidBodyModel.from_vehicle(short_mission.vehicle)
+    plant = Dynamics(m, 2 * DT)
+    ctrl.observe(x, 0.0, np.zeros(ctrl.nu))
+    for k in range(1, 40):
+        u = rng.uniform(0.0, 0.5, ctrl.nu) * (rng.random(ctrl.nu) < 0.4)
+        x = plant.step(x, u)
+        ctrl.observe(x, 2 * DT * k, u)
+    assert ctrl.estimator.H.diagonal().min() > 9.0   # every thruster informed
+    assert ctrl.fault_estimate == {}
+
+
+def test_a_step_at_the_time_of_an_observe_forms_no_second_residual(short_mission):
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    x = start_state(short_mission)
+    ctrl.observe(x, 0.0, np.zeros(ctrl.nu))
+    x1 = _plant(short_mission).step(x, np.full(ctrl.nu, 0.2))
+    ctrl.observe(x1, DT, np.full(ctrl.nu, 0.2))
+    k = ctrl.estimator.identifier._k
+    ctrl.step(x1, DT)
+    assert ctrl.estimator.identifier._k == k
+
+
+def test_observe_refuses_bad_arguments(short_mission):
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    x = start_state(short_mission)
+    ctrl.step(x, 1.0)
+    for bad, name in ((np.zeros(3), "u_sent"), (np.full(ctrl.nu, np.nan), "u_sent"), (np.full(ctrl.nu, -0.1), "u_sent"),
+                      (np.full(ctrl.nu, 9.0), "u_sent"), ("abc", "u_sent")):
+        with pytest.raises(InvalidArgumentError, match=name):
+            ctrl.observe(x, 1.1, bad)
+    with pytest.raises(InvalidArgumentError, match="t"):
+        ctrl.observe(x, 0.5, np.zeros(ctrl.nu))     # before the step
+    with pytest.raises(InvalidArgumentError, match="x"):
+        ctrl.observe(np.zeros(5), 1.2, np.zeros(ctrl.nu))
+    bad_q = x.copy()
+    bad_q[3:7] = 0.0
+    ctrl.observe(bad_q, 1.3, np.zeros(ctrl.nu))       # a sensor fault: not paired, no error
+    assert ctrl._x_prev is None
+
+
+# ---------------------------------------------------------------------------------------------
+# set_limits
+# ---------------------------------------------------------------------------------------------
+@pytest.mark.parametrize("kw", [{"v_max": 0.0}, {"v_max": -0.1}, {"v_max": float("nan")}, {"v_max": 0.5},
+                                {"w_max": float("inf")}, {"w_max": 0.2}, {"v_max": "0.1"}, {"w_max": True}])
+def test_set_limits_refuses_bad_values(short_mission, kw):
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    with pytest.raises(InvalidArgumentError, match=next(iter(kw))):
+        ctrl.set_limits(**kw)
+    assert ctrl.limits == (0.2, 0.1)
+
+
+def test_set_limits_bounds_the_boxes_and_the_flyby_progress_speed(three_points):
+    mission = Mission("ell-f", Mode.FLYBY, three_points.points, three_points.station, three_points.vehicle, three_points.limits)
+    ctrl = FlybyMPC(mission, 10.0, FlybySettings(horizon=10))
+    assert ctrl.bpath.speed_limit(np.linspace(0, ctrl.path_length, 50)).max() > 0.1
+    ctrl.set_limits(v_max=0.06)
+    assert ctrl.limits == (0.06, 0.1)
+    ctrl.set_limits(w_max=0.05)
+    assert ctrl.limits == (0.06, 0.05)          # None keeps the other
+    s = np.linspace(0, ctrl.path_length, 400)   # the box is per component: along the tangent
+    assert np.max(ctrl.bpath.speed_limit(s) * np.max(np.abs(ctrl.bpath.tangent(s)), axis=1)) <= 0.06 + 1e-12
+    plant = _plant(mission)
+    x = start_state(mission)
+    vmax_seen = 0.0
+    for k in range(150):
+        out = ctrl.step(x, DT * k)
+        assert np.all(out.plan.progress[1:] - out.plan.progress[:-1] <= 0.06 * ctrl.knot_dt + 1e-6)
+        x = plant.step(x, out.u)
+        vmax_seen = max(vmax_seen, float(np.max(np.abs(x[7:10]))))
+    assert 0.03 < vmax_seen <= 0.06 + 0.005
+    v, w = ctrl._box_limits(np.zeros(3))
+    assert np.all(v <= 0.06) and np.all(w == 0.05)
+
+
+# ---------------------------------------------------------------------------------------------
+# resume
+# ---------------------------------------------------------------------------------------------
+def _flyby(three_points):
+    mission = Mission("ell-f", Mode.FLYBY, three_points.points, three_points.station, three_points.vehicle, three_points.limits)
+    return mission, FlybyMPC(mission, 10.0, FlybySettings(horizon=10))
+
+
+def test_flyby_resume_continues_from_the_vehicle_on_the_path(three_points):
+    mission, ctrl = _flyby(three_points)
+    plant = _plant(mission)
+    x = start_state(mission)
+    k = 0
+    while ctrl._s_anchor < 0.8:
+        out = ctrl.step(x, DT * k)
+        x = plant.step(x, out.u)
+        k += 1
+    s_before = ctrl._s_anchor
+    # a hold: the vehicle is stopped where it is (the fallback), observed for 5 s
+    x[7:13] = 0.0
+    for j in range(50):
+        ctrl.observe(x, DT * (k + j), np.zeros(ctrl.nu))
+    t = DT * (k + 50)
+    ctrl.resume(x, t)
+    out = ctrl.step(x, t)
+    s_proj = ctrl._s_anchor
+    assert abs(s_proj - s_before) < 0.1 and s_proj > 0.6, (s_before, s_proj)
+    assert out.plan.progress[0] == pytest.approx(s_proj)
+    assert ctrl._t_plan == t
+
+
+def test_flyby_resume_never_skips_a_point_not_yet_passed(three_points):
+    """The vehicle stopped near the route's end before passing point 1: the progress stays at or
+    before point 1 (it is flown to first), and never goes back to the start."""
+    mission, ctrl = _flyby(three_points)
+    x = start_state(mission)
+    ctrl.step(x, 0.0)
+    ctrl._s_anchor = 0.5
+    x2 = x.copy()
+    x2[0:3] = [3.0, 1.2, 1.1]                      # near the last point (not yet passed point 1)
+    ctrl.resume(x2, 1.0)
+    ctrl.step(x2, 1.0)
+    s1 = float(ctrl.bpath.s_points[1])
+    assert 0.5 - 1e-9 <= ctrl._s_anchor <= s1 + 1e-9
+    # far behind the last progress: not back to the start either
+    ctrl._s_anchor = 1.5
+    x3 = x.copy()
+    ctrl.resume(x3, 2.0)
+    assert ctrl._s_anchor >= 0.5 - 1e-9
+
+
+def test_resume_forgets_the_plan_not_the_identification(short_mission):
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    h = np.ones(ctrl.nu, bool)
+    h[4] = False
+    ctrl.set_health(h)
+    ctrl.inferred_failed[6] = True
+    ctrl.health[6] = False
+    x = start_state(short_mission)
+    ctrl.step(x, 0.0)
+    ctrl.step(x, 0.1)
+    k_before = ctrl.estimator.identifier._k
+    ctrl.resume(x, 2.0)
+    assert ctrl._xbar is None and ctrl.traj.z_prev is None
+    assert ctrl.believed_failed == (4, 6) and ctrl.estimator.identifier._k == k_before
+    with pytest.raises(InvalidArgumentError, match="t"):
+        ctrl.resume(x, 1.0)
+    bad = x.copy()
+    bad[3:7] = np.nan
+    with pytest.raises(InvalidArgumentError, match="x"):
+        ctrl.resume(bad, 3.0)
+
+
+def test_linger_resume_retimes_the_rest_of_the_schedule(three_points):
+    ctrl = LingerMPC(three_points, 10.0, MPCSettings(horizon=10))
+    sch0 = ctrl.schedule
+    plant = _plant(three_points)
+    x = start_state(three_points)
+    for k in range(60):                       # 6 s into leg 0 (arrival at 15 s)
+        out = ctrl.step(x, DT * k)
+        x = plant.step(x, out.u)
+    t_hold = DT * 59
+    x[7:13] = 0.0
+    t = t_hold + 7.0                          # held 7 s
+    ctrl.resume(x, t)
+    sch = ctrl.schedule
+    assert sch is not sch0
+    # the point being flown to and every later one arrive (at least) 7 s later
+    assert sch.arrivals[1] >= sch0.arrivals[1] + 7.0 - 1e-9
+    assert sch.arrivals[-1] >= sch0.arrivals[-1] + 7.0 - 1e-9
+    assert sch.t_end >= sch0.t_end + 7.0 - 1e-9
+    # the reference starts where the vehicle is, at rest
+    ref = sch.states(np.array([t]))[0]
+    np.testing.assert_allclose(ref[0:3], x[0:3], atol=1e-9)
+    # one delay per mission leg, summing to the last arrival's lateness
+    assert len(sch.delays) == 2 and sch.total_delay == pytest.approx(sch.arrivals[-1] - three_points.points[-1].t)
+    assert sch.delays[0] >= 7.0 - 1e-9
+    # it flies on and gets there
+    for k in range(400):
+        out = ctrl.step(x, t + DT * k)
+        x = plant.step(x, out.u)
+    assert np.linalg.norm(x[0:3] - three_points.points[-1].r) < 0.05
+
+
+def test_linger_resume_during_a_linger_finishes_it(three_points):
+    ctrl = LingerMPC(three_points, 10.0, MPCSettings(horizon=10))
+    sch0 = ctrl.schedule
+    x = start_state(three_points)
+    x[0:3] = three_points.points[1].r
+    t_hold = sch0.arrivals[1] + 1.0           # 1 s into the 3 s linger at point 1
+    ctrl.step(x, t_hold)
+    ctrl.resume(x, t_hold + 4.0)
+    sch = ctrl.schedule
+    assert sch.legs[0].t_dep == pytest.approx(t_hold + 4.0 + 2.0)   # the 2 s left of the linger
+    assert sch.arrivals[-1] >= sch0.arrivals[-1] + 4.0 - 1e-9
