@@ -64,12 +64,19 @@ class InspectionPoint:
         object.__setattr__(self, "r_in", ranged("r_in", self.r_in, ranges.SIZE))
 
 
+#: the QP backends a mission may ask for (qpmpc.settings.SOLVERS; that module imports this one)
+MISSION_SOLVERS = ("osqp", "piqp", "clarabel")
+
+
 @dataclass(frozen=True)
 class Mission:
     """A checked mission: points in order, the station, the vehicle, the mode and the limits.
 
     ``targets`` names the station bodies this mission inspects (for camera coverage); empty by
-    default.
+    default. ``solver`` is the QP backend the mission asks for (``MPCSettings.solver``: "osqp",
+    "piqp" or "clarabel"; a mission file's ``controller: {solver: ...}``), None for the
+    controller settings' default; the sim's controller factories (``qpmpc fly``, ``qpmpc bench``)
+    apply it, a controller built directly takes its settings as given.
     """
 
     name: str
@@ -79,6 +86,7 @@ class Mission:
     vehicle: Vehicle
     limits: Limits
     targets: tuple[str, ...] = ()
+    solver: str | None = None
 
     def __post_init__(self):
         try:
@@ -99,6 +107,8 @@ class Mission:
             if t in targets[:i]:
                 raise InvalidModelError(f"targets[{i}]", f"{t!r} is named twice")
         object.__setattr__(self, "targets", targets)
+        if self.solver is not None and self.solver not in MISSION_SOLVERS:
+            raise InvalidModelError("controller.solver", f"expected one of {', '.join(MISSION_SOLVERS)}, got {self.solver!r}")
         pts = tuple(self.points)
         object.__setattr__(self, "points", pts)
         for i, p in enumerate(pts):
@@ -142,4 +152,4 @@ class Mission:
         return float(np.sum(np.linalg.norm(np.diff(self.positions, axis=0), axis=1)))
 
     def with_mode(self, mode: Mode | str) -> Mission:
-        return Mission(self.name, Mode(mode), self.points, self.station, self.vehicle, self.limits, self.targets)
+        return Mission(self.name, Mode(mode), self.points, self.station, self.vehicle, self.limits, self.targets, self.solver)

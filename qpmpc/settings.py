@@ -10,7 +10,7 @@ import numpy as np
 from ._checks import argument_number
 from .errors import InvalidArgumentError
 from .geometry import TUBE_REACH
-from .mission import Mission
+from .mission import MISSION_SOLVERS, Mission
 
 #: knot spacing [s] when ``MPCSettings.dt`` is None (the horizon's length is N times this)
 DEFAULT_KNOT_DT = 0.1
@@ -18,6 +18,8 @@ DEFAULT_KNOT_DT = 0.1
 #: tests/test_mpc_api.py); the knots keep their spacing, the rate only sets how often it solves
 MIN_RATE_HZ = 1.0
 MAX_RATE_HZ = 200.0
+#: the QP backends ``MPCSettings.solver`` names (qpmpc/solvers.py); "piqp" needs the optional piqp package
+SOLVERS = MISSION_SOLVERS
 
 
 @dataclass(frozen=True)
@@ -58,7 +60,11 @@ class MPCSettings:
         max_iter, time_limit: per-solve guards of the backend (time in s, 0 = none). The
             iteration budget is the deterministic stand-in for the step's deadline (about 50 ms
             of OSQP at N = 20 here); a solve that exhausts it is a failed step.
-        solver: "osqp" or "clarabel".
+        solver: the QP backend: "osqp" (the default: fastest on nominal steps, warm-started),
+            "piqp" (interior point, optional package: a few more milliseconds a step but 12 to 20
+            iterations whatever the fault or binding keep-out; no time limit, ``time_limit``
+            must be 0) or "clarabel" (a rebuilt-every-step cross-check). A mission file chooses
+            it with ``controller: {solver: piqp}`` (docs/files.md).
         osqp_rho: OSQP's initial ADMM step ``rho`` (``solver_settings`` may override it). Few
             solves here reach OSQP's first rho adaptation (50 iterations), so the initial value is
             the one used: 0.5 takes the reference linger flight from 35 to 25 iterations a step
@@ -130,8 +136,10 @@ def _check_settings(st, ranges: dict) -> None:
                         high=MAX_HORIZON if f == "horizon" else None)
     if st.dt is not None:
         argument_number(f"{name}.dt", st.dt, low=0.0, low_open=True)
-    if st.solver not in ("osqp", "clarabel"):
-        raise InvalidArgumentError(f"{name}.solver", f"expected 'osqp' or 'clarabel', got {st.solver!r}")
+    if st.solver not in SOLVERS:
+        raise InvalidArgumentError(f"{name}.solver", f"expected one of {', '.join(map(repr, SOLVERS))}, got {st.solver!r}")
+    if st.solver == "piqp" and st.time_limit:
+        raise InvalidArgumentError(f"{name}.time_limit", "PIQP takes no time limit (0 = none); its guard is max_iter")
     if not isinstance(st.solver_settings, dict):
         raise InvalidArgumentError(f"{name}.solver_settings", f"expected a dict, got {st.solver_settings!r}")
     if not isinstance(st.estimate_health, (bool, np.bool_)):

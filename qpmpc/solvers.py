@@ -1,7 +1,10 @@
-"""QP backends behind one interface: OSQP (warm-started, fixed pattern) and Clarabel (via qpsolvers).
+"""QP backends behind one interface: OSQP (warm-started, fixed pattern), PIQP (interior point,
+fixed pattern) and Clarabel (via qpsolvers).
 
 A backend is set up once with a :class:`~qpmpc.qp.QPData` and then, each step, told the new
 values. OSQP keeps its factorization workspace and only receives ``update(q, l, u, Px, Ax)``;
+PIQP (``MPCSettings.solver = "piqp"``, an optional dependency) keeps its sparse solver and
+receives the same values split into its form (equality rows, two-sided rows, variable bounds);
 Clarabel (an interior-point method, no warm start) is rebuilt from the same data each solve and
 serves as an independent cross-check.
 
@@ -29,6 +32,7 @@ import time
 import warnings
 
 import numpy as np
+import scipy.sparse as sp
 
 from .errors import SolverError
 from .plan import SolveResult, SolveStatus
@@ -50,6 +54,11 @@ OSQP_PRIVATE_API_VERSIONS = ("1.",)
 #: OSQP's status when it caught SIGINT itself during the solve ("interrupted"): never a solver
 #: failure, always re-raised as KeyboardInterrupt (osqp 1.x: ``OSQP_SIGINT`` = 10)
 OSQP_SIGINT = 10
+
+#: OSQP's own initial rho when the settings give none
+OSQP_DEFAULT_RHO = 0.1
+#: whether OsqpBackend puts rho back to its initial value after a solve that adapted it
+DEFAULT_RESET_RHO = True
 
 DEFAULT_OSQP_SETTINGS = dict(
     eps_abs=1e-4,
@@ -97,7 +106,15 @@ class OsqpBackend:
         import osqp
 
         self.qp = qp
+        settings = dict(settings)
+        #: ours, not OSQP's: put rho back to its initial value before a solve when the previous
+        #: solve adapted it (module doc, "rho across solves")
+        self.reset_rho = bool(settings.pop("reset_rho", DEFAULT_RESET_RHO))
         self.settings = {**DEFAULT_OSQP_SETTINGS, **settings}
+        self.rho0 = float(self.settings.get("rho", OSQP_DEFAULT_RHO))
+        self.rho_resets = 0  #: solves that started from rho0 again because the previous one adapted it
+        self._rho_adapted = False
+        self._rho_updates_seen = 0
         self._solver = osqp.OSQP()
         problem = _data_problem(qp, qp.P.data(), qp.A.data())
         if problem:
@@ -113,7 +130,8 @@ class OsqpBackend:
         raw = getattr(self._solver, "_solver", None)
         version = str(getattr(osqp, "__version__", ""))
         self._use_raw = (version.startswith(OSQP_PRIVATE_API_VERSIONS) and raw is not None
-                         and all(hasattr(raw, a) for a in ("update_data_vec", "update_data_mat", "solve", "info", "solution")))
+                         and all(hasattr(raw, a) for a in ("update_data_vec", "update_data_mat", "update_rho", "solve", "info",
+                                                           "solution")))
 
     @property
     def _raw(self):
@@ -164,6 +182,13 @@ class OsqpBackend:
         t0 = time.perf_counter()
         raw = self._raw
         try:
+            if self._rho_adapted and self.reset_rho:
+                if raw is not None:
+                    raw.update_rho(self.rho0)
+                else:
+                    self._solver.update_settings(rho=self.rho0)
+                self.rho_resets += 1
+                self._rho_adapted = False
             if raw is not None:
                 raw.solve()
                 info = raw.info
@@ -175,6 +200,12 @@ class OsqpBackend:
             return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, message=str(exc),
                                                                                   solve_ms=1e3 * (time.perf_counter() - t0))
         ms = 1e3 * (time.perf_counter() - t0)
+        # osqp 1.x counts rho updates over the solver's life (not per solve, and not the manual
+        # ones): this solve adapted rho iff the count grew
+        n_updates = int(getattr(info, "rho_updates", 0))
+        if n_updates > self._rho_updates_seen:
+            self._rho_adapted = True
+            self._rho_updates_seen = n_updates
         return x, y, _osqp_result(info, ms)
 
 
@@ -191,6 +222,197 @@ def _osqp_result(info, ms: float) -> SolveResult:
     status = _OSQP_STATUS.get(code, SolveStatus.ERROR)
     return SolveResult(status, int(info.iter), float(info.prim_res), float(info.dual_res), float(info.obj_val), ms,
                        str(info.status))
+
+#: PIQP's settings in the controller (its defaults otherwise): tolerances well below what the
+#: controller's re-check needs (an interior-point method's iterations hardly depend on them:
+#: 12 to 18 on the stored problem set at 1e-5 or 1e-8)
+DEFAULT_PIQP_SETTINGS = dict(eps_abs=1e-6, eps_rel=1e-6, verbose=False, num_threads=1)
+_PIQP_STATUS = {1: SolveStatus.SOLVED, -1: SolveStatus.MAX_ITER, -2: SolveStatus.PRIMAL_INFEASIBLE,
+                -3: SolveStatus.DUAL_INFEASIBLE}
+
+
+class PiqpBackend:
+    """PIQP's sparse solver (a proximal interior-point method) with a fixed pattern.
+
+    PIQP's form is ``min 1/2 z'Pz + c'z  s.t.  A z = b,  h_l <= G z <= h_u,  x_l <= z <= x_u``.
+    The controller's rows ``l <= A z <= u`` are split once, at setup: rows with ``l == u`` go to
+    PIQP's equalities, rows with one entry in the pattern (a thrust bound, a slack sign) become
+    the variable's bounds (divided by the coefficient), every other row is a two-sided row of
+    ``G``. A row with both bounds infinite (a reserved keep-out row not in use) is written as
+    ``-1 <= 0 z <= 1`` (its values set to zero for the step), which PIQP would otherwise warn
+    about and zero itself. The split depends on which rows are equalities, so the solver is set
+    up on the first :meth:`update` and set up again only when that set changes (a thruster
+    believed dead pins its bound rows to ``l = u = 0``: they become equalities) or a bound row's
+    coefficient becomes zero; :attr:`setups` counts the setups. Every other step is one PIQP
+    ``update`` with the new values (no allocation in PIQP). An interior-point method takes no
+    warm start (:meth:`warm_start` is a no-op) and PIQP no time limit. The duals are returned in
+    OSQP's convention (``P z + q + A' y = 0``, ``y > 0`` on an active upper bound).
+    """
+
+    name = "piqp"
+
+    def __init__(self, qp: QPData, **settings):
+        try:
+            import piqp
+        except ImportError:
+            raise SolverError("the 'piqp' QP backend needs the piqp package (pip install piqp)") from None
+        self._piqp = piqp
+        self.qp = qp
+        self.settings = {**DEFAULT_PIQP_SETTINGS, **settings}
+        probe = piqp.SparseSolver().settings
+        unknown = sorted(k for k in self.settings if k.startswith("_") or not hasattr(probe, k))
+        if unknown:
+            raise SolverError(f"unknown PIQP setting(s) {unknown}")
+        kkt = self.settings.get("kkt_solver")
+        if isinstance(kkt, str):
+            if kkt not in piqp.KKTSolver.__members__:
+                raise SolverError(f"unknown PIQP kkt_solver {kkt!r}; expected one of {sorted(piqp.KKTSolver.__members__)}")
+            self.settings["kkt_solver"] = piqp.KKTSolver.__members__[kkt]
+        problem = _data_problem(qp, qp.P.data(), qp.A.data())
+        if problem:
+            raise SolverError(f"cannot set up PIQP: {problem}")
+        self.n = qp.P.shape[0]
+        self.m = qp.A.shape[0]
+        A = qp.A.matrix()
+        # the pattern's entries of each row (explicit zeros included), in CSR order, as indices
+        # into the CSC data array
+        csc_pos = sp.csc_matrix((np.arange(1, A.nnz + 1, dtype=float), A.indices, A.indptr), shape=A.shape).tocsr()
+        self._pos_csr = csc_pos
+        self._row_ptr = csc_pos.indptr
+        self._row_cols = csc_pos.indices
+        self._row_pos = (csc_pos.data - 1).astype(np.int64)
+        self._P = qp.P.matrix()
+        self._solver = None
+        self._eq = None
+        self.setups = 0  #: PIQP setups so far (the first update, then only when the row split changes)
+
+    # ---- the row split ---------------------------------------------------------------------
+    def _split(self, eq: np.ndarray, Ax: np.ndarray) -> None:
+        """Equality, bound and two-sided rows for the equality set ``eq``, and the gathers."""
+        count = np.diff(self._row_ptr)
+        first = self._row_ptr[:-1]
+        single = (count == 1) & ~eq
+        cand = np.flatnonzero(single)
+        cols = self._row_cols[first[cand]]
+        pos = self._row_pos[first[cand]]
+        keep = Ax[pos] != 0.0
+        _, uniq = np.unique(cols, return_index=True)  # one bound row per variable; others stay rows
+        keep &= np.isin(np.arange(len(cand)), uniq)
+        self._b_rows, self._b_cols, self._b_pos = cand[keep], cols[keep], pos[keep]
+        bound = np.zeros(self.m, dtype=bool)
+        bound[self._b_rows] = True
+        self._eq = eq.copy()
+        self._g = ~eq & ~bound
+        self._eq_rows = np.flatnonzero(eq)
+        self._g_rows = np.flatnonzero(self._g)
+        self._Aeq, self._ieq = self._rows_csc(self._eq_rows)
+        self._G, self._ig = self._rows_csc(self._g_rows)
+        self._g_entry_row = self._G.indices  # row of G (0-based within G) of each G entry
+
+    def _rows_csc(self, rows: np.ndarray):
+        """The pattern of the rows ``rows`` of A as CSC, and its data's gather from A's data."""
+        sub = self._pos_csr[rows].tocsc()  # values: CSC position + 1 (> 0, so none is dropped)
+        sub.sort_indices()
+        M = sp.csc_matrix((np.zeros(sub.nnz), sub.indices.copy(), sub.indptr.copy()), shape=sub.shape)
+        return M, (sub.data - 1).astype(np.int64)
+
+    def _values(self, Ax: np.ndarray):
+        """PIQP's data for the current q, l, u and ``Ax``."""
+        qp = self.qp
+        l, u = qp.l, qp.u
+        np.take(Ax, self._ieq, out=self._Aeq.data)
+        np.take(Ax, self._ig, out=self._G.data)
+        b = l[self._eq_rows]
+        hl = l[self._g_rows]
+        hu = u[self._g_rows]
+        free = np.isinf(hl) & np.isinf(hu)
+        if free.any():
+            self._G.data[free[self._g_entry_row]] = 0.0
+            hl[free] = -1.0
+            hu[free] = 1.0
+        a = self._b_coef = Ax[self._b_pos]
+        lo = l[self._b_rows] / a
+        hi = u[self._b_rows] / a
+        neg = a < 0
+        lo[neg], hi[neg] = hi[neg], lo[neg].copy()
+        xl = np.full(self.n, -np.inf)
+        xu = np.full(self.n, np.inf)
+        xl[self._b_cols] = lo
+        xu[self._b_cols] = hi
+        return b, hl, hu, xl, xu
+
+    def _setup(self, eq: np.ndarray, Px: np.ndarray, Ax: np.ndarray) -> str | None:
+        self._split(eq, Ax)
+        np.copyto(self._P.data, Px)
+        b, hl, hu, xl, xu = self._values(Ax)
+        solver = self._piqp.SparseSolver()
+        for k, v in self.settings.items():
+            setattr(solver.settings, k, v)
+        try:
+            solver.setup(self._P, self.qp.q, self._Aeq, b, self._G, hl, hu, xl, xu)
+        except Exception as exc:  # noqa: BLE001 - a backend failure is a result
+            self._solver = None
+            return f"PIQP setup failed: {exc}"
+        self._solver = solver
+        self.setups += 1
+        return None
+
+    # ---- the backend interface -------------------------------------------------------------
+    def update(self, *, Px: np.ndarray | None = None, Ax: np.ndarray | None = None) -> str | None:
+        """Push the current q, l, u (and P, A values if given). Returns a problem or None."""
+        problem = _data_problem(self.qp, Px, Ax)
+        if problem:
+            return problem
+        qp = self.qp
+        Ax = qp.A.data() if Ax is None else Ax
+        Px = self._P.data if Px is None else Px
+        eq = np.isfinite(qp.l) & (qp.l == qp.u)
+        if self._solver is None or not np.array_equal(eq, self._eq) or not Ax[self._b_pos].all():
+            return self._setup(eq, Px, Ax)
+        np.copyto(self._P.data, Px)
+        b, hl, hu, xl, xu = self._values(Ax)
+        try:
+            self._solver.update(P=self._P, c=qp.q, A=self._Aeq, b=b, G=self._G, h_l=hl, h_u=hu, x_l=xl, x_u=xu)
+        except Exception as exc:  # noqa: BLE001
+            return f"PIQP rejected the update: {exc}"
+        return None
+
+    def warm_start(self, x, y):
+        """No-op: an interior-point method starts from its own central point."""
+
+    def set_limits(self, *, max_iter: int | None = None, time_limit: float | None = None):
+        if time_limit:
+            raise SolverError("PIQP takes no time limit (use max_iter)")
+        if max_iter is not None:
+            self.settings["max_iter"] = int(max_iter)
+            if self._solver is not None:
+                self._solver.settings.max_iter = int(max_iter)
+
+    def solve(self) -> tuple[np.ndarray, np.ndarray, SolveResult]:
+        t0 = time.perf_counter()
+        nan = (np.full(self.n, np.nan), np.full(self.m, np.nan))
+        if self._solver is None:
+            problem = self.update(Px=self.qp.P.data(), Ax=self.qp.A.data())
+            if problem:
+                return *nan, SolveResult(SolveStatus.ERROR, message=problem, solve_ms=1e3 * (time.perf_counter() - t0))
+            t0 = time.perf_counter()
+        try:
+            status = self._solver.solve()
+        except Exception as exc:  # noqa: BLE001 - a backend failure is a result, not a crash
+            return *nan, SolveResult(SolveStatus.ERROR, message=str(exc), solve_ms=1e3 * (time.perf_counter() - t0))
+        ms = 1e3 * (time.perf_counter() - t0)
+        r = self._solver.result
+        info = r.info
+        x = np.array(r.x)
+        y = np.zeros(self.m)
+        y[self._eq_rows] = r.y
+        y[self._g_rows] = np.asarray(r.z_u) - np.asarray(r.z_l)
+        zb = np.asarray(r.z_bu) - np.asarray(r.z_bl)
+        y[self._b_rows] = zb[self._b_cols] / self._b_coef
+        code = int(status.value) if hasattr(status, "value") else int(status)
+        st = _PIQP_STATUS.get(code, SolveStatus.ERROR)
+        return x, y, SolveResult(st, int(info.iter), float(info.primal_res), float(info.dual_res), float(info.primal_obj), ms,
+                                 f"piqp {getattr(status, 'name', status)}")
 
 
 class ClarabelBackend:
@@ -256,7 +478,7 @@ class ClarabelBackend:
         return sol.x, y, SolveResult(SolveStatus.SOLVED, 0, pr, dr, float(qp.objective(sol.x)), ms, "clarabel solved")
 
 
-BACKENDS = {"osqp": OsqpBackend, "clarabel": ClarabelBackend}
+BACKENDS = {"osqp": OsqpBackend, "piqp": PiqpBackend, "clarabel": ClarabelBackend}
 
 
 def make_backend(name: str, qp: QPData, **settings):

@@ -154,6 +154,8 @@ class FaultyModelPlant:
 
 
 def make_suite_controller(mission: Mission, horizon: int = SUITE_HORIZON, rate_hz: float = RATE_HZ, **overrides):
+    if mission.solver is not None:  # the mission file's controller: {solver: ...}; an override wins
+        overrides.setdefault("solver", mission.solver)
     if mission.mode is Mode.FLYBY:
         from qpmpc.flyby import FlybyMPC, FlybySettings
 

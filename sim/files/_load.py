@@ -396,7 +396,8 @@ def _mission_from(doc: dict, p: Problems, base: tuple, mode_override, info: Miss
     points = tuple(InspectionPoint(pt.t if pt.t is not None else 0.0, pt.t_l, pt.r, pt.q, pt.r_in)
                    for pt in m.inspection_points)
     try:
-        return Mission(m.name, mode, points, station, vehicle, limits, tuple(m.targets))
+        return Mission(m.name, mode, points, station, vehicle, limits, tuple(m.targets),
+                       m.controller.solver if m.controller is not None else None)
     except InvalidModelError as e:
         p.model(e)
         return None

@@ -186,6 +186,15 @@ class MissionLimitsModel(_Model):
     w_max: Number(ranges.RATE, "bound on each component of the body rate") | None = None
 
 
+class ControllerModel(_Model):
+    """The mission's choice of controller options; a missing one keeps the controller's default."""
+
+    solver: Annotated[Literal["osqp", "piqp", "clarabel"], Field(
+        description="QP backend (MPCSettings.solver): osqp (the default), piqp (interior point: more time per "
+                    "nominal step, bounded iterations under faults and binding keep-outs; needs the piqp package) "
+                    "or clarabel (cross-check)")] | None = None
+
+
 class ThrusterModel(_Model):
     """A unidirectional thruster: a force in [0, f_max] along ``direction``, applied at ``position``."""
 
@@ -305,6 +314,7 @@ class MissionFile(_Model):
                        BeforeValidator(_reference_check("vehicle", ("default",)))]
     mode: Literal["flyby", "linger"]
     limits: MissionLimitsModel | None = None
+    controller: ControllerModel | None = None
     inspection_points: Annotated[list[PointModel], Field(min_length=2, max_length=MAX_POINTS)]
     targets: Annotated[list[Name], Field(max_length=MAX_BODIES, description="bodies this mission inspects")] = []
 
