@@ -97,6 +97,8 @@ def make_controller(mission: Mission, cfg: FlightConfig):
     st = dict(cfg.mpc_overrides)
     if cfg.horizon is not None:
         st["horizon"] = cfg.horizon
+    if mission.solver is not None:  # the mission file's controller: {solver: ...}; an override wins
+        st.setdefault("solver", mission.solver)
     if mission.mode is Mode.LINGER:
         return LingerMPC(mission, cfg.rate_hz, MPCSettings(**st))
     from qpmpc.flyby import FlybyMPC, FlybySettings
