@@ -413,6 +413,10 @@ class FaultIdentifier:
         carried = tuple(h for h in self.held if h not in judged)
         fresh, s_fresh = self._fresh(Y, E, allowed)
         s_held, _, _ = self._score(list(judged), Y, E)
+        # a held factor (thrust scale, mass, inertia) paid its parameter's cost when adopted: it
+        # goes when the window speaks against it, not when the window merely says little (a
+        # scaled thruster the plan stops using would otherwise be dropped, then found again)
+        s_held -= sum(self._cost(h) for h in judged if h >= 2 * self.n)
         hyst = math.log(max(self.rows, 2))
         if s_held <= s_fresh + hyst or fresh == judged:
             self._cand, self._cand_count = None, 0

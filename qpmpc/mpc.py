@@ -178,6 +178,7 @@ class SequentialMPC:
         self.inertia_scale = 1.0  #: identified true / model inertia the plan uses
         self._u_lo = np.zeros(self.nu)
         self._u_hi = self.f_max.copy()
+        self._degradation_key = None
         self.estimator = None
         if st.estimate_health:
             from .health import ThrusterHealthEstimator
@@ -488,6 +489,15 @@ class SequentialMPC:
         tr = self.traj
         if tr.ubar is not None:
             np.clip(tr.ubar[:, :self.nu], lo, hi, out=tr.ubar[:, :self.nu])
+        key = (lo.tobytes(), hi.tobytes(), self._fault_key, self.thrust_scale.tobytes())
+        if key != self._degradation_key:
+            first = self._degradation_key is None
+            self._degradation_key = key
+            if not first or self.degraded:
+                self._degradation_changed()
+
+    def _degradation_changed(self) -> None:
+        """Hook: the usable thrusters or the planning model changed (flyby re-plans its attitude)."""
 
     @property
     def degraded(self) -> bool:
