@@ -88,6 +88,14 @@ RESIDUAL_MODEL_REL_ERR = 0.15
 RESIDUAL_POS_M = 0.02
 #: [rad] Attitude residual per step that counts as a jump.
 RESIDUAL_ATT_RAD = 0.02
+#: [-] With a stated navigation noise (``Monitor(nav_noise=...)``), each residual threshold grows
+#: by this many sigmas of the noise one step's residual carries (two measurements; see
+#: ``FaultIsolator.thresholds``). 5: a 3-vector of such noise exceeds it with probability ~1e-5
+#: per step, and ``RESIDUAL_CONSECUTIVE`` steps in a row are needed. With the campaign's 2 mm /
+#: 0.5 mm/s / 1 mrad / 0.2 mrad/s the velocity threshold becomes 0.8 + 3.5 mm/s per step, the
+#: rate one 4 + 1.4 mrad/s: a 0.5 N thruster stuck on or off while commanded (30 mrad/s per step
+#: through its 0.12 m arm) still exceeds it.
+RESIDUAL_NOISE_SIGMAS = 5.0
 #: [-] Consecutive exceedances before the residual triggers (a single sample can be a glitch).
 RESIDUAL_CONSECUTIVE = 3
 #: [-] Longest run of exceedance steps kept for isolating the failed thrusters.
@@ -134,3 +142,69 @@ FALLBACK_APPROACH_SPEED_MPS = 0.05
 #: in ~4 s with the default vehicle's couples (0.12 N m on ~0.2 kg m^2), which is what lets it stop
 #: inside a 1 m tube after losing the thrusters that push against its velocity.
 FALLBACK_MAX_RATE_RADPS = 0.5
+
+# ---- propellant: bingo -----------------------------------------------------------------------
+# The monitor counts the propellant the vehicle used from the commands it sent (plus the force of
+# a thruster known or suspected stuck on) and latches with reason ``bingo`` when the estimate of
+# what is left falls to what a stop from the current speed and a hold need, plus a margin. A
+# recovery supervisor never resumes after a bingo.
+
+#: [s] how long the reserve must hold the vehicle at rest after the stop (the time to be found
+#: and helped; a stuck-on thruster and its canceller burn all of it).
+BINGO_HOLD_S = 60.0
+#: [N] mean thrust allowed for holding at rest without a stuck-on thruster (the hold's PD against
+#: noise and drift; the reference hold uses ~0.005 N on average).
+BINGO_HOLD_THRUST_N = 0.02
+#: [-] margin kept on top, as a fraction of the tank (the estimate's own error).
+BINGO_MARGIN_FRACTION = 0.05
+
+# ---- recovery (safety/recovery.py) ----------------------------------------------------------
+
+#: [-] Resumes after monitor triggers, at most, in one flight: a vehicle that keeps tripping the
+#: monitor is held.
+RECOVERY_MAX_RESUMES = 3
+#: [m/s] the fallback must have the vehicle this slow (and in its hold phase) before identifying.
+RECOVERY_REST_SPEED_MPS = 0.01
+#: [s] identify at least this long, and until the estimate has been unchanged this long.
+RECOVERY_IDENTIFY_MIN_S = 3.0
+RECOVERY_STABLE_S = 3.0
+#: [s] identification (and despin) that has not settled by then: stay held.
+RECOVERY_IDENTIFY_TIMEOUT_S = 90.0
+#: [m/s] the speed below which a certified vehicle may resume (a despin leaves a few cm/s).
+RECOVERY_RESUME_SPEED_MPS = 0.03
+#: Despin (safety/recovery.py): the rate is damped over this time [s], the velocity over this one
+#: [s], force rows weighted this much per N (torque rows 1/0.12 per N m), and only while the
+#: vehicle is slower than this [m/s] and this close to its hold point [m]. Measured on the RK4
+#: model with 0, 2, 7, 9 off from 1.33 rad/s (the fallback's brake leaves it spinning): down to
+#: 0.15 rad/s in 19-32 s at 0.02 m/s, 0.03-0.21 m from where it started.
+RECOVERY_DESPIN_TIME_S = 1.0
+RECOVERY_DESPIN_VEL_TIME_S = 2.0
+RECOVERY_DESPIN_FORCE_WEIGHT = 1.5
+RECOVERY_DESPIN_MAX_SPEED_MPS = 0.05
+RECOVERY_DESPIN_MAX_DRIFT_M = 0.5
+#: [N] excitation pulse of a thruster not yet judged, and its length and the quiet time after it
+#: (control steps). 0.25 N on 10 kg through a 0.12 m arm is ~12 noise units of the identifier per
+#: step in velocity and ~15 in rate, enough in one step; the cancelling thrusters make the net
+#: wrench zero when all are healthy, so a healthy vehicle does not move.
+RECOVERY_PULSE_N = 0.25
+RECOVERY_PULSE_STEPS = 2
+RECOVERY_QUIET_STEPS = 3
+#: [m] excite only this far (sphere clearance) from every body.
+RECOVERY_EXCITE_CLEARANCE_M = 0.5
+#: [m] a resumed flight's stopping distance in every direction must fit within the tube's
+#: narrowest radius plus TUBE_TOLERANCE_M less this allowance for the lateral deviation it flies
+#: with (0.1 m measured at most on the reference flyby, doubled).
+RECOVERY_LATERAL_ALLOWANCE_M = 0.2
+#: [m/s] below this degraded speed limit the route is not worth flying: stay held.
+RECOVERY_MIN_SPEED_MPS = 0.02
+#: [rad] a resumed flight's rate limit is what can be stopped within this turn.
+RECOVERY_RATE_STOP_RAD = 0.1
+#: [-] factor on the rest-of-route impulse estimate's translation and attitude parts (tracking,
+#: contouring and corner corrections). The estimate itself already assumes a stop and a start at
+#: every remaining point at the degraded speed limit in the costliest direction: on the nominal
+#: reference flyby it gives ~118 N s against 30 N s flown.
+RECOVERY_ROUTE_FACTOR = 2.0
+#: [-] a thruster identified with a thrust factor below this counts as off for certification.
+RECOVERY_SCALE_AS_OFF = 0.5
+#: trigger reasons after which a flight is never resumed (the propellant is the reserve)
+RECOVERY_NO_RESUME_REASONS = frozenset({"bingo"})

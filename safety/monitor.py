@@ -52,11 +52,11 @@ from qpmpc.dynamics import Dynamics, RigidBodyModel, state_error
 from qpmpc.plan import Plan, StepInfo
 from qpmpc.rotation import quat_to_rot
 from qpmpc.station import Station
-from qpmpc.vehicle import Vehicle
+from qpmpc.vehicle import G0, Vehicle
 
 from . import margins as mg
 from .fallback import StopAndHold
-from .reach import Braking, braking, capability, health_masks
+from .reach import Braking, braking, capability, health_masks, thrust_cost
 from .world import FclWorld
 
 
@@ -72,11 +72,14 @@ class Verdict:
 
 @dataclass(frozen=True)
 class Event:
-    """A trigger: time [s], reason and the figures at that step."""
+    """A trigger, or a recovery transition: time [s], reason and the figures at that step.
+    ``state``: for a recovery transition, the supervisor's state it enters
+    (:mod:`safety.recovery`); ``None`` for the monitor's own triggers."""
 
     t: float
     reason: str
     figures: dict
+    state: str | None = None
 
 
 # ---- keep-in tube ---------------------------------------------------------------------------------
@@ -190,7 +193,7 @@ class FaultIsolator:
     the commands vary.
     """
 
-    def __init__(self, vehicle: Vehicle, dt: float):
+    def __init__(self, vehicle: Vehicle, dt: float, nav_noise=None):
         self.vehicle = vehicle
         self.dt = float(dt)
         self.dyn = Dynamics(RigidBodyModel.from_vehicle(vehicle), dt)
@@ -198,7 +201,31 @@ class FaultIsolator:
         self.Ja = np.linalg.inv(vehicle.inertia) @ vehicle.allocation[3:]
         self.f_max = vehicle.f_max
         self._eq_cache: dict[tuple, bool] = {}
+        #: ``(4,)`` stated navigation noise sigmas (position m, velocity m/s, attitude rad, rate rad/s)
+        self.nav_noise = nav_noise_sigmas(nav_noise)
         self.reset()
+
+    def thresholds(self, dt: float, a_cmd: float, al_cmd: float) -> tuple[float, float, float, float]:
+        """The residual thresholds ``(position m, attitude rad, velocity m/s, rate rad/s)`` of one
+        step of ``dt`` with commanded accelerations ``a_cmd`` [m/s^2], ``al_cmd`` [rad/s^2].
+
+        Without navigation noise: the floors of :mod:`safety.margins`. With stated sigmas
+        ``(s_r, s_v, s_q, s_w)`` (white, per axis, afresh each step), the residual of one step
+        ``x_k (-) f(x_{k-1}, u)`` carries the noise of two measurements: per axis
+        ``sqrt(2) s_v`` in velocity (plus ``sqrt 2 s_q a_cmd dt`` from the attitude that turns the
+        thrust), ``sqrt(2 s_r^2 + (dt s_v)^2)`` in position, ``sqrt(2 s_q^2 + (dt s_w)^2)`` in
+        attitude and ``sqrt(2) s_w`` in rate; ``RESIDUAL_NOISE_SIGMAS`` of each is added to its
+        floor (the norm of a 3-vector of such noise exceeds 5 sigma with probability ~1e-5 per
+        step, and three steps in a row are needed).
+        """
+        k = mg.RESIDUAL_NOISE_SIGMAS
+        s_r, s_v, s_q, s_w = self.nav_noise
+        r2 = math.sqrt(2.0)
+        thr_r = mg.RESIDUAL_POS_M + k * math.sqrt(2 * s_r * s_r + (dt * s_v) ** 2)
+        thr_q = mg.RESIDUAL_ATT_RAD + k * math.sqrt(2 * s_q * s_q + (dt * s_w) ** 2)
+        thr_v = dt * (mg.RESIDUAL_ACCEL_MPS2 + mg.RESIDUAL_MODEL_REL_ERR * a_cmd) + k * (r2 * s_v + r2 * s_q * a_cmd * dt)
+        thr_w = dt * (mg.RESIDUAL_ANG_ACCEL_RADPS2 + mg.RESIDUAL_MODEL_REL_ERR * al_cmd) + k * r2 * s_w
+        return thr_r, thr_q, thr_v, thr_w
 
     def reset(self) -> None:
         self._run: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
@@ -210,9 +237,8 @@ class FaultIsolator:
         e = state_error(np.asarray(x, float), x_pred)
         a_cmd = float(np.linalg.norm(self.MF_m @ u_prev))
         al_cmd = float(np.linalg.norm(self.Ja @ u_prev))
-        thr_v = dt * (mg.RESIDUAL_ACCEL_MPS2 + mg.RESIDUAL_MODEL_REL_ERR * a_cmd)
-        thr_w = dt * (mg.RESIDUAL_ANG_ACCEL_RADPS2 + mg.RESIDUAL_MODEL_REL_ERR * al_cmd)
-        ratio = max(float(np.linalg.norm(e[0:3])) / mg.RESIDUAL_POS_M, float(np.linalg.norm(e[3:6])) / mg.RESIDUAL_ATT_RAD,
+        thr_r, thr_q, thr_v, thr_w = self.thresholds(dt, a_cmd, al_cmd)
+        ratio = max(float(np.linalg.norm(e[0:3])) / thr_r, float(np.linalg.norm(e[3:6])) / thr_q,
                     float(np.linalg.norm(e[6:9])) / thr_v, float(np.linalg.norm(e[9:12])) / thr_w)
         exceeded = ratio > 1.0
         suspects: dict = {}
@@ -346,6 +372,27 @@ class FaultIsolator:
         return hit
 
 
+def nav_noise_sigmas(nav_noise) -> np.ndarray:
+    """The stated navigation noise ``(4,)`` (position m, velocity m/s, attitude rad, rate rad/s),
+    zeros for ``None`` or an empty sequence.
+
+    Raises:
+        ValueError: not 4 finite numbers >= 0.
+    """
+    if nav_noise is None:
+        return np.zeros(4)
+    try:
+        a = np.asarray(nav_noise, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise ValueError(f"nav_noise: expected 4 sigmas (position m, velocity m/s, attitude rad, rate rad/s), got {nav_noise!r}") from None
+    if a.size == 0:
+        return np.zeros(4)
+    if a.shape != (4,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise ValueError("nav_noise: expected 4 finite sigmas >= 0 (position m, velocity m/s, attitude rad, rate rad/s), "
+                         f"got {np.asarray(nav_noise).tolist()}")
+    return a
+
+
 # ---- the monitor -----------------------------------------------------------------------------------
 
 class Monitor:
@@ -362,10 +409,13 @@ class Monitor:
         check_deadline: judge the step's wall time against the period (on board: yes). A
             simulation on a shared host turns this off to stay deterministic; the controller's
             iteration budget then stands in for the deadline (an exhausted budget is a failed QP).
+        nav_noise: the navigation's stated noise sigmas ``(position m, velocity m/s, attitude
+            rad, rate rad/s)``, white per axis; the residual thresholds grow with it
+            (:meth:`FaultIsolator.thresholds`). ``None``: an exact state.
     """
 
     def __init__(self, station: Station, vehicle: Vehicle, dt: float, *, keep_in=None, healthy_mask=None,
-                 world: FclWorld | None = None, check_deadline: bool = True):
+                 world: FclWorld | None = None, check_deadline: bool = True, nav_noise=None):
         if not isinstance(vehicle, Vehicle):
             raise TypeError(f"vehicle: expected a qpmpc Vehicle, got {type(vehicle).__name__}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -377,12 +427,21 @@ class Monitor:
         self.world = world if world is not None else FclWorld(station)
         self.keep_in = None if keep_in is None else (keep_in if isinstance(keep_in, KeepIn) else KeepIn(keep_in))
         self._base_healthy, _ = health_masks(vehicle, healthy_mask, None)
-        self.isolator = FaultIsolator(vehicle, dt)
+        self.isolator = FaultIsolator(vehicle, dt, nav_noise)
         self.fallback = StopAndHold(vehicle, dt, self._base_healthy, world=self.world)
         capability(vehicle, self._base_healthy)  # ~0.1 s of LPs, here rather than in the first check
         self.events: list[Event] = []
+        #: every latch (the first is :attr:`trigger` until a resume) and every resume time [s]
+        self.triggers: list[Event] = []
+        self.resumes: list[float] = []
         self.check_ms: list[float] = []
         self.errors = 0
+        #: [N s] the vehicle's own count of the thrust it used: the commands it sent, plus the
+        #: force of thrusters known or suspected stuck on (a command-based estimate, never the
+        #: plant's; it over-counts a commanded thruster that is off, which is conservative)
+        self.impulse_used_Ns = 0.0
+        #: the certified body-rate limit after a resume (stops judged after a turn from it)
+        self.rate_limit: float | None = None
         self.reset()
 
     # ---- state ------------------------------------------------------------------------------------
@@ -392,6 +451,9 @@ class Monitor:
         self.latched = False
         self.trigger: Event | None = None
         self.suspected: dict[int, str] = {}
+        #: faults accepted at a :meth:`resume` (the identified vehicle): ``{thruster: (kind, value)}``
+        #: with kind ``"off"`` (value 0), ``"on"`` (the stuck force [N]) or ``"scale"`` (the factor)
+        self.known: dict[int, tuple[str, float]] = {}
         #: thrusters the controller plans without (``StepInfo.believed_failed``: told or inferred)
         self.believed_failed: frozenset[int] = frozenset()
         self._x_prev: np.ndarray | None = None
@@ -406,11 +468,15 @@ class Monitor:
 
     @property
     def healthy_mask(self) -> np.ndarray:
-        """Thrusters assumed usable: not known failed, not suspected (off or on) by the monitor,
-        and not believed failed by the controller."""
+        """Thrusters assumed usable: not known failed (before the flight, or off or stuck on in
+        the health accepted at a resume), not suspected (off or on) by the monitor, and not
+        believed failed by the controller."""
         h = self._base_healthy.copy()
         for i in self.suspected:
             h[i] = False
+        for i, (kind, _) in self.known.items():
+            if kind in ("off", "on"):
+                h[i] = False
         for i in self.believed_failed:
             h[i] = False
         return h
@@ -420,7 +486,91 @@ class Monitor:
         s = np.zeros(self.vehicle.n_thrusters, dtype=bool)
         for i, kind in self.suspected.items():
             s[i] = kind == "on"
+        for i, (kind, _) in self.known.items():
+            s[i] = s[i] or kind == "on"
         return s
+
+    @property
+    def latched_reasons(self) -> frozenset:
+        """Every reason seen since the current latch (the trigger's and later ones)."""
+        return frozenset(self._latched_reasons)
+
+    # ---- propellant -------------------------------------------------------------------------------
+    @property
+    def propellant_left_kg(self) -> float | None:
+        """The vehicle's own estimate of the propellant left [kg] (tank minus
+        :attr:`impulse_used_Ns` over ``isp g0``); ``None`` when the tank is not modelled."""
+        tank = self.vehicle.propellant_mass
+        if tank is None:
+            return None
+        return float(tank - self.impulse_used_Ns / (self.vehicle.isp * G0))
+
+    def propellant_reserve_kg(self, speed: float) -> float:
+        """What a stop from ``speed`` [m/s] and a hold must keep in the tank [kg] (the bingo
+        level) with the health assumed now: :func:`propellant_reserve_kg`."""
+        return propellant_reserve_kg(self.vehicle, self.healthy_mask, self.stuck_on_mask, speed)
+
+    @property
+    def base_healthy(self) -> np.ndarray:
+        """Thrusters not known failed before the flight (the constructor's ``healthy_mask``)."""
+        return self._base_healthy.copy()
+
+    def _count_propellant(self, u_sent: np.ndarray, h: float) -> None:
+        on = self.stuck_on_mask
+        burn = float(np.sum(np.clip(u_sent, 0.0, self.vehicle.f_max)[~on]))
+        for i in np.flatnonzero(on):
+            kind, value = self.known.get(int(i), ("on", float(self.vehicle.f_max[i])))
+            burn += float(value) if kind == "on" else float(self.vehicle.f_max[i])
+        self.impulse_used_Ns += burn * h
+
+    def effective_command(self, u: np.ndarray) -> np.ndarray:
+        """What the thrusters give for the command ``u`` under the known faults (off 0, stuck on
+        their force, scaled times their factor): the residual's prediction uses it."""
+        ue = np.array(u, dtype=float)
+        for i, (kind, value) in self.known.items():
+            ue[i] = 0.0 if kind == "off" else (value if kind == "on" else ue[i] * value)
+        return ue
+
+    # ---- recovery ---------------------------------------------------------------------------------
+    def resume(self, t: float, faults=None, *, rate_limit: float | None = None) -> None:
+        """Unlatch after a recovery supervisor certified the vehicle (:mod:`safety.recovery`).
+
+        Clears the latch and every transient window (the residual run and the isolator's
+        window, the suspected set, the QP-failure and deadline runs, the reasons seen while
+        latched) and resets the fallback; keeps the event list, :attr:`triggers`, the timings and
+        the propellant count, and can latch again at the next check. ``faults``: the identified
+        vehicle, ``{thruster: "off" | "on" | "scale:<F>"}`` (the contract's ``fault_estimate``,
+        keys int or str), or values with ``.kind`` and ``.value``
+        (:class:`qpmpc.identify.Estimate`); from now on reachability, the fallback and the
+        residual's prediction use it (a stuck-on thruster's force is predicted, an off one is not
+        counted on). The monitor still judges every step on its own. From the first resume on,
+        stops are judged with turns by coupled thrusters allowed
+        (:func:`safety.reach.braking` ``coupled_turns``), the certification's model;
+        ``rate_limit``: the certified body-rate limit [rad/s] such a turn first stops.
+
+        Raises:
+            RuntimeError: the monitor is not latched.
+            ValueError: a malformed ``faults`` entry (names it).
+        """
+        if not self.latched:
+            raise RuntimeError("Monitor.resume: the monitor is not latched (nothing to resume from)")
+        known = _parse_faults(faults, self.vehicle)
+        self.latched = False
+        self.trigger = None
+        self.suspected = {}
+        self.known = known
+        if rate_limit is not None:
+            if not (isinstance(rate_limit, (int, float)) and math.isfinite(rate_limit) and rate_limit > 0):
+                raise ValueError(f"rate_limit: must be a finite number > 0 [rad/s], got {rate_limit!r}")
+            self.rate_limit = float(rate_limit)
+        self._qp_fail = 0
+        self._late = 0
+        self._latched_reasons = set()
+        self.isolator.reset()
+        self.fallback.set_health(self.healthy_mask, self.stuck_on_mask)
+        self._guard_seen = self.fallback.guard_trips
+        self.fallback.reset()
+        self.resumes.append(float(t))
 
     @property
     def state(self) -> str:
@@ -475,6 +625,7 @@ class Monitor:
         self.latched = True
         self.trigger = Event(t, reason, dict(figures))
         self.events.append(self.trigger)
+        self.triggers.append(self.trigger)
         self._latched_reasons.add(reason)
         self._update_fallback_health()
         self.fallback.reset()
@@ -485,6 +636,8 @@ class Monitor:
             relax[i] = kind == "off" and self._base_healthy[i]
         for i in self.believed_failed:  # an estimate too: the runaway guard may take it back
             relax[i] = relax[i] or (self._base_healthy[i] and i not in self.suspected)
+        for i, (kind, _) in self.known.items():  # identified off: an estimate the guard may take back
+            relax[i] = relax[i] or (kind == "off" and self._base_healthy[i])
         self.fallback.set_health(self.healthy_mask, self.stuck_on_mask, relax_mask=relax)
         self._guard_seen = self.fallback.guard_trips
 
@@ -540,8 +693,10 @@ class Monitor:
         xs[3:7] /= qn
         # the per-axis turn search (tens of LPs) only runs with weak straight braking, i.e. after
         # failures are known; skipped once latched, when the verdict no longer matters
+        # after a resume, stops are judged with the model the certification used (turns with coupled
+        # thrusters allowed, at the certified rate limit): the one the degraded limits were chosen for
         b = braking(self.vehicle, xs, self.dt + mg.REACH_EXTRA_LATENCY_S, self.healthy_mask, self.stuck_on_mask,
-                    axis_turns=not self.latched)
+                    axis_turns=not self.latched, coupled_turns=bool(self.resumes), rate_limit=self.rate_limit)
         fig["stop_strategy"], fig["stop_distance_m"] = b.strategy, b.distance
         if b.strategy != "at_rest":
             sw = self.world.swept_clearance(b.path(r), rho)
@@ -562,7 +717,8 @@ class Monitor:
                 if qe > 0:
                     xe[3:7] /= qe
                     be = braking(self.vehicle, xe, self.dt + mg.REACH_EXTRA_LATENCY_S, self.healthy_mask,
-                                 self.stuck_on_mask, axis_turns=True)
+                                 self.stuck_on_mask, axis_turns=True, coupled_turns=bool(self.resumes),
+                                 rate_limit=self.rate_limit)
                     fig["plan_stop_distance_m"] = be.distance
                     if self._stop_outside(xe[0:3], be) is None:
                         where = None
@@ -625,10 +781,12 @@ class Monitor:
 
         # -- model residual and fault isolation -------------------------------------------------
         tf = float(t)
+        if ua is not None and self._t_prev is not None and 0 < tf - self._t_prev <= 10 * self.dt:
+            self._count_propellant(ua, tf - self._t_prev)
         if self._x_prev is not None and ua is not None and self._t_prev is not None:
             h = tf - self._t_prev
             if 0 < h <= 10 * self.dt:
-                res = self.isolator.update(self._x_prev, ua, xs, h, prior=self.suspected)
+                res = self.isolator.update(self._x_prev, self.effective_command(ua), xs, h, prior=self.suspected)
                 fig["residual_ratio"], fig["residual_run"] = res.ratio, res.run
                 if res.run >= mg.RESIDUAL_CONSECUTIVE:
                     # the isolator's current best explanation replaces the held one (it keeps the
@@ -640,6 +798,14 @@ class Monitor:
                     reasons.append("residual")
         fig["suspected"] = dict(self.suspected)
         self._x_prev, self._t_prev = xs, tf
+
+        # -- propellant: bingo (the vehicle's own estimate down to a stop, a hold and a margin) ---
+        left = self.propellant_left_kg
+        if left is not None:
+            reserve = self.propellant_reserve_kg(float(np.linalg.norm(xs[7:10])))
+            fig["propellant_left_est_kg"], fig["bingo_reserve_kg"] = left, reserve
+            if left <= reserve:
+                reasons.append("bingo")
 
         if self._qp_fail >= mg.MAX_CONSECUTIVE_QP_FAILURES:
             reasons.append("qp_failures")
@@ -696,11 +862,66 @@ class Monitor:
 
 _ORDER = ["non_finite_state", "invalid_attitude", "non_finite_input", "input_out_of_bounds", "non_finite_plan",
           "clearance", "reachability", "cannot_stop", "plan_clearance", "slack_keep_out", "slack_keep_in", "keep_in",
-          "plan_keep_in", "residual", "qp_invalid", "qp_failures", "deadline"]
+          "plan_keep_in", "residual", "qp_invalid", "qp_failures", "deadline", "bingo"]
 
 #: QP outcomes that mean the solver's answer is unusable (qpmpc.plan.SolveStatus values), as opposed
 #: to a solve stopped by its budget (max_iter, time_limit, solved_inaccurate), which only counts
 _INVALID_QP = frozenset({"non_finite", "constraint_violation", "error", "primal_infeasible", "dual_infeasible"})
+
+
+def propellant_reserve_kg(vehicle: Vehicle, healthy, stuck_on, speed: float) -> float:
+    """The bingo reserve [kg]: ``m |v| c`` (``c`` :attr:`~safety.reach.ThrustCost.per_impulse`
+    of this health: thrust per unit of braking impulse in the costliest direction) plus
+    ``(hold thrust + BINGO_HOLD_THRUST_N) BINGO_HOLD_S`` (a stuck-on thruster and its canceller
+    burn at rest), over ``isp g0``, plus ``BINGO_MARGIN_FRACTION`` of the tank (0 when the tank
+    is not modelled)."""
+    tank = vehicle.propellant_mass or 0.0
+    c = thrust_cost(vehicle, healthy, stuck_on)
+    stop = vehicle.mass * max(float(speed), 0.0) * (c.per_impulse if math.isfinite(c.per_impulse) else 0.0)
+    hold_n = (c.hold_thrust if math.isfinite(c.hold_thrust) else float(np.sum(vehicle.f_max))) + mg.BINGO_HOLD_THRUST_N
+    return float((stop + hold_n * mg.BINGO_HOLD_S) / (vehicle.isp * G0) + mg.BINGO_MARGIN_FRACTION * tank)
+
+
+def _parse_faults(faults, vehicle: Vehicle) -> dict[int, tuple[str, float]]:
+    """``Monitor.resume``'s ``faults`` as ``{thruster: (kind, value)}`` (see there)."""
+    n = vehicle.n_thrusters
+    out: dict[int, tuple[str, float]] = {}
+    if faults is None:
+        return out
+    if not isinstance(faults, dict):
+        raise ValueError(f"faults: expected a dict {{thruster: 'off' | 'on' | 'scale:<F>'}}, got {type(faults).__name__}")
+    for key, v in faults.items():
+        try:
+            i = int(key)
+        except (TypeError, ValueError):
+            raise ValueError(f"faults[{key!r}]: not a thruster index") from None
+        if str(i) != str(key).strip() or not 0 <= i < n:
+            raise ValueError(f"faults[{key!r}]: thruster index must be within 0 .. {n - 1}")
+        if hasattr(v, "kind") and hasattr(v, "value"):
+            kind, value = str(v.kind), float(v.value)
+        elif isinstance(v, str) and v in ("off", "on"):
+            kind, value = v, 0.0
+        elif isinstance(v, str) and v.startswith("scale:"):
+            kind = "scale"
+            try:
+                value = float(v[6:])
+            except ValueError:
+                raise ValueError(f"faults[{key!r}]: {v!r} is not 'scale:<factor>'") from None
+        else:
+            raise ValueError(f"faults[{key!r}]: expected 'off', 'on' or 'scale:<F>', got {v!r}")
+        if kind == "off":
+            value = 0.0
+        elif kind == "on":
+            if not (math.isfinite(value) and value > 0):
+                value = float(vehicle.f_max[i])  # the contract's "on" carries no force: full thrust
+            value = min(value, float(vehicle.f_max[i]))
+        elif kind == "scale":
+            if not (math.isfinite(value) and value >= 0):
+                raise ValueError(f"faults[{key!r}]: a scale factor must be finite and >= 0, got {value}")
+        else:
+            raise ValueError(f"faults[{key!r}]: unknown kind {kind!r} (expected off, on or scale)")
+        out[i] = (kind, value)
+    return out
 
 
 def _believed(value, n: int) -> frozenset:

@@ -162,6 +162,9 @@ class Capability:
             axis is at least ``min_i tau_i / sqrt(3)``; divided by the largest principal inertia.
         force_support: ``(6,)`` largest zero-torque force along ``+x, +y, +z, -x, -y, -z`` [N].
         clean_torque: ``(6,)`` largest zero-force torque about ``+x, .., -z`` [N m].
+        torque_support: ``(6,)`` largest torque about ``+x, .., -z`` with forces allowed [N m]
+            (what a turn with coupled thrusters has; :func:`stop_distance_allowing_turns`).
+        j_max: the largest principal inertia [kg m^2].
     """
 
     healthy: tuple[bool, ...]
@@ -174,6 +177,18 @@ class Capability:
     alpha: float
     force_support: np.ndarray
     clean_torque: np.ndarray
+    torque_support: np.ndarray = field(default_factory=lambda: np.zeros(6))
+    j_max: float = 1.0  #: largest principal inertia [kg m^2]
+
+    @property
+    def coupled_alpha(self) -> float:
+        """Angular acceleration [rad/s^2] assumed for a rest-to-rest turn about any axis when
+        forces may come with the torque: ``min_i torque_support_i / (sqrt 3 J_max)`` when torque
+        of both signs exists about all three axes (the octahedron bound of :attr:`alpha`, on the
+        torque polytope with forces allowed), else 0."""
+        if len(self.torque_axes) < 3:
+            return 0.0
+        return float(np.min(self.torque_support) / math.sqrt(3.0) / self.j_max)
 
     @property
     def best(self) -> tuple[np.ndarray, float]:
@@ -235,10 +250,13 @@ def _capability(key: _VehicleKey, healthy: tuple, stuck_on: tuple) -> Capability
         acc = np.zeros(len(dirs))
         fsup = np.zeros(6)
         csup = np.zeros(6)
+        tsup = np.zeros(6)
         axes, clean, alpha = (), (), 0.0
-    for a in (acc, fsup, csup):
+    tsup = np.maximum(np.nan_to_num(np.asarray(tsup, dtype=float), nan=0.0), 0.0)
+    for a in (acc, fsup, csup, tsup):
         a.setflags(write=False)
-    return Capability(healthy, stuck_on, eq, dirs, acc, axes, clean, alpha, fsup, csup)
+    j_max = float(np.max(np.linalg.eigvalsh(np.asarray(vehicle.inertia))))
+    return Capability(healthy, stuck_on, eq, dirs, acc, axes, clean, alpha, fsup, csup, tsup, j_max)
 
 
 # ---- braking -----------------------------------------------------------------------------------
@@ -301,7 +319,7 @@ def turn_time(angle, w, alpha, rate_max: float = margins.FALLBACK_MAX_RATE_RADPS
 
 def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
             decel_factor: float = margins.REACH_DECEL_FACTOR, allow_turn: bool = True,
-            axis_turns: bool = False) -> Braking:
+            axis_turns: bool = False, coupled_turns: bool = False, rate_limit: float | None = None) -> Braking:
     """The shortest of the straight and turn-first stops from state ``x`` (see module notes).
 
     Args:
@@ -313,6 +331,12 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
         axis_turns: when not all axes are clean and braking straight is weak (< half the best),
             also search turns about each clean principal axis (24 LPs per axis; for the
             fallback's one-time plan, not for every monitor step).
+        coupled_turns: when nothing above stops the vehicle, allow the ``"coupled_turn"`` of
+            :func:`stop_models` (a turn by pi with coupled thrusters at
+            :attr:`Capability.coupled_alpha`, then braking along the best direction): the model a
+            recovery certification used for its degraded speed limit (the monitor judges a
+            resumed flight with it). ``rate_limit``: the body rate [rad/s] such a turn first
+            stops (default the current rate).
 
     Raises:
         ValueError: non-finite state, or ``latency < 0``, or ``decel_factor`` not in (0, 1].
@@ -372,6 +396,12 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
                 cand = option("turn_first", a, abs(phi), t_turn, D, e * math.copysign(1.0, phi), alpha_e)
                 if best is None or cand.distance < best.distance:
                     best = cand
+    if best is None and coupled_turns and cap.coupled_alpha > 0 and cap.best[1] > 0:
+        t_turn = turn_time(math.pi, w if rate_limit is None else max(w, float(rate_limit)), cap.coupled_alpha)
+        D = cap.best[0]
+        axis = np.cross(D, d_B)
+        axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-12 else _any_normal(D)
+        return option("coupled_turn", cap.best[1] * decel_factor, math.pi, t_turn, D, axis, cap.coupled_alpha)
     if best is None:
         return Braking(speed, vhat, "none", 0.0, math.inf, lat, 0.0, 0.0, 0.0, math.inf, d_B, zero)
     return best
@@ -435,3 +465,124 @@ def can_stop(vehicle: Vehicle, healthy_mask, stuck_on_mask, v_body) -> bool:
                 return True
         return False
     return False
+
+
+# ---- what a degraded vehicle may still be asked to do (recovery's certification) ---------------
+
+@dataclass(frozen=True)
+class StopModel:
+    """Stopping distance ``s(v) = v (latency + turn_time) + v^2 / (2 decel)`` of one body
+    direction of motion, independent of the speed ``v`` (see :func:`stop_models`).
+
+    Attributes:
+        direction: unit body direction of the velocity.
+        strategy: ``"straight"``, ``"turn_first"`` (as :func:`braking`) or ``"coupled_turn"``
+            (turn with coupled thrusters first, see :func:`stop_models`).
+        turn_time: [s] the turn before braking (0 straight).
+        decel: [m/s^2] the deceleration after it (``REACH_DECEL_FACTOR`` applied).
+    """
+
+    direction: np.ndarray
+    strategy: str
+    turn_time: float
+    decel: float
+
+    def distance(self, speed: float, latency: float) -> float:
+        return float(speed * (latency + self.turn_time) + speed * speed / (2.0 * self.decel))
+
+    def speed_for(self, distance: float, latency: float) -> float:
+        """The largest speed whose stop fits within ``distance`` [m]."""
+        c = latency + self.turn_time
+        a = self.decel
+        return float(max(a * (-c + math.sqrt(c * c + 2.0 * distance / a)), 0.0))
+
+
+def stop_models(vehicle: Vehicle, healthy=None, stuck_on=None, *, rate: float = 0.0,
+                decel_factor: float = margins.REACH_DECEL_FACTOR) -> list[StopModel] | None:
+    """How the vehicle stops when moving along each of the table's body directions, allowing
+    attitude turns; ``None`` when some direction cannot be stopped at all.
+
+    Per direction, :func:`braking` (straight, or a clean turn first; with ``axis_turns``) is
+    evaluated at a reference speed of 0.1 m/s and its (turn time, deceleration) kept: at any other
+    speed the same manoeuvre is still available, so the formula of :class:`StopModel` bounds the
+    best stop from above. Where :func:`braking` finds no stop (no clean torque to turn with) but
+    physics allows a turn with coupled thrusters (:func:`can_stop`: torque of both signs about
+    every axis, some zero-torque force), the model is ``"coupled_turn"``: a rest-to-rest turn by
+    pi at :attr:`Capability.coupled_alpha` (rate capped at ``FALLBACK_MAX_RATE_RADPS``), coasting
+    meanwhile, then braking along the best direction at ``decel_factor`` of its LP value. The
+    translation the coupled forces give during that turn is *not* in this model (a rest-to-rest
+    turn with opposite couples cancels its impulse to first order, not exactly): the monitor's
+    reachability and tube checks keep judging the flight.
+
+    ``rate``: the body rate [rad/s] a turn first has to stop (the flight's rate limit).
+    """
+    cap = capability(vehicle, healthy, stuck_on)
+    if not cap.equilibrium:
+        return None
+    alpha_c = cap.coupled_alpha
+    best_dir, best_acc = cap.best
+    out = []
+    for d in cap.directions:
+        x = np.r_[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.1 * d, 0.0, 0.0, 0.0]
+        b = braking(vehicle, x, 0.0, cap.healthy, cap.stuck_on, decel_factor=decel_factor, axis_turns=True)
+        if b.strategy in ("straight", "turn_first") and b.decel > 0:
+            t_turn = b.turn_time if b.strategy == "straight" else turn_time(b.turn_angle, rate, max(b.turn_alpha, 1e-12))
+            out.append(StopModel(d, b.strategy, float(t_turn), float(b.decel)))
+        elif alpha_c > 0 and best_acc > 0 and can_stop(vehicle, cap.healthy, cap.stuck_on, 0.1 * d):
+            # braking(..., coupled_turns=True)'s last resort, which the monitor uses after a resume
+            out.append(StopModel(d, "coupled_turn", float(turn_time(math.pi, rate, alpha_c)), float(best_acc * decel_factor)))
+        else:
+            return None
+    return out
+
+
+@dataclass(frozen=True)
+class ThrustCost:
+    """What thrust costs a vehicle with a given health (propellant bookkeeping).
+
+    Attributes:
+        per_impulse: [-] largest, over the table directions with a zero-torque force, of the
+            least total thrust (sum of the thrusters' forces, stuck-on ones included) that gives
+            the full zero-torque force along that direction, per newton of it: N s of thrust per
+            N s of impulse (1 along a thruster axis, sqrt 3 along a cube diagonal with all
+            thrusters healthy).
+        hold_thrust: [N] total thrust at rest: the stuck-on thrusters' own force plus the least
+            healthy thrust that cancels their wrench (0 without stuck-on thrusters).
+    """
+
+    per_impulse: float
+    hold_thrust: float
+
+
+def thrust_cost(vehicle: Vehicle, healthy=None, stuck_on=None) -> ThrustCost:
+    """The :class:`ThrustCost` of ``vehicle`` with these masks (LPs; ``inf`` where impossible)."""
+    h, s = health_masks(vehicle, healthy, stuck_on)
+    return _thrust_cost(_VehicleKey(vehicle), tuple(bool(b) for b in h), tuple(bool(b) for b in s))
+
+
+@lru_cache(maxsize=64)
+def _thrust_cost(key: _VehicleKey, healthy: tuple, stuck_on: tuple) -> ThrustCost:
+    vehicle = key.vehicle
+    M = vehicle.allocation
+    h, s = np.array(healthy), np.array(stuck_on)
+    cap = capability(vehicle, h, s)
+    if not cap.equilibrium:
+        return ThrustCost(math.inf, math.inf)
+    cols = np.flatnonzero(h)
+    Mh = M[:, cols]
+    bounds = list(zip(np.zeros(len(cols)), vehicle.f_max[cols]))
+    w_on = M[:, s] @ vehicle.f_max[s]
+    f_on = float(vehicle.f_max[s].sum())
+
+    def least(wrench) -> float:
+        res = linprog(np.ones(len(cols)), A_eq=Mh, b_eq=wrench, bounds=bounds, method="highs")
+        return float(res.fun) if res.status == 0 else math.inf
+
+    per = 0.0
+    for d, a in zip(cap.directions, cap.accel):
+        if a <= 0:
+            continue
+        F = a * vehicle.mass  # the full zero-torque force along d: thrust burnt per N of it
+        per = max(per, (least(np.r_[F * d, 0.0, 0.0, 0.0] - w_on) + f_on) / F)
+    hold = f_on + least(-w_on) if np.any(s) else 0.0
+    return ThrustCost(float(per) if per > 0 else math.inf, float(hold))
