@@ -128,7 +128,10 @@ def read_run(run_dir) -> Run:
                     problems.append(Problem(str(d / "events.json"), f"[{i}]", f"expected an object, got {type(e).__name__}"))
                 elif _num(e.get("t")) is not None:  # an event at a non-finite time (written as null) has no place on a timeline
                     events.append(e)
-    columns, states, qp_status, n_thr = _read_trajectory(d / "trajectory.csv", problems)
+    traj = d / "trajectory.csv"
+    if not traj.exists() and (d / "trajectory.csv.gz").is_file():
+        traj = d / "trajectory.csv.gz"  # a compressed copy (docs/evidence keeps its trajectories so)
+    columns, states, qp_status, n_thr = _read_trajectory(traj, problems)
     if problems:
         raise InputError(problems)
     return Run(d, summary, columns, states, qp_status, events, n_thr)
@@ -136,7 +139,12 @@ def read_run(run_dir) -> Run:
 
 def _read_trajectory(path: Path, problems: list):
     try:
-        f = open(path, newline="", encoding="utf-8")
+        if path.suffix == ".gz":
+            import gzip
+
+            f = gzip.open(path, "rt", newline="", encoding="utf-8")
+        else:
+            f = open(path, newline="", encoding="utf-8")
     except FileNotFoundError:
         problems.append(Problem(str(path), "(file)", "missing: a run folder has this file"))
         return {}, [], [], 0
@@ -146,7 +154,7 @@ def _read_trajectory(path: Path, problems: list):
     with f:
         try:
             rows = list(csv.reader(f))
-        except (csv.Error, UnicodeDecodeError) as exc:
+        except (csv.Error, UnicodeDecodeError, OSError, EOFError) as exc:  # OSError/EOFError: a damaged .gz
             problems.append(Problem(str(path), "(file)", f"not a CSV file: {exc}"))
             return {}, [], [], 0
     if not rows:

@@ -146,3 +146,22 @@ def test_recorded_mission_file_is_used(tmp_path):
     assert m is not None and m.name == "gateway-inspection" and m.mode.value == "flyby"
     s = json.loads((d / "summary.json").read_text())
     assert s["mission_file"] == str(MISSION)
+
+
+def test_a_compressed_trajectory_reads_the_same(tmp_path):
+    """docs/evidence keeps its table flights' trajectories as trajectory.csv.gz."""
+    import gzip
+
+    d = write_run(tmp_path / "run", faulted=True)
+    plain = F.read_run(d)
+    raw = (d / "trajectory.csv").read_bytes()
+    (d / "trajectory.csv.gz").write_bytes(gzip.compress(raw))
+    (d / "trajectory.csv").unlink()
+    packed = F.read_run(d)
+    assert packed.columns.keys() == plain.columns.keys()
+    assert all(np.array_equal(packed.columns[k], plain.columns[k], equal_nan=True) for k in plain.columns)
+    assert packed.states == plain.states and packed.thrusters == plain.thrusters
+    (d / "trajectory.csv.gz").write_bytes(gzip.compress(raw)[:200])  # cut short: an input error, not a traceback
+    with pytest.raises(InputError) as e:
+        F.read_run(d)
+    assert e.value.problems[0].file.endswith("trajectory.csv.gz")

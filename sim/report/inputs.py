@@ -290,7 +290,7 @@ def load_inputs(paths) -> Inputs:
 
 def _add_run(inp: Inputs, q: Path, used: set, problems: list, *, label=None, case=None):
     run = read_run(q)  # InputError naming file and field
-    inp.files_read += [q / n for n in ("summary.json", "trajectory.csv", "events.json") if (q / n).is_file()]
+    inp.files_read += [q / n for n in ("summary.json", "trajectory.csv", "trajectory.csv.gz", "events.json") if (q / n).is_file()]
     lab = _unique(label or q.name, used)
     fl = Flight(lab, run.summary, inp.rel(q / "summary.json"), run=run, case=case or run.summary.get("case"), source="run")
     for name in ("timeline.png", "clearance.png", "keepin.png", "limits.png", "thrusters.png", "view3d.png"):
