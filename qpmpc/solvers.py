@@ -23,6 +23,25 @@ with ``_use_raw`` toggled, min of 7 x 500 calls, shared 2-core host): a vector u
 step more (over the 50 us budget). Any other version, or an extension object without those
 methods, gets the public API (the fallback branch below); ``tests/test_solvers.py`` checks that
 the private path is the one in use with the pinned version and gives the public path's answer.
+
+**rho across solves** (``reset_rho``, default on). OSQP adapts its ADMM step ``rho`` during a
+solve, and an OSQP that is set up once and only ``update()``-d starts the next solve at the rho
+the last one ended with. After a hard QP (a binding keep-out, a fault) that rho is far from what
+the next, usually easy, QP needs (the binding corridor drifted to 256, 500x the 0.5 set), and the
+QPs after it ran long. The backend therefore puts rho back to its initial value
+(``update_rho``, one extra factorization) before a solve whose predecessor adapted it; a solve
+that did not adapt costs nothing extra. Measured (whole flights of the bench suite, iterations):
+binding corridor 18 -> 5 steps at the 2000-iteration budget, flyby with four thrusters off
+49 -> 27, nominal flights unchanged (docs/bench.md, "The worst case").
+
+**The fallback** (``fallback="piqp"``, ``fallback_after`` iterations, default 100; off unless
+asked for). Even with the reset, ADMM needs hundreds to thousands of iterations on the QPs whose
+soft rows bind at the exact penalty's price (duals ~1e3 next to ~1e-2 elsewhere); an interior
+point method needs 12 to 20 whatever the QP. With a fallback, OSQP's own iteration limit is
+``fallback_after`` and a QP it has not solved by then is finished by PIQP on the same data (a
+setup on the first use, an ``update`` after that); the result carries both iteration counts and
+the answer is PIQP's. Nominal steps never reach it (25 to 40 iterations), so they keep OSQP's
+speed, and the worst step is bounded by ``fallback_after`` OSQP iterations plus one PIQP solve.
 """
 
 from __future__ import annotations
@@ -59,6 +78,8 @@ OSQP_SIGINT = 10
 OSQP_DEFAULT_RHO = 0.1
 #: whether OsqpBackend puts rho back to its initial value after a solve that adapted it
 DEFAULT_RESET_RHO = True
+#: OSQP iterations after which the fallback backend (if any) takes over the QP
+DEFAULT_FALLBACK_AFTER = 100
 
 DEFAULT_OSQP_SETTINGS = dict(
     eps_abs=1e-4,
@@ -110,6 +131,24 @@ class OsqpBackend:
         #: ours, not OSQP's: put rho back to its initial value before a solve when the previous
         #: solve adapted it (module doc, "rho across solves")
         self.reset_rho = bool(settings.pop("reset_rho", DEFAULT_RESET_RHO))
+        #: ours: a second backend ("piqp") that finishes a QP OSQP has not solved within
+        #: ``fallback_after`` iterations (module doc, "The fallback")
+        self.fallback = settings.pop("fallback", None)
+        self.fallback_after = settings.pop("fallback_after", DEFAULT_FALLBACK_AFTER)
+        if self.fallback not in (None, "piqp"):
+            raise SolverError(f"OSQP fallback: expected None or 'piqp', got {self.fallback!r}")
+        if isinstance(self.fallback_after, bool) or not isinstance(self.fallback_after, (int, np.integer)) \
+                or self.fallback_after < 1:
+            raise SolverError(f"OSQP fallback_after: expected an integer >= 1 (iterations), got {self.fallback_after!r}")
+        if self.fallback is not None:
+            try:
+                import piqp  # noqa: F401
+            except ImportError:
+                raise SolverError("OSQP fallback 'piqp' needs the piqp package (pip install piqp)") from None
+        self._fb = None
+        self._fb_data = (None, None)
+        self.fallbacks = 0  #: solves finished by the fallback backend
+        self._max_iter = None
         self.settings = {**DEFAULT_OSQP_SETTINGS, **settings}
         self.rho0 = float(self.settings.get("rho", OSQP_DEFAULT_RHO))
         self.rho_resets = 0  #: solves that started from rho0 again because the previous one adapted it
@@ -145,6 +184,8 @@ class OsqpBackend:
         problem = _data_problem(self.qp, Px, Ax)
         if problem:
             return problem
+        if self.fallback is not None:
+            self._fb_data = (Px, Ax)
         raw = self._raw
         if raw is None:  # not the osqp>=1.0 Python interface we know: use the public call
             kw = {"q": self.qp.q, "l": self.qp.l, "u": self.qp.u}
@@ -172,7 +213,9 @@ class OsqpBackend:
     def set_limits(self, *, max_iter: int | None = None, time_limit: float | None = None):
         kw = {}
         if max_iter is not None:
-            kw["max_iter"] = int(max_iter)
+            self._max_iter = int(max_iter)
+            # with a fallback, OSQP stops at fallback_after and the fallback finishes the QP
+            kw["max_iter"] = min(int(max_iter), int(self.fallback_after)) if self.fallback else int(max_iter)
         if time_limit is not None:
             kw["time_limit"] = float(time_limit)
         if kw:
@@ -206,7 +249,30 @@ class OsqpBackend:
         if n_updates > self._rho_updates_seen:
             self._rho_adapted = True
             self._rho_updates_seen = n_updates
-        return x, y, _osqp_result(info, ms)
+        res = _osqp_result(info, ms)
+        if self.fallback is not None and res.status in (SolveStatus.MAX_ITER, SolveStatus.SOLVED_INACCURATE):
+            return self._finish(x, y, res, t0)
+        return x, y, res
+
+    def _finish(self, x, y, res: SolveResult, t0: float):
+        """The fallback backend on the same QP (OSQP stopped at ``fallback_after`` iterations).
+        Its answer if it solved the QP (iterations: OSQP's plus the fallback's), else OSQP's."""
+        if self._fb is None:
+            self._fb = PiqpBackend(self.qp)
+            if self._max_iter is not None:
+                self._fb.set_limits(max_iter=max(self._max_iter - int(self.fallback_after), 1))
+        Px, Ax = self._fb_data
+        problem = self._fb.update(Px=self.qp.P.data() if Px is None else Px, Ax=self.qp.A.data() if Ax is None else Ax)
+        if problem is not None:
+            return x, y, res
+        zf, yf, rf = self._fb.solve()
+        if not rf.status.ok:
+            return x, y, res
+        self.fallbacks += 1
+        ms = 1e3 * (time.perf_counter() - t0)
+        return zf, yf, SolveResult(rf.status, res.iterations + rf.iterations, rf.primal_residual, rf.dual_residual,
+                                   rf.objective, ms, f"osqp stopped at {res.iterations} iterations ({res.message}); "
+                                                     f"{rf.message} in {rf.iterations}")
 
 
 def _osqp_result(info, ms: float) -> SolveResult:
@@ -225,8 +291,12 @@ def _osqp_result(info, ms: float) -> SolveResult:
 
 #: PIQP's settings in the controller (its defaults otherwise): tolerances well below what the
 #: controller's re-check needs (an interior-point method's iterations hardly depend on them:
-#: 12 to 18 on the stored problem set at 1e-5 or 1e-8)
-DEFAULT_PIQP_SETTINGS = dict(eps_abs=1e-6, eps_rel=1e-6, verbose=False, num_threads=1)
+#: 12 to 18 on the stored problem set at 1e-5 or 1e-8), including the duality gap's: at PIQP's
+#: default 1e-8 / 1e-9 some flyby QPs (objective ~1e-2, residuals 1e-12) never meet the gap
+#: test and run to the iteration limit (49 of the 1617 steps of flyby-nominal; 15 iterations
+#: at 1e-6, tests/data/piqp_gap_stall.npz); one thread (the controller's budget is one core)
+DEFAULT_PIQP_SETTINGS = dict(eps_abs=1e-6, eps_rel=1e-6, eps_duality_gap_abs=1e-6, eps_duality_gap_rel=1e-6,
+                             verbose=False, num_threads=1)
 _PIQP_STATUS = {1: SolveStatus.SOLVED, -1: SolveStatus.MAX_ITER, -2: SolveStatus.PRIMAL_INFEASIBLE,
                 -3: SolveStatus.DUAL_INFEASIBLE}
 

@@ -548,6 +548,9 @@ def add_arguments(b) -> None:
     b.add_argument("--classes", default=None, help="with --suite: comma-separated classes (default all)")
     b.add_argument("--suite-solvers", dest="suite_solvers", default=None,
                    help="with --suite: comma-separated solvers (default every available one, and osqp-native)")
+    b.add_argument("--suite-backend", dest="suite_backend", default=None,
+                   help="with --suite: the controller's QP backend in the flights (osqp, piqp or clarabel; "
+                        "default: each mission's own, i.e. its controller: {solver: ...} or osqp)")
 
 def bench_main(args) -> int:
     from .files import InputError
@@ -560,7 +563,8 @@ def bench_main(args) -> int:
         return suite_main(args)
     problems: list[str] = []
     suite_only = [f for f, v in (("--suite-steps", getattr(args, "suite_steps", None)), ("--max-time", getattr(args, "max_time", None)),
-                                 ("--classes", getattr(args, "classes", None)), ("--suite-solvers", getattr(args, "suite_solvers", None)))
+                                 ("--classes", getattr(args, "classes", None)), ("--suite-solvers", getattr(args, "suite_solvers", None)),
+                                 ("--suite-backend", getattr(args, "suite_backend", None)))
                   if v is not None]
     for f in suite_only:
         problems.append(f"error: (command line): {f}: only with --suite")

@@ -41,6 +41,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from qpmpc import Mission, Mode
+from qpmpc.settings import SOLVERS
 
 from .bench import (
     RATE_HZ,
@@ -215,6 +216,7 @@ class Flight:
     max_iter: int = 0
     n_var: int = 0
     n_con: int = 0
+    solver: str = "osqp"  #: the controller's QP backend
 
 
 def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float = RATE_HZ, horizon: int = SUITE_HORIZON,
@@ -231,7 +233,8 @@ def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float 
     limit = flight_time_limit(mission, ctrl, max_time)
     dt = 1.0 / rate_hz
     n_steps = int(math.ceil(limit / dt - 1e-9)) + 1
-    fl = Flight(fc, mission, n_var=int(ctrl.n_var), n_con=int(ctrl.n_con), max_iter=int(ctrl.settings.max_iter))
+    fl = Flight(fc, mission, n_var=int(ctrl.n_var), n_con=int(ctrl.n_con), max_iter=int(ctrl.settings.max_iter),
+                solver=str(ctrl.backend.name))
     x = start_state(mission)
     last = max(record_steps) if record_steps else None
     gc.collect()
@@ -433,7 +436,7 @@ def flight_row(fl: Flight, horizon: int) -> dict:
     n = len(s)
     st = col["step_ms"]
     row = {
-        "horizon": int(horizon), "solver": "osqp", "n_keepouts": int(np.median(col["keepout_rows"])) if n else 0,
+        "horizon": int(horizon), "solver": fl.solver, "n_keepouts": int(np.median(col["keepout_rows"])) if n else 0,
         "step_ms_p50": _pct(st, 50), "step_ms_p99": _pct(st, 99), "solve_ms_p50": _pct(col["solve_ms"], 50), "steps": n,
         "timed_steps": len(timed),
         "class": fl.cls.name, "step_ms_max": float(np.max(st)) if st.size else float("nan"),
@@ -587,8 +590,9 @@ def parse_suite_solvers(text: str | None, problems: list) -> list[str]:
 
 
 def record_suite(classes: list[FlightClass], out: Path, k_steps: int, header: dict, *, max_time: float | None = None,
-                 log=print) -> tuple[list[Flight], list[dict], list[dict]]:
-    """Fly every class; write the problems and their manifest.
+                 log=print, overrides: dict | None = None) -> tuple[list[Flight], list[dict], list[dict]]:
+    """Fly every class (``overrides``: MPCSettings overrides of every flight, e.g. the backend);
+    write the problems and their manifest.
 
     The first flight records the steps evenly spaced over the longest flight possible (to its time
     limit). If it ran to that limit, those are the steps wanted and it is the only flight (the
@@ -602,12 +606,13 @@ def record_suite(classes: list[FlightClass], out: Path, k_steps: int, header: di
         n_max = flight_steps(mission, max_time)
         got: dict[int, object] = {}
         fl = fly_class(fc, max_time=max_time, mission=mission, record_steps=set(chosen_steps(n_max, k_steps)),
-                       on_record=got.__setitem__, fly_on=True)
+                       on_record=got.__setitem__, fly_on=True, overrides=overrides)
         steps = chosen_steps(len(fl.samples), k_steps)
         mismatch = []
         if len(fl.samples) < n_max:
             got = {}
-            fl2 = fly_class(fc, max_time=max_time, mission=mission, record_steps=set(steps), on_record=got.__setitem__)
+            fl2 = fly_class(fc, max_time=max_time, mission=mission, record_steps=set(steps), on_record=got.__setitem__,
+                            overrides=overrides)
             mismatch = [k for k in steps if k >= len(fl2.samples) or fl2.samples[k]["iterations"] != fl.samples[k]["iterations"]]
         for k in steps:
             if k not in got:
@@ -687,6 +692,11 @@ def suite_main(args) -> int:
     classes = parse_classes(getattr(args, "classes", None), problems)
     solvers = parse_suite_solvers(getattr(args, "suite_solvers", None), problems)
     src = getattr(args, "from_dir", None)
+    backend = getattr(args, "suite_backend", None)
+    if backend is not None and backend not in SOLVERS:
+        problems.append(f"error: (command line): --suite-backend: expected one of {', '.join(SOLVERS)}, got {backend!r}")
+    elif backend is not None and src is not None:
+        problems.append("error: (command line): --suite-backend: not with --from (no flights)")
     if src is not None and not (Path(src) / "problems" / "manifest.json").is_file() and not (Path(src) / "manifest.json").is_file():
         problems.append(f"error: {src}: --from: no problems/manifest.json there (a `qpmpc bench --suite` output folder)")
     if problems:
@@ -694,13 +704,15 @@ def suite_main(args) -> int:
         return 2
     out = Path(getattr(args, "out", None) or (src if src is not None else "runs/bench"))
     t_start = time.perf_counter()
-    header = run_header(_command_line(args), horizon=SUITE_HORIZON, control_rate_hz=RATE_HZ, max_time_s=max_time)
+    header = run_header(_command_line(args), horizon=SUITE_HORIZON, control_rate_hz=RATE_HZ, max_time_s=max_time,
+                        controller_backend=backend or "the mission's (osqp unless its file says otherwise)")
     if src is None:
         print(f"qpmpc bench --suite: {len(classes)} classes, " + (f"flights capped at {max_time:g} s" if max_time else "whole flights") + ", "
               f"{k_steps} QPs per class; solvers {', '.join(solvers)}; out {out}/")
         out.mkdir(parents=True, exist_ok=True)
         try:
-            flights, rows, _ = record_suite(classes, out, k_steps, header, max_time=max_time)
+            flights, rows, _ = record_suite(classes, out, k_steps, header, max_time=max_time,
+                                            overrides={"solver": backend} if backend else None)
         except InputError as exc:
             print(exc.format(), file=sys.stderr)
             return 2

@@ -232,6 +232,8 @@ def test_suite_solver_table_and_its_reproduction(tiny_suite, tmp_path):
     (["--suite", "--suite-solvers", "gurobi-x"], "is not available here"),
     (["--suite", "--from", "no/such/dir"], "no problems/manifest.json"),
     (["--max-time", "3"], "--max-time: only with --suite"),
+    (["--suite", "--suite-backend", "gurobi"], "--suite-backend: expected one of osqp, piqp, clarabel"),
+    (["--suite-backend", "piqp"], "--suite-backend: only with --suite"),
 ])
 def test_bad_suite_options_exit_2_without_output(tmp_path, capsys, argv, fragment):
     out = tmp_path / "o"
@@ -257,3 +259,23 @@ def test_binding_corridor_cuts_into_the_straight_route_but_not_the_points(ref_ve
     assert ell.level(m.positions).min() > 1.0
     dp = np.min(np.linalg.norm(m.positions[:, None, :] - c[None], axis=2) - ell.semi_axes[None, :, 0], axis=1)
     assert dp.min() > 0.1
+
+
+def test_suite_flights_with_the_piqp_backend(tmp_path):
+    """``--suite-backend piqp``: the binding corridor's flight with PIQP in the controller; the row
+    names the backend, every step is solved in a few interior-point iterations and the recorded
+    QPs are the controller's own (OSQP form), replayable by the solver table."""
+    pytest.importorskip("piqp")
+    out = tmp_path / "p"
+    argv = ["--suite", "--max-time", "2.0", "--suite-steps", "2", "--classes", "corridor-8-binding",
+            "--suite-solvers", "clarabel", "--suite-backend", "piqp", "--out", str(out)]
+    assert bench.bench_main(_args(argv)) == 0
+    (row,) = json.loads((out / "bench.json").read_text())
+    assert row["solver"] == "piqp" and row["steps"] == 21
+    assert row["qp_failures"] == 0 and row["steps_at_iteration_budget"] == 0
+    assert 5 <= row["iterations_p50"] <= row["iterations_max"] <= 40
+    assert row["run"]["controller_backend"] == "piqp"
+    man = json.loads((out / "problems" / "manifest.json").read_text())
+    assert len(man["problems"]) == 2 and all(p["replay_iterations_match"] for p in man["problems"])
+    (clar,) = [r for r in json.loads((out / "solvers.json").read_text()) if r["class"] == "all"]
+    assert clar["success_rate"] == 1.0

@@ -8,18 +8,19 @@ missing (it is a dependency of the ``[bench]`` extra, not of the library)."""
 from __future__ import annotations
 
 import copy
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 pytest.importorskip("piqp")
 
-from qpmpc.errors import InvalidArgumentError, SolverError  # noqa: E402
-from qpmpc.mpc import LingerMPC, MPCSettings  # noqa: E402
-from qpmpc.plan import SolveStatus  # noqa: E402
-from qpmpc.qp import QPData, SparseBuilder  # noqa: E402
-from qpmpc.solvers import OsqpBackend, PiqpBackend, make_backend  # noqa: E402
-from sim.bench import fly_model  # noqa: E402
+from qpmpc.errors import InvalidArgumentError, SolverError
+from qpmpc.mpc import LingerMPC, MPCSettings
+from qpmpc.plan import SolveStatus
+from qpmpc.qp import QPData, SparseBuilder
+from qpmpc.solvers import OsqpBackend, PiqpBackend, make_backend
+from sim.bench import fly_model
 
 
 def qp3(l, u, a0=1.0):
@@ -70,7 +71,8 @@ def test_piqp_sets_up_again_only_when_the_equality_rows_change():
         assert b.update(Px=qp.P.data(), Ax=qp.A.data()) is None
         z, _, res = b.solve()
         assert res.status is SolveStatus.SOLVED
-        np.testing.assert_allclose(z, np.clip(-np.array(q), [-inf, 0.0, -inf], [inf, 1.5, inf]), atol=1e-6)
+        # to PIQP's stated accuracy (the backend's duality-gap tolerance is 1e-6)
+        np.testing.assert_allclose(z, np.clip(-np.array(q), [-inf, 0.0, -inf], [inf, 1.5, inf]), atol=5e-6)
     assert b.setups == 1  # values only: PIQP's update
     # pin z1 to 0 (a thruster believed dead: l = u = 0 on its bound row): a new split, one setup
     qp.l[1] = qp.u[1] = 0.0
@@ -148,3 +150,37 @@ def test_piqp_closed_loop_plan_matches_osqp(small_mission):
     np.testing.assert_allclose(xp[:, 0:3], xo[:, 0:3], atol=1e-4)
     np.testing.assert_allclose(pp, po, atol=1e-3)             # the whole planned path [m]
     assert np.all(cp.ellipsoids.level(pp[:, 1:].reshape(-1, 3)) >= 1.0)
+
+
+def _stored_qp(path) -> QPData:
+    """A QP stored as CSC arrays (P upper triangle) in the controller's form."""
+    d = np.load(path)
+    out = []
+    for k in ("P", "A"):
+        shape = tuple(int(v) for v in d[f"{k}_shape"])
+        indptr, indices = d[f"{k}_indptr"], d[f"{k}_indices"]
+        b = SparseBuilder(shape, upper=(k == "P"))
+        b.add("all", indices, np.repeat(np.arange(shape[1]), np.diff(indptr)))
+        b.freeze()
+        b.values[:] = d[f"{k}_data"]  # added in CSC order: the gather is the identity
+        out.append(b)
+    return QPData(out[0], d["q"].copy(), out[1], d["l"].copy(), d["u"].copy())
+
+
+def test_piqp_solves_the_flyby_qp_whose_duality_gap_test_stalled():
+    """tests/data/piqp_gap_stall.npz: step 1555 of the flyby-nominal suite flight (PIQP in the
+    loop). At PIQP's default duality-gap tolerances (1e-8 absolute) it ran to the iteration limit
+    with residuals ~1e-12 and a gap ~2e-7; the backend's 1e-6 solves it in ~15 iterations, at the
+    optimum OSQP finds at tight tolerances."""
+    qp = _stored_qp(Path(__file__).parent / "data" / "piqp_gap_stall.npz")
+    assert np.array_equal(qp.A.data(), np.load(Path(__file__).parent / "data" / "piqp_gap_stall.npz")["A_data"])
+    b = PiqpBackend(qp)
+    b.set_limits(max_iter=2000)
+    assert b.update(Px=qp.P.data(), Ax=qp.A.data()) is None
+    z, _, res = b.solve()
+    assert res.status is SolveStatus.SOLVED and res.iterations <= 40, (res.status, res.iterations)
+    zo, _, ro = OsqpBackend(copy.deepcopy(qp), eps_abs=1e-7, eps_rel=1e-7, max_iter=50_000, rho=0.1).solve()
+    assert ro.status is SolveStatus.SOLVED
+    assert abs(qp.objective(z) - qp.objective(zo)) <= 1e-6
+    Az = qp.A.matrix() @ z
+    assert np.all(Az >= qp.l - 1e-6) and np.all(Az <= qp.u + 1e-6)

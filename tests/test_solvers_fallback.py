@@ -1,0 +1,65 @@
+"""OsqpBackend's fallback: a QP that OSQP has not solved within ``fallback_after`` iterations is
+finished by PIQP on the same data (docs/bench.md, "The worst case"), so a binding keep-out or a
+fault never runs OSQP into the controller's iteration budget."""
+
+from __future__ import annotations
+
+import copy
+
+import numpy as np
+import pytest
+from test_solvers_rho import hard_qp
+
+from qpmpc.errors import SolverError
+from qpmpc.plan import SolveStatus
+from qpmpc.solvers import OsqpBackend
+
+pytest.importorskip("piqp")
+
+
+def test_fallback_finishes_a_qp_osqp_did_not_solve_in_time():
+    qp = hard_qp()
+    ref_z, _, ref = OsqpBackend(copy.deepcopy(qp), eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000, polishing=True).solve()
+    assert ref.status is SolveStatus.SOLVED and ref.iterations > 50
+    plain = OsqpBackend(copy.deepcopy(qp), rho=0.5)
+    plain.set_limits(max_iter=20)
+    assert plain.solve()[2].status is SolveStatus.MAX_ITER  # OSQP alone: stopped by the budget
+    b = OsqpBackend(qp, rho=0.5, fallback="piqp", fallback_after=20)
+    b.set_limits(max_iter=2000)
+    assert b.update(Px=qp.P.data(), Ax=qp.A.data()) is None
+    z, y, res = b.solve()
+    assert res.status is SolveStatus.SOLVED and b.fallbacks == 1
+    assert 20 < res.iterations <= 20 + 40  # OSQP's 20, then PIQP's
+    assert "osqp stopped at 20 iterations" in res.message and "piqp" in res.message
+    np.testing.assert_allclose(z, ref_z, atol=1e-5)
+    r = qp.full_P() @ z + qp.q + qp.A.matrix().T @ y  # the duals in OSQP's convention
+    assert np.abs(r).max() <= 1e-5
+    # an easy QP (no linear cost: the optimum is the cold start itself) stays with OSQP
+    easy = hard_qp()
+    easy.q[:] = 0.0
+    e = OsqpBackend(easy, rho=0.5, fallback="piqp", fallback_after=20)
+    z2, _, res2 = e.solve()
+    assert res2.status is SolveStatus.SOLVED and res2.iterations <= 20 and e.fallbacks == 0
+    assert "piqp" not in res2.message and np.abs(z2).max() <= 1e-4
+
+
+@pytest.mark.parametrize("kw, fragment", [({"fallback": "gurobi"}, "fallback"), ({"fallback": "piqp", "fallback_after": 0}, "fallback_after"),
+                                          ({"fallback": "piqp", "fallback_after": 2.5}, "fallback_after")])
+def test_bad_fallback_settings_are_refused(kw, fragment):
+    with pytest.raises(SolverError, match=fragment):
+        OsqpBackend(hard_qp(), **kw)
+
+
+def test_binding_corridor_with_the_fallback_never_reaches_the_budget():
+    """The binding corridor's first 18 s (the first bend round the keep-outs, where OSQP alone
+    needed up to its 2000 iterations): with the fallback every step is solved, in at most
+    fallback_after + PIQP's few iterations."""
+    from sim import bench_suite as bs
+
+    (fc,) = [c for c in bs.CLASSES if c.name == "corridor-8-binding"]
+    fl = bs.fly_class(fc, max_time=18.0, overrides={"solver_settings": {"fallback": "piqp", "fallback_after": 100}})
+    it = np.array([s["iterations"] for s in fl.samples])
+    assert len(it) == 181 and fl.qp_failures == 0
+    assert all(s["status"] == "solved" for s in fl.samples)
+    assert it.max() <= 100 + 40, it.max()
+    assert np.sum(it > 100) >= 1  # the fallback was needed on the bend
