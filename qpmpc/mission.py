@@ -65,7 +65,7 @@ class InspectionPoint:
 
 
 #: the QP backends a mission may ask for (qpmpc.settings.SOLVERS; that module imports this one)
-MISSION_SOLVERS = ("osqp", "piqp", "clarabel")
+MISSION_SOLVERS = ("osqp", "osqp+piqp", "piqp", "clarabel")
 
 
 @dataclass(frozen=True)
@@ -74,7 +74,7 @@ class Mission:
 
     ``targets`` names the station bodies this mission inspects (for camera coverage); empty by
     default. ``solver`` is the QP backend the mission asks for (``MPCSettings.solver``: "osqp",
-    "piqp" or "clarabel"; a mission file's ``controller: {solver: ...}``), None for the
+    "osqp+piqp", "piqp" or "clarabel"; a mission file's ``controller: {solver: ...}``), None for the
     controller settings' default; the sim's controller factories (``qpmpc fly``, ``qpmpc bench``)
     apply it, a controller built directly takes its settings as given.
     """

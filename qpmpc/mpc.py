@@ -228,7 +228,7 @@ class SequentialMPC:
 
     def _new_backend(self) -> None:
         st = self.settings
-        opts = {"rho": st.osqp_rho, **st.solver_settings} if st.solver == "osqp" else dict(st.solver_settings)
+        opts = {"rho": st.osqp_rho, **st.solver_settings} if st.solver in ("osqp", "osqp+piqp") else dict(st.solver_settings)
         self.backend = make_backend(st.solver, self.qp, **opts)
         if st.time_limit or st.max_iter:
             self.backend.set_limits(max_iter=st.max_iter, time_limit=st.time_limit or None)

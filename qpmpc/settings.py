@@ -61,11 +61,15 @@ class MPCSettings:
             iteration budget is the deterministic stand-in for the step's deadline (about 50 ms
             of OSQP at N = 20 here); a solve that exhausts it is a failed step.
         solver: the QP backend: "osqp" (the default: fastest on nominal steps, warm-started),
-            "piqp" (interior point, optional package: a few more milliseconds a step but 12 to 20
+            "osqp+piqp" (OSQP, and PIQP on a QP OSQP has not solved in 200 iterations: nominal
+            steps at OSQP's speed, the worst ones bounded; ``solver_settings`` ``fallback_after``
+            changes the 200), "piqp" (interior point, optional package: a few more milliseconds a step but 12 to 20
             iterations whatever the fault or binding keep-out; no time limit, ``time_limit``
             must be 0) or "clarabel" (a rebuilt-every-step cross-check). A mission file chooses
             it with ``controller: {solver: piqp}`` (docs/files.md).
-        osqp_rho: OSQP's initial ADMM step ``rho`` (``solver_settings`` may override it). Few
+        osqp_rho: OSQP's initial ADMM step ``rho`` (``solver_settings`` may override it; OSQP's
+            adapted rho is put back to it before a solve whose predecessor adapted it, unless
+            ``solver_settings = {"reset_rho": False}``: qpmpc/solvers.py, "rho across solves"). Few
             solves here reach OSQP's first rho adaptation (50 iterations), so the initial value is
             the one used: 0.5 takes the reference linger flight from 35 to 25 iterations a step
             (median) and the binding keep-out case from p90 ~1600 to ~360 (OSQP's default is 0.1).

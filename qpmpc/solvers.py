@@ -34,14 +34,19 @@ that did not adapt costs nothing extra. Measured (whole flights of the bench sui
 binding corridor 18 -> 5 steps at the 2000-iteration budget, flyby with four thrusters off
 49 -> 27, nominal flights unchanged (docs/bench.md, "The worst case").
 
-**The fallback** (``fallback="piqp"``, ``fallback_after`` iterations, default 100; off unless
-asked for). Even with the reset, ADMM needs hundreds to thousands of iterations on the QPs whose
+**The fallback** (``fallback="piqp"``, ``fallback_after`` iterations, default 200; the backend
+``"osqp+piqp"``; off in plain ``"osqp"``). Even with the reset, ADMM needs hundreds to thousands of iterations on the QPs whose
 soft rows bind at the exact penalty's price (duals ~1e3 next to ~1e-2 elsewhere); an interior
 point method needs 12 to 20 whatever the QP. With a fallback, OSQP's own iteration limit is
 ``fallback_after`` and a QP it has not solved by then is finished by PIQP on the same data (a
 setup on the first use, an ``update`` after that); the result carries both iteration counts and
 the answer is PIQP's. Nominal steps never reach it (25 to 40 iterations), so they keep OSQP's
 speed, and the worst step is bounded by ``fallback_after`` OSQP iterations plus one PIQP solve.
+The default 200 is the break-even point (a rent-or-buy rule: stop renting when the rent paid
+equals the price): one PIQP solve costs about as much as 150 (linger) to 250 (flyby) OSQP
+iterations at N = 20, so no step costs more than about twice what the better of the two would
+have cost on it; at 100, flyby steps that OSQP finishes in 105 to 235 iterations were sent to
+PIQP and got slower (flyby-nominal CPU p99 7.9 -> 14.2 ms).
 """
 
 from __future__ import annotations
@@ -79,7 +84,7 @@ OSQP_DEFAULT_RHO = 0.1
 #: whether OsqpBackend puts rho back to its initial value after a solve that adapted it
 DEFAULT_RESET_RHO = True
 #: OSQP iterations after which the fallback backend (if any) takes over the QP
-DEFAULT_FALLBACK_AFTER = 100
+DEFAULT_FALLBACK_AFTER = 200
 
 DEFAULT_OSQP_SETTINGS = dict(
     eps_abs=1e-4,
@@ -148,8 +153,10 @@ class OsqpBackend:
         self._fb = None
         self._fb_data = (None, None)
         self.fallbacks = 0  #: solves finished by the fallback backend
-        self._max_iter = None
         self.settings = {**DEFAULT_OSQP_SETTINGS, **settings}
+        self._max_iter = int(self.settings["max_iter"])  # the budget; OSQP's own limit is below it with a fallback
+        if self.fallback is not None:
+            self.settings["max_iter"] = min(self._max_iter, int(self.fallback_after))
         self.rho0 = float(self.settings.get("rho", OSQP_DEFAULT_RHO))
         self.rho_resets = 0  #: solves that started from rho0 again because the previous one adapted it
         self._rho_adapted = False
@@ -215,7 +222,10 @@ class OsqpBackend:
         if max_iter is not None:
             self._max_iter = int(max_iter)
             # with a fallback, OSQP stops at fallback_after and the fallback finishes the QP
-            kw["max_iter"] = min(int(max_iter), int(self.fallback_after)) if self.fallback else int(max_iter)
+            kw["max_iter"] = self.settings["max_iter"] = \
+                min(int(max_iter), int(self.fallback_after)) if self.fallback else int(max_iter)
+            if self._fb is not None:
+                self._fb.set_limits(max_iter=max(self._max_iter - int(self.fallback_after), 1))
         if time_limit is not None:
             kw["time_limit"] = float(time_limit)
         if kw:
@@ -259,8 +269,7 @@ class OsqpBackend:
         Its answer if it solved the QP (iterations: OSQP's plus the fallback's), else OSQP's."""
         if self._fb is None:
             self._fb = PiqpBackend(self.qp)
-            if self._max_iter is not None:
-                self._fb.set_limits(max_iter=max(self._max_iter - int(self.fallback_after), 1))
+            self._fb.set_limits(max_iter=max(self._max_iter - int(self.fallback_after), 1))
         Px, Ax = self._fb_data
         problem = self._fb.update(Px=self.qp.P.data() if Px is None else Px, Ax=self.qp.A.data() if Ax is None else Ax)
         if problem is not None:
@@ -548,7 +557,19 @@ class ClarabelBackend:
         return sol.x, y, SolveResult(SolveStatus.SOLVED, 0, pr, dr, float(qp.objective(sol.x)), ms, "clarabel solved")
 
 
-BACKENDS = {"osqp": OsqpBackend, "piqp": PiqpBackend, "clarabel": ClarabelBackend}
+class OsqpPiqpBackend(OsqpBackend):
+    """OSQP with PIQP as its fallback (``MPCSettings.solver = "osqp+piqp"``; module doc, "The fallback")."""
+
+    name = "osqp+piqp"
+
+    def __init__(self, qp: QPData, **settings):
+        settings.setdefault("fallback", "piqp")
+        if settings["fallback"] != "piqp":
+            raise SolverError(f"the 'osqp+piqp' backend falls back to piqp, got fallback={settings['fallback']!r}")
+        super().__init__(qp, **settings)
+
+
+BACKENDS = {"osqp": OsqpBackend, "osqp+piqp": OsqpPiqpBackend, "piqp": PiqpBackend, "clarabel": ClarabelBackend}
 
 
 def make_backend(name: str, qp: QPData, **settings):

@@ -232,7 +232,7 @@ def test_suite_solver_table_and_its_reproduction(tiny_suite, tmp_path):
     (["--suite", "--suite-solvers", "gurobi-x"], "is not available here"),
     (["--suite", "--from", "no/such/dir"], "no problems/manifest.json"),
     (["--max-time", "3"], "--max-time: only with --suite"),
-    (["--suite", "--suite-backend", "gurobi"], "--suite-backend: expected one of osqp, piqp, clarabel"),
+    (["--suite", "--suite-backend", "gurobi"], "--suite-backend: expected one of osqp, osqp+piqp, piqp, clarabel"),
     (["--suite-backend", "piqp"], "--suite-backend: only with --suite"),
 ])
 def test_bad_suite_options_exit_2_without_output(tmp_path, capsys, argv, fragment):

@@ -66,3 +66,5 @@ def test_flight_and_suite_controllers_use_the_missions_solver(tmp_path):
     assert make_controller(m, FlightConfig(mpc_overrides={"solver": "osqp"})).backend.name == "osqp"
     assert make_suite_controller(m).backend.name == "piqp"
     assert make_controller(load_mission(mission_file(tmp_path, None)), FlightConfig()).backend.name == "osqp"
+    hybrid = make_controller(load_mission(mission_file(tmp_path, "{solver: osqp+piqp}")), FlightConfig())
+    assert hybrid.backend.name == "osqp+piqp" and hybrid.backend.fallback == "piqp"

@@ -12,7 +12,8 @@ from test_solvers_rho import hard_qp
 
 from qpmpc.errors import SolverError
 from qpmpc.plan import SolveStatus
-from qpmpc.solvers import OsqpBackend
+from qpmpc.mpc import LingerMPC, MPCSettings
+from qpmpc.solvers import DEFAULT_FALLBACK_AFTER, OsqpBackend, OsqpPiqpBackend, make_backend
 
 pytest.importorskip("piqp")
 
@@ -63,3 +64,15 @@ def test_binding_corridor_with_the_fallback_never_reaches_the_budget():
     assert all(s["status"] == "solved" for s in fl.samples)
     assert it.max() <= 100 + 40, it.max()
     assert np.sum(it > 100) >= 1  # the fallback was needed on the bend
+
+
+def test_the_osqp_piqp_backend_is_osqp_with_the_fallback(small_mission):
+    b = make_backend("osqp+piqp", hard_qp(), rho=0.5)
+    assert isinstance(b, OsqpPiqpBackend) and b.name == "osqp+piqp"
+    assert b.fallback == "piqp" and b.fallback_after == DEFAULT_FALLBACK_AFTER == 200 and b.reset_rho
+    with pytest.raises(SolverError, match="falls back to piqp"):
+        make_backend("osqp+piqp", hard_qp(), fallback=None)
+    # the controller gives it OSQP's settings (its rho), as it gives them to plain OSQP
+    c = LingerMPC(small_mission, 10.0, MPCSettings(horizon=10, solver="osqp+piqp", osqp_rho=0.3))
+    assert c.backend.name == "osqp+piqp" and c.backend.rho0 == 0.3
+    assert c.backend.settings["max_iter"] == 200  # OSQP's own limit: fallback_after under the 2000 budget

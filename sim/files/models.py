@@ -189,10 +189,11 @@ class MissionLimitsModel(_Model):
 class ControllerModel(_Model):
     """The mission's choice of controller options; a missing one keeps the controller's default."""
 
-    solver: Annotated[Literal["osqp", "piqp", "clarabel"], Field(
-        description="QP backend (MPCSettings.solver): osqp (the default), piqp (interior point: more time per "
-                    "nominal step, bounded iterations under faults and binding keep-outs; needs the piqp package) "
-                    "or clarabel (cross-check)")] | None = None
+    solver: Annotated[Literal["osqp", "osqp+piqp", "piqp", "clarabel"], Field(
+        description="QP backend (MPCSettings.solver): osqp (the default), osqp+piqp (OSQP, and PIQP on a QP "
+                    "OSQP has not solved in 200 iterations), piqp (interior point: more time per nominal step, "
+                    "bounded iterations under faults and binding keep-outs) or clarabel (cross-check); "
+                    "osqp+piqp and piqp need the piqp package")] | None = None
 
 
 class ThrusterModel(_Model):
