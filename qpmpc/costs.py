@@ -19,6 +19,11 @@ from .qp import QPData, SparseBuilder
 from .rotation import quat_error
 
 
+#: with thrusters failed, the attitude weight between the points is this fraction of the full one
+#: (issue 12: there the attitude is a preference; the points keep theirs)
+ATT_BETWEEN = 0.25
+
+
 def input_gradient(st, U: np.ndarray, u_prev: np.ndarray) -> np.ndarray:
     """Gradient of the input cost at the thrusts ``U`` ``(N, nu)`` (R u + c + rate terms)."""
     # r_du sum_k |u_k - u_{k-1}|^2 with u_{-1} the last command: interior stages see both
@@ -61,11 +66,17 @@ class LingerTracking(Cost):
 
     Args:
         settings: the controller's :class:`~qpmpc.mpc.MPCSettings`; reference: ``tk -> (N, 13)``.
+        moving: ``tk -> (N,) bool``, the stages where the reference moves between points (where
+            :attr:`att_between` below 1 lowers the attitude weight); None: never lowered.
     """
 
-    def __init__(self, settings, reference):
+    def __init__(self, settings, reference, moving=None):
         self.settings = settings
         self._reference = reference
+        self._moving = moving
+        #: factor of the attitude weight on the stages between points (1: full everywhere)
+        self.att_between = 1.0
+        self._relaxed = False
 
     def reference(self, tk):
         return self._reference(tk)
@@ -96,6 +107,7 @@ class LingerTracking(Cost):
         if "du_off" in P.blocks:
             P.values[P.blocks["du_off"]] = -st.r_du
         P.values[P.blocks["slack"]] = st.slack_l2
+        self._P, self._blk_x = P, P.blocks["x_diag"]
         q = qp.q
         self._q_x = q[: (N + 1) * lay.nd].reshape(N + 1, lay.nd)
         o = lay.u_offset
@@ -105,10 +117,22 @@ class LingerTracking(Cost):
 
     def update(self, ctx: StepContext):
         # the knot-0 rows of q stay zero: dx_0 is fixed by the initial-state rows
-        np.multiply(self.W, ctx.E[self._N + 1:], out=self._q_x[1:, :NDX])
+        W, Px = self.W, None
+        if self.att_between < 1.0 and self._moving is not None:
+            W = self.W.copy()
+            W[self._moving(ctx.tk), 3:6] *= self.att_between
+            self._P.values[self._blk_x] = W.ravel()
+            self._relaxed = True
+            Px = self._P.data()
+        elif self._relaxed:
+            self._P.values[self._blk_x] = self.W.ravel()
+            self._relaxed = False
+            Px = self._P.data()
+        np.multiply(W, ctx.E[self._N + 1:], out=self._q_x[1:, :NDX])
         self._q_u[:, :self._nu] = input_gradient(self.settings, ctx.ub[:, :self._nu], ctx.u_prev)
         self._q_slack[:] = self.settings.slack_l1
-        # P is constant in linger mode: nothing to return
+        # P is constant in linger mode unless the attitude weight is lowered between points
+        return Px
 
 
 class Contouring(Cost):
@@ -125,6 +149,11 @@ class Contouring(Cost):
         self.settings = settings
         self.bpath = bpath
         self.knot_dt = knot_dt
+        #: factor of the attitude weight between the points (1: everywhere full). Below 1 (with
+        #: failed thrusters, qpmpc/turning.py) the weight ramps from full at each point (within
+        #: the path's ``hold``) to this factor mid-leg: there the attitude is a preference.
+        self.att_between = 1.0
+        self._relaxed = False
 
     def declare(self, lay: Layout, P: SparseBuilder) -> None:
         N, nuu, nu = lay.N, lay.nuu, lay.nu
@@ -160,7 +189,21 @@ class Contouring(Cost):
         P.values[P.blocks["slack"]] = st.slack_l2
         self._P, self._q = P, qp.q
         self._blk_pos, self._blk_ps = P.blocks["pos_blk"], P.blocks["pos_s"]
+        self._blk_x = P.blocks["x_diag"]
         self._lay = lay
+
+    def _state_weights(self, sb: np.ndarray) -> np.ndarray:
+        """Per-stage weights of (attitude, velocity, rate, lag) this step (``P``'s diagonal written)."""
+        if self.att_between < 1.0 and hasattr(self.bpath, "between_weight"):
+            Wd = self._Wd.copy()
+            Wd[:, 0:3] *= (1.0 - (1.0 - self.att_between) * self.bpath.between_weight(sb))[:, None]
+            self._P.values[self._blk_x] = Wd.ravel()
+            self._relaxed = True
+            return Wd
+        if self._relaxed:
+            self._P.values[self._blk_x] = self._Wd.ravel()
+            self._relaxed = False
+        return self._Wd
 
     def update(self, ctx: StepContext):
         lay = self._lay
@@ -186,9 +229,10 @@ class Contouring(Cost):
         vs = ub[:, nu]
         qref = self.bpath.attitude(sb)
         wref = self.bpath.attitude_rate(sb, vs)
-        qx[1:, 3:6] = self._Wd[:, 0:3] * quat_error(xb[1:, 3:7], qref)
-        qx[1:, 6:9] = self._Wd[:, 3:6] * (xb[1:, 7:10] - tan * vs[:, None])
-        qx[1:, 9:12] = self._Wd[:, 6:9] * (xb[1:, 10:13] - wref)
+        Wd = self._state_weights(sb)
+        qx[1:, 3:6] = Wd[:, 0:3] * quat_error(xb[1:, 3:7], qref)
+        qx[1:, 6:9] = Wd[:, 3:6] * (xb[1:, 7:10] - tan * vs[:, None])
+        qx[1:, 9:12] = Wd[:, 6:9] * (xb[1:, 10:13] - wref)
         q[: (N + 1) * nd] = qx.ravel()
         gu = np.zeros((N, nuu))
         gu[:, :nu] = input_gradient(st, ub[:, :nu], ctx.u_prev)

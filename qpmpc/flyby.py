@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constraints import ProgressBounds
-from .costs import Contouring
+from .costs import ATT_BETWEEN, Contouring
 from .errors import InvalidArgumentError
 from .mission import Mission
 from .mpc import SequentialMPC
@@ -37,6 +37,12 @@ from .settings import _SETTINGS_RANGES, MPCSettings, _check_mission, _check_sett
 
 #: after a hold, the progress is searched from this far behind where it stood [m]
 RESUME_BACK_M = 1.0
+#: the path's attitude is re-planned at most this often [s] (_degradation_changed)
+PATH_REBUILD_S = 1.0
+#: a point counts as reached (a turned path then turns at once after it) this close [m]
+POINT_REACHED_M = 0.02
+#: body directions of the force-capability grid the turned attitude is chosen on
+CAPABILITY_DIRECTIONS = 200
 
 
 @dataclass(frozen=True)
@@ -105,14 +111,46 @@ class FlybyMPC(SequentialMPC):
         self.path_length = self.bpath.length
         self._s_anchor = 0.0
         self._s_resume: float | None = None
+        self._nominal_capability = None
+        self._path_dirty = False
+        self._path_built_at: float | None = None
         super().__init__(mission, control_rate_hz, settings, **kw)
 
     @staticmethod
-    def _blended_path(mission, settings, v_max, w_max) -> BlendedPath:
-        return BlendedPath(mission.positions, np.array([p.q for p in mission.points]),
-                           np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,
-                           v_max=v_max, w_max=w_max, a_brake=settings.a_brake,
-                           a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel)
+    def _path_kw(mission, settings, v_max, w_max) -> dict:
+        return dict(points=mission.positions, quats=np.array([p.q for p in mission.points]),
+                    radii=np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,
+                    v_max=v_max, w_max=w_max, a_brake=settings.a_brake,
+                    a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel)
+
+    @classmethod
+    def _blended_path(cls, mission, settings, v_max, w_max) -> BlendedPath:
+        return BlendedPath(**cls._path_kw(mission, settings, v_max, w_max))
+
+    def _rebuild_path(self) -> None:
+        """The path the plans follow: the plain blended path, or with failed (off) thrusters the one
+        whose attitude between the points is turned where the remaining thrusters need it to
+        push the way the leg asks, with the attitude weight lowered there (qpmpc/turning.py);
+        the points keep their attitude. Same geometry either way. (A stuck-on or scaled thruster
+        is planned through the model; the body-fixed stuck wrench is best kept where the plan
+        cancels it, so the attitude is not freed for it.)"""
+        kw = self._path_kw(self.mission, self.settings, self.v_max, self.w_max)
+        if np.any(~self.health):
+            from .turning import Capability, TurnedPath, choose_turns, slow_points
+
+            if self._nominal_capability is None:
+                self._nominal_capability = Capability(self.dyn.model.allocation, np.zeros(self.nu), self.f_max,
+                                                      CAPABILITY_DIRECTIONS)
+            cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS)
+            base = BlendedPath(**kw)
+            nom = self._nominal_capability
+            slow = slow_points(base, cap, nom)
+            self.bpath = TurnedPath(choose_turns(base, cap, nom, exact=cap.exact), slow, **kw)
+            self.cost.att_between = ATT_BETWEEN
+        else:
+            self.bpath = BlendedPath(**kw)
+            self.cost.att_between = 1.0
+        self.cost.bpath = self.bpath
 
     # ---- the QP's parts ---------------------------------------------------------------------
     def _constraints(self):
@@ -147,8 +185,21 @@ class FlybyMPC(SequentialMPC):
 
     def _limits_changed(self):
         """The progress-speed profile with the new limits (same geometry: the blends do not depend on them)."""
-        self.bpath = self._blended_path(self.mission, self.settings, self.v_max, self.w_max)
-        self.cost.bpath = self.bpath
+        self._rebuild_path()
+
+    def _degradation_changed(self):
+        """Re-plan the path's attitude (at most once per ``PATH_REBUILD_S``: it solves a few hundred
+        small LPs, and an estimate that changes on consecutive steps must not make consecutive
+        slow steps; a change in between is taken at the next allowed step)."""
+        self._path_dirty = True
+        t = self.traj.t_plan
+        if self.traj.xbar is None or t is None or self._path_built_at is None or t - self._path_built_at >= PATH_REBUILD_S:
+            self._rebuild_now(t)
+
+    def _rebuild_now(self, t) -> None:
+        self._rebuild_path()
+        self._path_dirty = False
+        self._path_built_at = t
 
     def _project(self, p: np.ndarray, s_guess: float, window: float = 0.6) -> float:
         s = np.clip(s_guess + np.linspace(-window, window, 121), 0.0, self.path_length)
@@ -161,6 +212,11 @@ class FlybyMPC(SequentialMPC):
         proj = self._project(x[0:3], sb0)
         s0 = min(max(proj, self._s_anchor), max(sb0, self._s_anchor))
         self._s_anchor = s0
+        t = self.traj.t_plan
+        if self._path_dirty and t is not None and (self._path_built_at is None or t - self._path_built_at >= PATH_REBUILD_S):
+            self._rebuild_now(t)
+        if hasattr(self.bpath, "reached"):
+            self.bpath.reached = int(np.searchsorted(self.bpath.s_points, s0 + POINT_REACHED_M, side="right")) - 1
         return s0
 
     def _speed_bounds(self, ctx):

@@ -55,7 +55,7 @@ from .constraints import (
     VelocityRateBoxes,
 )
 from .constraints.dynamics import structural_mask as _structural_mask
-from .costs import Cost, LingerTracking
+from .costs import ATT_BETWEEN, Cost, LingerTracking
 from .dynamics import NDX, Dynamics, RigidBodyModel, state_error
 from .errors import InvalidArgumentError
 from .geometry import EllipsoidSet, Polyline
@@ -770,7 +770,13 @@ class LingerMPC(SequentialMPC):
         self._leg_cache = (None, None)
 
     def _cost(self) -> Cost:
-        return LingerTracking(self.settings, self._reference_states)
+        return LingerTracking(self.settings, self._reference_states,
+                              lambda tk: ~self.schedule.holding(tk, self._legs(tk)))
+
+    def _degradation_changed(self):
+        """With failed (off) thrusters the attitude between the points is a preference: its weight
+        is lowered on the stages where the reference moves (lingering keeps it)."""
+        self.cost.att_between = ATT_BETWEEN if np.any(~self.health) else 1.0
 
     def _legs(self, tk: np.ndarray) -> np.ndarray:
         """The schedule's leg index at the stage times (computed once per step for the same ``tk``)."""

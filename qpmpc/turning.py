@@ -1,0 +1,278 @@
+r"""Attitude between inspection points when thrusters have failed (issue 12 item 2/3).
+
+With a thruster gone, some body directions can no longer be pushed along without a torque (with
+thruster 0 of the reference vehicle stuck off, nothing pushes along body +x with zero torque). At
+the points' attitudes a leg's direction may then need exactly such a push: the flyby of
+``missions/gateway.yaml`` with thruster 0 off stalled 35 s at WP5, whose outgoing leg points
+along body (+0.29, 0.65, 0.70). The real-time iteration cannot find the turn by itself: at rest
+with no thrust, the linearized dynamics have no coupling from attitude to translation (the
+derivative of ``R(q) a`` is zero at ``a = 0``), so no QP shows that turning helps.
+
+So between points the reference attitude is turned, where needed, to one from which the
+remaining thrusters can push both ways along the leg (accelerate and brake), and the attitude
+tracking weight is lowered there (a preference, not a requirement). At each inspection point the
+reference is the point's attitude and the full weight applies.
+
+* :func:`force_capability`: the largest force along each body direction the usable thrusters
+  make with zero torque (a small LP per direction, scipy's HiGHS).
+* :func:`choose_turns`: per leg, the smallest body rotation from the slerped reference after which
+  both ``+d`` and ``-d`` are pushable (searched over axes and angles up to 180 degrees).
+* :class:`TurnedPath`: the blended path whose attitude is the slerp turned by
+  ``Exp(w(s) delta_leg)``, with ``w`` ramping 0 -> 1 -> 0 along the leg (0 within ``hold`` of each
+  point), its body rate, and a speed limit that keeps the ramp's rate within the limit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .path import BlendedPath
+from .rotation import quat_exp, quat_mul, quat_to_rot
+
+
+def sphere_directions(n: int) -> np.ndarray:
+    """``n`` unit vectors spread evenly on the sphere (Fibonacci lattice), ``(n, 3)``."""
+    k = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * k / n
+    r = np.sqrt(np.maximum(1.0 - z * z, 0.0))
+    phi = np.pi * (1.0 + 5 ** 0.5) * k
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def force_capability(allocation: np.ndarray, u_low: np.ndarray, u_high: np.ndarray, dirs: np.ndarray) -> np.ndarray:
+    """``(m,)``: for each body direction ``b`` (rows of ``dirs``), the largest ``alpha >= 0`` with
+    ``M_F u = alpha b``, ``M_tau u = 0`` and ``u_low <= u <= u_high`` (0 if none: the direction
+    cannot be pushed along without a torque)."""
+    from scipy.optimize import linprog
+
+    M = np.asarray(allocation, dtype=float)
+    n = M.shape[1]
+    out = np.zeros(len(dirs))
+    c = np.zeros(n + 1)
+    c[-1] = -1.0
+    bounds = [(float(lo), float(hi)) for lo, hi in zip(u_low, u_high)] + [(0.0, None)]
+    for i, b in enumerate(dirs):
+        A = np.zeros((6, n + 1))
+        A[:, :n] = M
+        A[:3, n] = -b
+        res = linprog(c, A_eq=A, b_eq=np.zeros(6), bounds=bounds, method="highs")
+        out[i] = float(res.x[-1]) if res.status == 0 else 0.0
+    return out
+
+
+class Capability:
+    """Force capability on a direction grid, looked up by the nearest grid direction."""
+
+    def __init__(self, allocation, u_low, u_high, n_dirs: int = 400):
+        self.exact = (np.asarray(allocation, dtype=float), np.asarray(u_low, dtype=float), np.asarray(u_high, dtype=float))
+        self.dirs = sphere_directions(n_dirs)
+        self.cap = force_capability(allocation, u_low, u_high, self.dirs)
+
+    def __call__(self, b: np.ndarray) -> np.ndarray:
+        b = np.atleast_2d(b)
+        b = b / np.linalg.norm(b, axis=1, keepdims=True)
+        return self.cap[np.argmax(b @ self.dirs.T, axis=1)]
+
+
+def _rotvec_to_rot(v: np.ndarray) -> np.ndarray:
+    return quat_to_rot(quat_exp(np.atleast_2d(v)))
+
+
+def choose_turns(bpath: BlendedPath, cap: Capability, nominal: Capability, *, exact=None, need: float = 0.3,
+                 n_axes: int = 60, angles_deg=(5, 10, 15, 20, 25, 30, 35, 40, 45),
+                 fractions=np.linspace(0.1, 0.9, 9)) -> np.ndarray:
+    """Body rotation vectors ``delta`` per leg and fraction along it, ``(n_legs, len(fractions), 3)``
+    (zero where none is needed).
+
+    What a leg asks of the thrusters: on its first half, to push along it (``+d``: speeding up
+    after the corner); on its second half, what the next point asks (the corner's change of
+    direction ``d_next - d``, or ``-d`` to stop at the last point), planned ahead of it. At a
+    fraction the slerped attitude needs no turn if that direction is pushable (zero torque) with
+    at least ``need`` of the nominal vehicle's force; otherwise the smallest rotation that makes
+    it so (among those, the one nearest the previous fraction's, so the turn varies smoothly), or
+    if none within the angles does, no turn (the planner deviates by itself at the lowered
+    weight). ``exact = (allocation, u_low, u_high)`` confirms a candidate with the exact LP
+    (the grid lookup is approximate)."""
+    P = bpath.points
+    nleg = len(P) - 1
+    axes = sphere_directions(n_axes)
+    cands = np.array([np.zeros(3)] + [np.deg2rad(a) * ax for a in angles_deg for ax in axes])
+    ang = np.linalg.norm(cands, axis=1)
+    Rc = _rotvec_to_rot(cands)  # (C, 3, 3): body rotation
+    fr = np.asarray(fractions, dtype=float)
+    dd = np.diff(P, axis=0)
+    dd /= np.linalg.norm(dd, axis=1, keepdims=True)
+    out = np.zeros((nleg, len(fr), 3))
+    for i in range(nleg):
+        d = dd[i]
+        ahead = -d if i == nleg - 1 else dd[i + 1] - d
+        if np.linalg.norm(ahead) < 1e-6:
+            ahead = -d
+        ahead = ahead / np.linalg.norm(ahead)
+        s0, s1 = bpath.s_points[i], bpath.s_points[i + 1]
+        Rq = quat_to_rot(bpath.attitude(s0 + fr * (s1 - s0)))  # (F, 3, 3) B -> S
+        prev = np.zeros(3)
+        for k, R in enumerate(Rq):
+            want = d if fr[k] < 0.5 else ahead
+            b0 = R.T @ want
+            bd = np.einsum("cji,j->ci", Rc, b0)  # body direction after each candidate turn
+            score = cap(bd)
+            nom = float(nominal(b0)[0])
+            ok = score >= need * nom
+            best = None
+            if np.any(ok):
+                # the grid is coarse: confirm with the exact LP, smallest turn first (then the
+                # nearest to the previous fraction's)
+                idx = np.flatnonzero(ok)
+                order = idx[np.lexsort((np.linalg.norm(cands[idx] - prev, axis=1), ang[idx]))]
+                for c in order[:20]:
+                    if exact is not None and force_capability(*exact, bd[c][None])[0] < need * nom:
+                        continue
+                    best = c
+                    break
+            out[i, k] = prev = cands[0 if best is None else best]
+    return out
+
+
+def turn_needed(b: np.ndarray, cap: Capability, nominal: Capability, *, need: float = 0.5, n_axes: int = 60,
+                angles_deg=(5, 10, 15, 20, 25, 30, 40, 50, 60, 75, 90, 120, 150, 180)) -> float:
+    """Smallest body rotation [rad] after which direction ``b`` (body) is pushable with at least
+    ``need`` of the nominal capability (pi if none)."""
+    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
+    want = need * float(nominal(b)[0])
+    if float(cap(b)[0]) >= want:
+        return 0.0
+    axes = sphere_directions(n_axes)
+    for a in angles_deg:
+        Rc = _rotvec_to_rot(np.deg2rad(a) * axes)
+        if np.any(cap(np.einsum("cji,j->ci", Rc, b)) >= want):
+            return float(np.deg2rad(a))
+    return float(np.pi)
+
+
+def slow_points(bpath: BlendedPath, cap: Capability, nominal: Capability, max_turn: float = np.deg2rad(40.0)) -> np.ndarray:
+    """``(n_points,)`` bool: points where what the vehicle must do there -- the corner's change of
+    direction ``d_i - d_(i-1)`` (interior points) or the final stop ``-d_last`` (the last point)
+    -- needs the attitude turned more than ``max_turn`` from the point's to be pushed: too far
+    for the tracking to allow, so the path passes these slowly (a small turn the planner makes
+    by itself, at the lowered weight)."""
+    P, Q = bpath.points, bpath.quats
+    n = len(P)
+    d = np.diff(P, axis=0)
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    out = np.zeros(n, dtype=bool)
+    for i in range(1, n):
+        need_dir = -d[i - 1] if i == n - 1 else d[i] - d[i - 1]
+        if np.linalg.norm(need_dir) < 1e-6:
+            continue
+        out[i] = turn_needed(quat_to_rot(Q[i]).T @ need_dir, cap, nominal) > max_turn
+    return out
+
+
+class TurnedPath(BlendedPath):
+    """A :class:`~qpmpc.path.BlendedPath` whose attitude between the points is turned by a body
+    rotation (see the module doc). Geometry and progress are the base's.
+
+    Args:
+        turns: ``(n_legs, F, 3)`` body rotation vectors at the fractions along each leg.
+        slow: ``(n_points,)`` points to pass slowly (:func:`slow_points`).
+        hold: arc length before each point over which the reference is the point's attitude
+            (after the point the turn starts at once) [m].
+        ramp_rate: body rate [rad/s] the turn may use; ramp_speed: speed [m/s] the ramp's length
+            is sized for; v_slow: speed [m/s] at a slow point and over its hold.
+        **base_kw: the base path's arguments.
+    """
+
+    def __init__(self, turns: np.ndarray, slow=None, *, hold: float = 0.05, ramp_rate: float = 0.08,
+                 ramp_speed: float = 0.2, v_slow: float = 0.04, fractions=None, **base_kw):
+        super().__init__(**base_kw)
+        self.turns = np.asarray(turns, dtype=float)  # (n_legs, F, 3) at fractions
+        self._fr = np.linspace(0.1, 0.9, self.turns.shape[1]) if fractions is None else np.asarray(fractions, float)
+        self.hold = float(hold)
+        #: the last point the vehicle has reached (set by the controller each step): after it,
+        #: the leg's turn applies at once instead of ramping in with the progress (at rest at a
+        #: point whose leg cannot be pushed along, the progress would wait for a turn that only
+        #: the progress brings: the planner would never leave)
+        self.reached = -1
+        ang = np.linalg.norm(self.turns, axis=2).max(axis=1)
+        span = np.diff(self.s_points)
+        self._ramp = np.clip(ang / ramp_rate * ramp_speed, 0.2, np.maximum(span / 3.0 - self.hold, 0.2))
+        # the speed profile is the base's (the planner turns within its own rate limits; a turn
+        # that lags its reference costs attitude error, not progress), except at a slow point:
+        # there the vehicle passes at v_slow (braking to it at a_brake)
+        grid = self._grid
+        v = self._vlim.copy()
+        self.slow = np.zeros(len(self.points), dtype=bool) if slow is None else np.asarray(slow, dtype=bool)
+        for i in np.flatnonzero(self.slow):
+            k = int(np.argmin(np.abs(grid - self.s_points[i])))
+            v[k] = min(v[k], v_slow)
+        h = np.diff(grid)
+        for k in range(len(grid) - 2, -1, -1):
+            v[k] = min(v[k], np.sqrt(v[k + 1] ** 2 + 2 * self.a_brake * h[k]))
+        self._vlim = v
+
+    def _weight(self, s):
+        """Ramp ``w(s)`` in [0, 1] (0 within ``hold`` before a point and at it) and ``dw/ds``."""
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        seg = self.segment(s)
+        a = np.where(seg <= self.reached, np.inf, s - self.s_points[seg])
+        b = self.s_points[seg + 1] - s - self.hold
+        r = self._ramp[seg]
+        x = np.clip(np.minimum(a, b) / r, 0.0, 1.0)
+        w = x * x * (3.0 - 2.0 * x)  # smoothstep
+        dx = np.where((x > 0) & (x < 1), np.where(a < b, 1.0, -1.0) / r, 0.0)
+        return w, 6.0 * x * (1.0 - x) * dx
+
+    def _delta(self, s):
+        """The leg's turn at ``s`` (interpolated along the fraction) and its derivative in ``s``."""
+        seg, f, span = self._frac(s)
+        T = self.turns[seg]  # (n, F, 3)
+        fr = self._fr
+        j = np.clip(np.searchsorted(fr, f) - 1, 0, len(fr) - 2)
+        a = np.clip((f - fr[j]) / (fr[j + 1] - fr[j]), 0.0, 1.0)
+        idx = np.arange(len(f))
+        d0, d1 = T[idx, j], T[idx, j + 1]
+        delta = d0 + a[:, None] * (d1 - d0)
+        inside = (f > fr[0]) & (f < fr[-1])
+        ddelta = np.where(inside[:, None], (d1 - d0) / ((fr[j + 1] - fr[j]) * span)[:, None], 0.0)
+        return delta, ddelta
+
+    def _after_reached(self, s) -> np.ndarray:
+        """Once an interior point is reached its attitude has been held: stages at or before it
+        take the departing leg's reference (else staying short of the point keeps the old
+        reference, and advancing the progress past it costs the whole turn at once: the planner
+        would stay at the point)."""
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        r = self.reached
+        if 1 <= r <= len(self.points) - 2:
+            s = np.maximum(s, self.s_points[r] + 1e-9)
+        return s
+
+    def between_weight(self, s) -> np.ndarray:
+        """0 within ``hold`` of a point, ramping to 1 mid-leg (every leg): where the attitude is a
+        preference (the cost lowers its weight by it)."""
+        return self._weight(self._after_reached(s))[0]
+
+    def offset_weight(self, s) -> np.ndarray:
+        """How far the reference is turned at ``s`` (0 at the points, 1 mid-leg on a turned leg)."""
+        w, _ = self._weight(s)
+        turned = np.linalg.norm(self.turns[self.segment(s)], axis=2).max(axis=1) > 0
+        return np.where(turned, w, 0.0)
+
+    def attitude(self, s) -> np.ndarray:
+        s = self._after_reached(s)
+        base = super().attitude(s)
+        w, _ = self._weight(s)
+        delta, _ = self._delta(s)
+        return quat_mul(base, quat_exp(w[:, None] * delta))
+
+    def attitude_rate(self, s, v) -> np.ndarray:
+        s = self._after_reached(s)
+        w, dw = self._weight(s)
+        delta, dd = self._delta(s)
+        base = super().attitude_rate(s, v)
+        # q = q_a (x) q_b, q_b = Exp(w delta): body rate R_b^T w_a + w_b, with w_b ~ d(w delta)/dt
+        # (small-angle rate of the offset; the turns here are tens of degrees)
+        Rb = quat_to_rot(quat_exp(w[:, None] * delta))
+        vv = np.asarray(v, dtype=float)
+        return np.einsum("nji,nj->ni", Rb, base) + (delta * dw[:, None] + w[:, None] * dd) * vv[:, None]

@@ -1,0 +1,121 @@
+"""Between inspection points the attitude is a preference when thrusters have failed (issue 12):
+the flyby turns its reference there so the remaining thrusters can push along the leg, both
+modes lower the attitude weight between points, and the points keep their attitude."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qpmpc.costs import ATT_BETWEEN
+from qpmpc.dynamics import Dynamics, RigidBodyModel
+from qpmpc.flyby import FlybyMPC, FlybySettings
+from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
+from qpmpc.mpc import LingerMPC, MPCSettings
+from qpmpc.rotation import quat_error, quat_to_rot
+from qpmpc.station import Body, Ellipsoid, Sphere, Station
+from qpmpc.turning import TurnedPath, force_capability
+from sim.bench import start_state
+
+IDENT = np.array([0.0, 0.0, 0.0, 1.0])
+DT = 0.1
+
+
+@pytest.fixture(scope="module")
+def mission(ref_vehicle):
+    """Three points; the first leg has a body +x component (thruster 0's push, with 0 failed no
+    zero-torque push remains along it at the points' attitude)."""
+    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
+    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.6),
+           InspectionPoint(20.0, 2.0, [3.8, 1.2, 0.0], IDENT, 0.6),
+           InspectionPoint(40.0, 2.0, [3.8, 1.2, 1.2], IDENT, 0.6))
+    return Mission("turn", Mode.FLYBY, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.12))
+
+
+def _failed0(n):
+    h = np.ones(n, dtype=bool)
+    h[0] = False
+    return h
+
+
+def test_with_thruster_0_failed_the_first_leg_is_pushable_only_turned(mission):
+    ctrl = FlybyMPC(mission, 10.0, FlybySettings(horizon=12))
+    M = np.asarray(ctrl.dyn.model.allocation)
+    lo, hi = np.zeros(ctrl.nu), ctrl.f_max * _failed0(ctrl.nu)
+    d = mission.positions[1] - mission.positions[0]
+    d /= np.linalg.norm(d)
+    assert force_capability(M, lo, hi, d[None])[0] < 1e-9          # at the point attitude: no push along it
+    assert type(ctrl.bpath) is not TurnedPath and ctrl.cost.att_between == 1.0
+    ctrl.set_health(_failed0(ctrl.nu))
+    p = ctrl.bpath
+    assert isinstance(p, TurnedPath) and ctrl.cost.att_between == ATT_BETWEEN
+    # on the leg's first half the turned reference lets the remaining thrusters push along it
+    # (speeding up), on its second half along the next corner's change of direction
+    s_a = p.s_points[0] + 0.3 * (p.s_points[1] - p.s_points[0])
+    s_b = p.s_points[0] + 0.7 * (p.s_points[1] - p.s_points[0])
+    corner = (mission.positions[2] - mission.positions[1]) / np.linalg.norm(mission.positions[2] - mission.positions[1]) - d
+    for s, want in ((s_a, d), (s_b, corner)):
+        b = quat_to_rot(p.attitude(np.array([s]))[0]).T @ want
+        b0 = quat_to_rot(p.quats[0]).T @ want
+        assert force_capability(M, lo, hi, b[None])[0] > 0.2 * force_capability(M, np.zeros(ctrl.nu), ctrl.f_max, b0[None])[0]
+    s_mid = 0.5 * (p.s_points[0] + p.s_points[1])
+    # at the points the reference is the point's attitude
+    for i, q in enumerate(p.quats):
+        assert np.linalg.norm(quat_error(p.attitude(np.array([p.s_points[i]]))[0], q)) < 1e-9
+    # the attitude weight is full at the points and lowered mid-leg
+    w = p.between_weight(np.array([p.s_points[1] - 0.01, s_mid]))
+    assert w[0] == 0.0 and w[1] == 1.0
+    # restoring the thruster restores the plain path and weight
+    ctrl.set_health(np.ones(ctrl.nu, dtype=bool))
+    assert type(ctrl.bpath) is not TurnedPath and ctrl.cost.att_between == 1.0
+
+
+def test_flyby_with_a_failed_thruster_keeps_the_points_attitude(mission):
+    ctrl = FlybyMPC(mission, 10.0, FlybySettings(horizon=12))
+    ctrl.set_health(_failed0(ctrl.nu))
+    m = RigidBodyModel.from_vehicle(mission.vehicle)
+    M = np.array(m.allocation)
+    M[:, 0] = 0.0
+    plant = Dynamics(RigidBodyModel(m.mass, m.inertia, M), DT)
+    x = start_state(mission)
+    P = mission.positions
+    best = np.full(len(P), np.inf)
+    att_at = np.zeros(len(P))
+    turned = 0.0
+    for k in range(900):
+        out = ctrl.step(x, DT * k)
+        x = plant.step(x, out.u)
+        d = np.linalg.norm(P - x[0:3], axis=1)
+        for i in np.flatnonzero(d < best):
+            best[i] = d[i]
+            att_at[i] = np.linalg.norm(quat_error(x[3:7], mission.points[i].q))
+        turned = max(turned, float(np.linalg.norm(quat_error(x[3:7], IDENT))))
+        if ctrl._s_anchor >= ctrl.path_length - 0.02 and np.linalg.norm(x[7:10]) < 0.01:
+            break
+    assert ctrl._s_anchor >= ctrl.path_length - 0.02, ("did not finish", k, ctrl._s_anchor)
+    assert np.all(best[1:] < 0.15), best
+    assert np.all(att_at[1:] < 0.1), att_at          # the points keep their attitude
+    assert turned > 0.15                              # and it turned between them
+
+
+def test_linger_lowers_the_attitude_weight_only_while_moving(ref_vehicle):
+    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
+    pts = (InspectionPoint(0.0, 1.0, [3.0, 0.0, 0.0], IDENT, 0.5), InspectionPoint(8.0, 1.0, [3.0, 0.6, 0.0], IDENT, 0.5))
+    mission = Mission("short", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+    ctrl = LingerMPC(mission, 10.0, MPCSettings(horizon=20))
+    x = start_state(mission)
+    ctrl.step(x, 0.0)
+    blk = ctrl.qp.P.blocks["x_diag"]
+    full = ctrl.qp.P.values[blk].reshape(ctrl.N, 12)[:, 3:6].copy()
+    ctrl.set_health(_failed0(ctrl.nu))
+    assert ctrl.cost.att_between == ATT_BETWEEN
+    ctrl.step(x, 0.1)                                   # stages 0.2 .. 2.1 s: lingering until 1 s
+    W = ctrl.qp.P.values[blk].reshape(ctrl.N, 12)[:, 3:6]
+    tk = 0.1 + ctrl.knot_times[1:]
+    hold = ctrl.schedule.holding(tk)
+    assert hold.any() and (~hold).any()
+    np.testing.assert_allclose(W[hold], full[hold])
+    np.testing.assert_allclose(W[~hold], ATT_BETWEEN * full[~hold])
+    ctrl.set_health(np.ones(ctrl.nu, dtype=bool))
+    ctrl.step(x, 0.2)
+    np.testing.assert_allclose(ctrl.qp.P.values[blk].reshape(ctrl.N, 12)[:, 3:6], full)
