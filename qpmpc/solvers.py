@@ -160,7 +160,6 @@ class OsqpBackend:
         self.rho0 = float(self.settings.get("rho", OSQP_DEFAULT_RHO))
         self.rho_resets = 0  #: solves that started from rho0 again because the previous one adapted it
         self._rho_adapted = False
-        self._rho_updates_seen = 0
         self._solver = osqp.OSQP()
         problem = _data_problem(qp, qp.P.data(), qp.A.data())
         if problem:
@@ -253,12 +252,9 @@ class OsqpBackend:
             return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, message=str(exc),
                                                                                   solve_ms=1e3 * (time.perf_counter() - t0))
         ms = 1e3 * (time.perf_counter() - t0)
-        # osqp 1.x counts rho updates over the solver's life (not per solve, and not the manual
-        # ones): this solve adapted rho iff the count grew
-        n_updates = int(getattr(info, "rho_updates", 0))
-        if n_updates > self._rho_updates_seen:
+        # osqp's rho_updates counts this solve's adaptations (the manual reset is not one)
+        if int(getattr(info, "rho_updates", 0)) > 0:
             self._rho_adapted = True
-            self._rho_updates_seen = n_updates
         res = _osqp_result(info, ms)
         if self.fallback is not None and res.status in (SolveStatus.MAX_ITER, SolveStatus.SOLVED_INACCURATE):
             return self._finish(x, y, res, t0)
