@@ -145,7 +145,7 @@ class FlybyMPC(SequentialMPC):
             base = BlendedPath(**kw)
             nom = self._nominal_capability
             slow = slow_points(base, cap, nom)
-            self.bpath = TurnedPath(choose_turns(base, cap, nom, exact=cap.exact), slow, **kw)
+            self.bpath = TurnedPath(choose_turns(base, cap, nom, exact=cap.exact, slow=slow), slow, **kw)
             self.cost.att_between = ATT_BETWEEN
         else:
             self.bpath = BlendedPath(**kw)

@@ -78,7 +78,7 @@ def _rotvec_to_rot(v: np.ndarray) -> np.ndarray:
     return quat_to_rot(quat_exp(np.atleast_2d(v)))
 
 
-def choose_turns(bpath: BlendedPath, cap: Capability, nominal: Capability, *, exact=None, need: float = 0.3,
+def choose_turns(bpath: BlendedPath, cap: Capability, nominal: Capability, *, exact=None, slow=None, need: float = 0.3,
                  n_axes: int = 60, angles_deg=(5, 10, 15, 20, 25, 30, 35, 40, 45),
                  fractions=np.linspace(0.1, 0.9, 9)) -> np.ndarray:
     """Body rotation vectors ``delta`` per leg and fraction along it, ``(n_legs, len(fractions), 3)``
@@ -86,7 +86,8 @@ def choose_turns(bpath: BlendedPath, cap: Capability, nominal: Capability, *, ex
 
     What a leg asks of the thrusters: on its first half, to push along it (``+d``: speeding up
     after the corner); on its second half, what the next point asks (the corner's change of
-    direction ``d_next - d``, or ``-d`` to stop at the last point), planned ahead of it. At a
+    direction ``d_next - d``, or ``-d`` to stop at the last point or to slow down for a ``slow``
+    point, :func:`slow_points`), planned ahead of it. At a
     fraction the slerped attitude needs no turn if that direction is pushable (zero torque) with
     at least ``need`` of the nominal vehicle's force; otherwise the smallest rotation that makes
     it so (among those, the one nearest the previous fraction's, so the turn varies smoothly), or
@@ -105,7 +106,7 @@ def choose_turns(bpath: BlendedPath, cap: Capability, nominal: Capability, *, ex
     out = np.zeros((nleg, len(fr), 3))
     for i in range(nleg):
         d = dd[i]
-        ahead = -d if i == nleg - 1 else dd[i + 1] - d
+        ahead = -d if (i == nleg - 1 or (slow is not None and slow[i + 1])) else dd[i + 1] - d
         if np.linalg.norm(ahead) < 1e-6:
             ahead = -d
         ahead = ahead / np.linalg.norm(ahead)
