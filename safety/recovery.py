@@ -27,7 +27,7 @@ Certification (all must hold, else the vehicle stays held; every outcome is an e
 * at rest, inside the keep-in tube;
 * the identified vehicle (stuck-off thrusters off, stuck-on ones at their force, a thrust factor
   below ``RECOVERY_SCALE_AS_OFF`` counted as off, and every thruster the monitor itself suspects
-  off counted off too) can hold an equilibrium and stop from every body direction of motion,
+  off, or the controller plans without (``believed_failed``), counted off too) can hold an equilibrium and stop from every body direction of motion,
   allowing attitude turns (:func:`safety.reach.can_stop` over the 74 table directions); a
   thruster the monitor suspects stuck **on** that the identification does not call on is a
   disagreement: held;
@@ -502,6 +502,8 @@ class RecoverySupervisor:
                 faults[str(j)] = f"scale:{float(e.value):.3g}"
                 if float(e.value) < mg.RECOVERY_SCALE_AS_OFF:
                     healthy[j] = False
+        for j in getattr(self.controller, "believed_failed", ()) or ():
+            healthy[int(j)] = False  # the controller plans without them (told, or inferred and latched)
         for j, kind in mon.suspected.items():
             if kind == "on" and not stuck[j]:
                 return Certificate(False, f"disagreement: the monitor suspects thruster {j} stuck on, the identification "

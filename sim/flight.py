@@ -8,10 +8,22 @@ One control step (period ``1 / rate``):
    latches and the stop-and-hold fallback's command replaces the MPC's *this same step*;
 4. ``plant.apply(u); plant.advance()``; one row of ``trajectory.csv``.
 
-The run ends at mission completion, at ``max_time``, or once a latched hold has kept the vehicle
-at rest for ``HOLD_END_S``. A flight whose monitor latched is never "completed" (CONTRACT.md's
-completion rule): it runs on past the schedule's end until the fallback holds it at rest (bounded
-by ``max_time``).
+Recovery (on by default; ``FlightConfig.recovery=False`` / ``qpmpc run --no-recovery`` holds to
+the end as before): while the monitor is latched, :class:`safety.recovery.RecoverySupervisor`
+feeds the controller's identification (``observe``), excites thrusters not yet judged, certifies
+the identified vehicle and, if certified, resumes the controller with degraded limits at the
+top of a step (the controller is stepped at that same time). The ``state`` column reads
+``nominal``, ``brake`` / ``turn`` / ``hold`` (the fallback's phases), ``identify``, ``certify``,
+``resume`` (the step the controller takes over), then ``nominal`` again; a vehicle that is not
+certified stays ``hold``. When no ``max_time`` was given, a resume extends the run's time limit
+to twice the certified rest-of-route time plus 60 s from the resume, if that is later.
+
+The run ends at mission completion, at ``max_time``, or once a latched hold that will not be
+resumed has kept the vehicle at rest for ``HOLD_END_S``. A flight that ends held is never
+"completed" (CONTRACT.md's completion rule); a flight held without recovery is never completed
+either: it runs on past the schedule's end until the fallback holds it at rest (bounded by
+``max_time``). A flight that resumed after a trigger (``recovered``) is completed by the
+contract's rule: every point passed in order, at rest within 0.1 m of the last, not latched.
 
 An interrupt (Ctrl-C) is never taken for a solver or vehicle fault: :func:`fly` lets
 ``KeyboardInterrupt`` out as it is (``qpmpc run`` exits 130 and writes nothing); a MuJoCo state
@@ -61,6 +73,8 @@ class FlightConfig:
     fail_kind: str = "off"  # "off" | "on" | "scale" (the failed thrusters' force times fail_scale)
     fail_scale: float = 1.0  # factor of a "scale" fault
     monitor: bool = True
+    # after a monitor trigger: identify, certify and resume (safety/recovery.py); False holds to the end
+    recovery: bool = True
     seed: int = 0
     max_time: float | None = None
     rate_hz: float = 10.0
@@ -112,8 +126,19 @@ def make_monitor(mission: Mission, cfg: FlightConfig):
     from safety.monitor import Monitor
 
     keep_in = [(p.r, p.r_in) for p in mission.points]
+    # the navigation's stated noise: the residual thresholds grow with it (the bias is constant
+    # and cancels in a one-step residual)
     return Monitor(mission.station, mission.vehicle, 1.0 / cfg.rate_hz, keep_in=keep_in,
-                   check_deadline=cfg.wall_clock_deadline)
+                   check_deadline=cfg.wall_clock_deadline, nav_noise=tuple(cfg.nav_noise) or None)
+
+
+def make_supervisor(mission: Mission, cfg: FlightConfig, monitor, controller):
+    """The recovery supervisor of a flight with the monitor and recovery on (else None)."""
+    if monitor is None or not cfg.recovery:
+        return None
+    from safety.recovery import RecoverySupervisor
+
+    return RecoverySupervisor(monitor, controller, mission)
 
 
 def default_max_time(mission: Mission, controller=None) -> float:
@@ -178,6 +203,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     nav = dispersion.Navigation(cfg.nav_noise, cfg.nav_bias, cfg.nav_seed)
     plant.reset(x0)
     monitor = make_monitor(mission, cfg)
+    supervisor = make_supervisor(mission, cfg, monitor, controller)
     max_time = cfg.max_time if cfg.max_time is not None else default_max_time(mission, controller)
     dt = 1.0 / cfg.rate_hz
     n_steps = int(math.ceil(max_time / dt - 1e-9))
@@ -195,7 +221,11 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     radii = np.array([pt.r_in for pt in mission.points])
     summ_pass = 1
     completed_at = None
-    for k in range(n_steps + 1):
+    triggers = []  # (t, reason) of every latch
+    resumes = []  # t of every resume
+    k = 0
+    while k <= n_steps:
+        k += 1
         t = plant.t
         x = plant.state()
         xm = nav.measure(x)  # what the controller and the monitor see (x itself without navigation error)
@@ -204,6 +234,15 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
             health[list(cfg.fail)] = False
             controller.set_health(health)
             told = True
+        resumed = supervisor is not None and monitor.latched and supervisor.begin_step(t, xm, u_prev)
+        if resumed:
+            resumes.append(float(t))
+            cert = supervisor.certificates[-1]
+            rest = cert.figures.get("route_time_s")
+            if cfg.max_time is None and rest is not None and math.isfinite(rest):
+                max_time = max(max_time, t + 2.0 * rest + 60.0)
+                n_steps = int(math.ceil(max_time / dt - 1e-9))
+                progress.total = max_time
         latched = monitor is not None and monitor.latched
         state_label = "hold" if latched else "nominal"
         qp_status = ""
@@ -223,9 +262,16 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
             verdict = monitor.check(t, xm, None if latched else plan, None if latched else info, u_prev)
             if monitor.latched:
                 if not latched:
-                    trig = (t, verdict)
-                u = monitor.command(xm)
-                state_label = monitor.state
+                    trig = trig or (t, verdict)  # the summary's trigger is the first
+                    triggers.append((float(t), verdict.reason))
+                if supervisor is not None:
+                    u = supervisor.command(t, xm, u_prev, stepped=not latched)
+                    state_label = supervisor.label
+                else:
+                    u = monitor.command(xm)
+                    state_label = monitor.state
+            elif resumed:
+                state_label = "resume"
         u = np.asarray(u, dtype=float)
         # the log row: state at t, the thrust applied over [t, t + dt)
         plant.apply(u)
@@ -245,13 +291,14 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
             summ_pass += 1
         speed = float(np.linalg.norm(x[7:10]))
         latched = monitor is not None and monitor.latched
-        if completed_at is None and summ_pass == len(P) and speed < 0.01 and np.linalg.norm(x[0:3] - P[-1]) <= 0.1:
+        if completed_at is None and not latched and summ_pass == len(P) and speed < 0.01 and \
+                np.linalg.norm(x[0:3] - P[-1]) <= 0.1:
             completed_at = t
         # linger mode keeps holding the last point for its t_l (the hold is part of the mission); a
-        # latched flight is never complete: it runs on until the fallback holds it (or max_time)
+        # latched flight is not complete: it runs on until the fallback holds it (or max_time)
         if completed_at is not None and not latched and (mission.mode is not Mode.LINGER or t >= controller.schedule.t_end):
             break
-        if latched:
+        if latched and (supervisor is None or supervisor.final):
             if speed < 0.01 and monitor.state == "hold":
                 held_since = t if held_since is None else held_since
                 if t - held_since >= HOLD_END_S:
@@ -262,8 +309,9 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     times = np.array(times)
     states = np.array(states)
     s = metrics.summarize(mission, times, states)
-    if trig is not None:
-        completed_at = None  # the completion rule: a flight the monitor took over is never completed
+    ended_held = monitor is not None and monitor.latched
+    if trig is not None and (not resumes or ended_held):
+        completed_at = None  # the completion rule: a flight that ends held, or was held without recovery, is not completed
     t_end = completed_at if completed_at is not None else float(times[-1])
     upto = times <= t_end + 1e-9
     clear = np.array([r[cols.index("clearance")] for r in rows])
@@ -297,7 +345,12 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
             "triggered": trig is not None,
             "t_trigger_s": None if trig is None else float(trig[0]),
             "reason": None if trig is None else trig[1].reason,
+            # every latch and every resume (recovery), in time order
+            "triggers": [{"t_s": tt, "reason": rr} for tt, rr in triggers],
+            "resumes_s": list(resumes),
         },
+        # the flight resumed after a monitor trigger (the recovery supervisor certified it)
+        "recovered": bool(resumes),
         "failed_thrusters": list(cfg.fail),
         "controller_inferred_failed": [int(i) for i in np.nonzero(getattr(controller, "inferred_failed", np.zeros(0, bool)))[0]],
         # what the vehicle identified at the end (contract: {"3": "off" | "on" | "scale:<F>"}); {} when it
@@ -320,6 +373,15 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
     if monitor is not None:
         summary["monitor"]["check_ms"] = monitor.cost() if cfg.timing else None
         summary["monitor"]["suspected"] = {str(k): v for k, v in monitor.suspected.items()}
+        # the vehicle's own propellant estimate (from the commands it sent; the bingo check's)
+        summary["monitor"]["propellant_left_est_kg"] = monitor.propellant_left_kg
+    summary["recovery"] = {
+        "enabled": supervisor is not None,
+        "held_for_good": bool(supervisor is not None and supervisor.final),
+        "certificates": [] if supervisor is None else
+        [{"ok": c.ok, "reason": c.reason, "v_max": c.v_max, "w_max": c.w_max, "faults": dict(c.faults)}
+         for c in supervisor.certificates],
+    }
     if mission.mode is Mode.LINGER:
         summary["holds"] = _holds(mission, controller, times, states)
         summary["schedule_delay_s"] = float(controller.schedule.total_delay)
@@ -576,6 +638,9 @@ def add_arguments(r) -> None:
     r.add_argument("--tell-controller", action="store_true",
                    help="tell the controller the injected stuck-off thrusters at the onset (a reference case)")
     r.add_argument("--no-monitor", action="store_true")
+    r.add_argument("--no-recovery", action="store_true",
+                   help="on a monitor trigger hold to the end (no identification, no resume; default: recover "
+                   "when the identified vehicle is certified, docs/recovery.md)")
     r.add_argument("--seed", type=int, default=0, help="seed (an integer >= 0)")
     r.add_argument("--max-time", type=float, default=None, help="simulated time limit [s]")
     r.add_argument("--out", default=None,
@@ -661,7 +726,8 @@ def run_main(args) -> int:
     for w in mission_warnings(mission):
         print(f"warning: {args.mission}: {w}", file=sys.stderr)
     cfg = FlightConfig(mode=args.mode, fail=fail, fail_at=fail_at, fail_kind=args.fail_kind, fail_scale=fail_scale,
-                       monitor=not args.no_monitor, seed=args.seed, max_time=args.max_time,
+                       monitor=not args.no_monitor, recovery=not getattr(args, "no_recovery", False),
+                       seed=args.seed, max_time=args.max_time,
                        rate_hz=args.rate or 10.0, horizon=args.horizon, progress=True,
                        tell_controller=bool(getattr(args, "tell_controller", False)), timing=not args.no_timing,
                        wall_clock_deadline=args.wall_clock_deadline,
@@ -682,7 +748,9 @@ def run_main(args) -> int:
           f"time={s['inspect_time_s']:.1f}s lateral mean={s['lateral_dev_mean_m']:.4f}m max={s['lateral_dev_max_m']:.4f}m "
           f"impulse={s['impulse_Ns']:.2f}Ns clearance={s['min_clearance_m']:.3f}m keep-out={s['keepout_violation_m']:.3g}m "
           f"keep-in={s['keepin_violation_m']:.3g}m step p50={ms(s['step_ms']['p50'])} p99={ms(s['step_ms']['p99'])} "
-          f"qp_failures={s['qp_failures']} monitor={'triggered: ' + str(s['monitor']['reason']) if s['monitor']['triggered'] else ('on' if s['monitor']['enabled'] else 'off')}")
+          f"qp_failures={s['qp_failures']} monitor={'triggered: ' + str(s['monitor']['reason']) if s['monitor']['triggered'] else ('on' if s['monitor']['enabled'] else 'off')}"
+          + (f" recovered={s['recovered']} triggers={len(s['monitor']['triggers'])} resumes={len(s['monitor']['resumes_s'])}"
+             if s['monitor']['triggered'] else ""))
     if args.out is None and out != Path("runs") / mission.name:
         print(f"runs/{mission.name} holds an earlier run (never overwritten): writing to {out} instead")
     print(f"results in {out}/ (summary.json, trajectory.csv, events.json{'' if args.no_figures else ', figures *.png'})")

@@ -33,7 +33,8 @@ def flyby_one_failure(reference_mission):
 
 @pytest.fixture(scope="module")
 def flyby_four_failures_monitored(reference_mission):
-    return _fly(reference_mission, mode="flyby", fail=(0, 2, 7, 9), monitor=True, max_time=200.0)
+    # without recovery (qpmpc run --no-recovery): the monitor's hold is kept to the end
+    return _fly(reference_mission, mode="flyby", fail=(0, 2, 7, 9), monitor=True, recovery=False, max_time=200.0)
 
 
 def test_linger_meets_its_targets(linger):
@@ -74,9 +75,10 @@ def test_four_failures_with_the_monitor_end_held_without_collision(flyby_four_fa
     res = flyby_four_failures_monitored
     s = res.summary
     assert not s["collided"] and s["min_clearance_m"] > 0.0
-    assert s["monitor"]["triggered"]
+    assert s["monitor"]["triggered"] and s["recovered"] is False and not s["completed"]
+    assert len(s["monitor"]["triggers"]) == 1 and s["monitor"]["resumes_s"] == []
     states = [r[res.columns.index("state")] for r in res.rows]
-    assert states[-1] == "hold"
+    assert states[-1] == "hold" and not {"identify", "certify", "resume"} & set(states)
     v_end = np.array(res.rows[-1][8:11])
     assert np.linalg.norm(v_end) < 0.01
 

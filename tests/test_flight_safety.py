@@ -37,7 +37,7 @@ def test_coasting_case_the_monitor_stops_the_vehicle_inside_the_tube(tmp_path):
     """`qpmpc run coast.yaml --fail 6,7 --fail-at 8`: the -y thrusters fail while cruising +y. Before:
     the controller identified them, commanded nothing and coasted past the last point; the monitor
     triggered at 18 s with 0.855 m of keep-in violation."""
-    res = fly(_mission(tmp_path), FlightConfig(fail=(6, 7), fail_at=8.0, timing=False))
+    res = fly(_mission(tmp_path), FlightConfig(fail=(6, 7), fail_at=8.0, recovery=False, timing=False))
     s, mon = res.summary, res.summary["monitor"]
     assert mon["triggered"] and mon["reason"] == "cannot_stop"
     assert 8.0 <= mon["t_trigger_s"] <= 9.0
@@ -59,10 +59,10 @@ def test_the_fault_told_to_the_controller_reaches_the_monitor_too(tmp_path):
 
 @pytest.mark.parametrize("thruster", [0, 6])
 def test_a_latched_flight_is_never_completed_and_runs_on_until_held(tmp_path, thruster):
-    """Stuck on during the final linger (arrival at 12 s, linger to 22 s, fault at 16 s): before,
+    """Without recovery (--no-recovery). Stuck on during the final linger (arrival at 12 s, linger to 22 s, fault at 16 s): before,
     the run stopped at the schedule's end and said completed=true with the vehicle moving."""
     res = fly(_mission(tmp_path, t_l_last=10.0), FlightConfig(fail=(thruster,), fail_at=16.0, fail_kind="on",
-                                                                timing=False))
+                                                                recovery=False, timing=False))
     s = res.summary
     assert s["monitor"]["triggered"] and s["monitor"]["t_trigger_s"] >= 16.0
     assert s["completed"] is False

@@ -47,6 +47,8 @@ def command(mission_path: str, mode: str, draw: FlightDraw, monitor: bool, seed:
             argv += ["--fail-scale", repr(float(draw.scale))]
     if not monitor:
         argv.append("--no-monitor")
+    else:
+        argv.append("--no-recovery")  # a fault-safety window (onset + 45 s): held, not resumed (flight_config)
     argv += ["--seed", str(seed), "--max-time", repr(float(draw.max_time_s))]
     if draw_file is not None:
         argv += ["--draw", draw_file]
@@ -62,7 +64,7 @@ def flight_config(job: Job):
     fault = d.kind != "none"
     return FlightConfig(fail=tuple(d.thrusters) if fault else (), fail_at=float(d.onset_s) if fault else 0.0,
                         fail_kind=d.kind if fault else "off", fail_scale=float(d.scale) if d.kind == "scale" else 1.0,
-                        monitor=job.monitor, seed=job.seed, max_time=float(d.max_time_s), timing=False,
+                        monitor=job.monitor, recovery=False, seed=job.seed, max_time=float(d.max_time_s), timing=False,
                         **d.flight_kwargs())
 
 
