@@ -46,7 +46,13 @@ The default 200 is the break-even point (a rent-or-buy rule: stop renting when t
 equals the price): one PIQP solve costs about as much as 150 (linger) to 250 (flyby) OSQP
 iterations at N = 20, so no step costs more than about twice what the better of the two would
 have cost on it; at 100, flyby steps that OSQP finishes in 105 to 235 iterations were sent to
-PIQP and got slower (flyby-nominal CPU p99 7.9 -> 14.2 ms).
+PIQP and got slower (flyby-nominal CPU p99 7.9 -> 14.2 ms). Hard QPs come in runs (a bend round
+a keep-out, a fault, for seconds), so after a fallback the next ``fallback_hold`` QPs (default 10,
+1 s at 10 Hz) go to PIQP directly, without OSQP's 200 iterations first, and OSQP is not updated
+meanwhile (it gets the whole QP when it takes over again). Measured (100 s of each suite class,
+one process, CPU time of the step): binding corridor p99 48.7 -> 12.1 ms and 5 -> 0 steps at the
+budget, flyby with four thrusters off p99 112 -> 21 ms and 27 -> 0, the nominal classes' median
+unchanged (docs/bench.md, "The worst case").
 """
 
 from __future__ import annotations
@@ -85,6 +91,8 @@ OSQP_DEFAULT_RHO = 0.1
 DEFAULT_RESET_RHO = True
 #: OSQP iterations after which the fallback backend (if any) takes over the QP
 DEFAULT_FALLBACK_AFTER = 200
+#: QPs after a fallback that go to the fallback directly (1 s at 10 Hz)
+DEFAULT_FALLBACK_HOLD = 10
 
 DEFAULT_OSQP_SETTINGS = dict(
     eps_abs=1e-4,
@@ -153,6 +161,14 @@ class OsqpBackend:
         self._fb = None
         self._fb_data = (None, None)
         self.fallbacks = 0  #: solves finished by the fallback backend
+        #: after a fallback, the next ``fallback_hold`` QPs go to the fallback directly (hard QPs
+        #: come in runs: the same binding geometry or fault for seconds)
+        self.fallback_hold = settings.pop("fallback_hold", DEFAULT_FALLBACK_HOLD)
+        if isinstance(self.fallback_hold, bool) or not isinstance(self.fallback_hold, (int, np.integer)) or self.fallback_hold < 0:
+            raise SolverError(f"OSQP fallback_hold: expected an integer >= 0 (QPs), got {self.fallback_hold!r}")
+        self.held = 0  #: QPs the fallback solved without OSQP (within a hold)
+        self._hold_left = 0
+        self._osqp_stale = False
         self.settings = {**DEFAULT_OSQP_SETTINGS, **settings}
         self._max_iter = int(self.settings["max_iter"])  # the budget; OSQP's own limit is below it with a fallback
         if self.fallback is not None:
@@ -192,6 +208,17 @@ class OsqpBackend:
             return problem
         if self.fallback is not None:
             self._fb_data = (Px, Ax)
+            if self._hold_left > 0:  # the fallback keeps the QP this step: OSQP is told later
+                self._osqp_stale = True
+                return None
+        return self._push(Px, Ax)
+
+    def _push(self, Px: np.ndarray | None, Ax: np.ndarray | None) -> str | None:
+        """Hand the current data to OSQP (all of it after steps it was not told of)."""
+        if self._osqp_stale:
+            Px = self.qp.P.data() if Px is None else Px
+            Ax = self.qp.A.data() if Ax is None else Ax
+            self._osqp_stale = False
         raw = self._raw
         if raw is None:  # not the osqp>=1.0 Python interface we know: use the public call
             kw = {"q": self.qp.q, "l": self.qp.l, "u": self.qp.u}
@@ -232,6 +259,15 @@ class OsqpBackend:
 
     def solve(self) -> tuple[np.ndarray, np.ndarray, SolveResult]:
         t0 = time.perf_counter()
+        if self._hold_left > 0:
+            self._hold_left -= 1
+            held = self._fallback_solve(t0)
+            if held is not None:
+                self.held += 1
+                return held
+            problem = self._push(*self._fb_data)  # the fallback failed: OSQP after all
+            if problem is not None:
+                return np.full(self.n, np.nan), np.full(self.m, np.nan), SolveResult(SolveStatus.ERROR, message=problem)
         raw = self._raw
         try:
             if self._rho_adapted and self.reset_rho:
@@ -260,24 +296,35 @@ class OsqpBackend:
             return self._finish(x, y, res, t0)
         return x, y, res
 
-    def _finish(self, x, y, res: SolveResult, t0: float):
-        """The fallback backend on the same QP (OSQP stopped at ``fallback_after`` iterations).
-        Its answer if it solved the QP (iterations: OSQP's plus the fallback's), else OSQP's."""
+    def _fallback_solve(self, t0: float):
+        """The fallback backend on the current QP: ``(z, y, result)``, or None if it did not solve it."""
         if self._fb is None:
             self._fb = PiqpBackend(self.qp)
             self._fb.set_limits(max_iter=max(self._max_iter - int(self.fallback_after), 1))
         Px, Ax = self._fb_data
         problem = self._fb.update(Px=self.qp.P.data() if Px is None else Px, Ax=self.qp.A.data() if Ax is None else Ax)
         if problem is not None:
-            return x, y, res
+            return None
         zf, yf, rf = self._fb.solve()
         if not rf.status.ok:
-            return x, y, res
-        self.fallbacks += 1
+            return None
         ms = 1e3 * (time.perf_counter() - t0)
+        return zf, yf, SolveResult(rf.status, rf.iterations, rf.primal_residual, rf.dual_residual, rf.objective, ms,
+                                   f"{rf.message} in {rf.iterations} (held after a fallback)")
+
+    def _finish(self, x, y, res: SolveResult, t0: float):
+        """The fallback backend on the same QP (OSQP stopped at ``fallback_after`` iterations).
+        Its answer if it solved the QP (iterations: OSQP's plus the fallback's), else OSQP's; the
+        next ``fallback_hold`` QPs then go to the fallback directly."""
+        out = self._fallback_solve(t0)
+        if out is None:
+            return x, y, res
+        zf, yf, rf = out
+        self.fallbacks += 1
+        self._hold_left = int(self.fallback_hold)
         return zf, yf, SolveResult(rf.status, res.iterations + rf.iterations, rf.primal_residual, rf.dual_residual,
-                                   rf.objective, ms, f"osqp stopped at {res.iterations} iterations ({res.message}); "
-                                                     f"{rf.message} in {rf.iterations}")
+                                   rf.objective, rf.solve_ms, f"osqp stopped at {res.iterations} iterations ({res.message}); "
+                                                              f"{rf.message.replace(' (held after a fallback)', '')}")
 
 
 def _osqp_result(info, ms: float) -> SolveResult:

@@ -76,3 +76,36 @@ def test_the_osqp_piqp_backend_is_osqp_with_the_fallback(small_mission):
     c = LingerMPC(small_mission, 10.0, MPCSettings(horizon=10, solver="osqp+piqp", osqp_rho=0.3))
     assert c.backend.name == "osqp+piqp" and c.backend.rho0 == 0.3
     assert c.backend.settings["max_iter"] == 200  # OSQP's own limit: fallback_after under the 2000 budget
+
+
+def test_after_a_fallback_the_next_qps_go_to_piqp_and_osqp_resumes_with_current_data():
+    qp = hard_qp()
+    b = OsqpBackend(qp, rho=0.5, fallback="piqp", fallback_after=20, fallback_hold=2)
+    b.set_limits(max_iter=2000)
+
+    def step(scale):
+        qp.q[:] = hard_qp().q * scale
+        assert b.update(Px=qp.P.data(), Ax=qp.A.data()) is None
+        if scale == 0.0:  # the optimum is 0: started there, OSQP needs no iterations to speak of
+            b.warm_start(np.zeros(qp.P.shape[0]), np.zeros(qp.A.shape[0]))
+        z, _, res = b.solve()
+        ref, _, rr = OsqpBackend(copy.deepcopy(qp), eps_abs=1e-9, eps_rel=1e-9, max_iter=100_000, polishing=True).solve()
+        assert res.status is SolveStatus.SOLVED and rr.status is SolveStatus.SOLVED
+        np.testing.assert_allclose(z, ref, atol=1e-5)  # every answer is this step's QP's
+        return res
+
+    r0 = step(1.0)
+    assert "osqp stopped at 20" in r0.message and b.fallbacks == 1
+    r1, r2 = step(0.9), step(0.8)  # held: PIQP alone, OSQP not told (its data is stale)
+    assert "held" in r1.message and "held" in r2.message and b.held == 2 and r1.iterations <= 40
+    # the hold is over: OSQP gets the whole current QP (told of nothing during the hold, it
+    # would still have the first QP's linear cost); an easy one stays with it
+    r3 = step(0.0)
+    assert "piqp" not in r3.message and b.held == 2 and b.fallbacks == 1
+    # fallback_hold = 0: no hold
+    c = OsqpBackend(hard_qp(), rho=0.5, fallback="piqp", fallback_after=20, fallback_hold=0)
+    c.solve()
+    c.solve()
+    assert c.fallbacks == 2 and c.held == 0
+    with pytest.raises(SolverError, match="fallback_hold"):
+        OsqpBackend(hard_qp(), fallback="piqp", fallback_hold=-1)
