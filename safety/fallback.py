@@ -41,9 +41,10 @@ thrusters' wrench is subtracted from the demand first. The command is clipped to
 any internal error) gives the zero command.
 
 Runaway guard: when the speed rose on each of the last ``GUARD_STEPS`` steps while braking or
-turning (or above 1.5 x the hold's approach cap), the thrusters left out only on suspicion of
-being off (``relax_mask`` of :meth:`StopAndHold.set_health`) are put back in use, stuck-on ones
-stay out, and braking starts anew (``guard_trips``).
+turning (or above 1.5 x the hold's approach cap), or braking stalled (``GUARD_STALL_STEPS`` brake
+steps with less than ``GUARD_STALL_DECEL_MPS2`` of deceleration), the thrusters left out only on
+suspicion of being off (``relax_mask`` of :meth:`StopAndHold.set_health`) are put back in use,
+stuck-on ones stay out, and braking starts anew (``guard_trips``).
 
 Cost: one LP per braking step (~1 ms); the first step, and a re-planned turn (at most
 ``MAX_REPLANS``), search turns about the clean axes: up to ~50 LPs (~70 ms) after failures.
@@ -70,6 +71,11 @@ FORCED_MIN_N = 0.02  #: [N] smallest unmet force demand for which a rotation is 
 MAX_REPLANS = 5  #: turns re-planned at most while braking (when nothing pushes against v any more)
 GUARD_STEPS = 10  #: steps of rising speed under the fallback that trip the runaway guard
 GUARD_RISE_MPS2 = 0.002  #: [m/s^2] smallest acceleration away that counts as rising
+#: braking that has stalled also trips the guard: over this many steps of the brake phase the
+#: speed fell by less than GUARD_STALL_DECEL_MPS2 (a healthy brake is ~0.1 m/s^2, the weakest
+#: certified one ~0.1 too; a vehicle left with too few thrusters by a wrong estimate coasts)
+GUARD_STALL_STEPS = 30
+GUARD_STALL_DECEL_MPS2 = 0.005
 _PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
 _REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
 _F_SCALE = 1.0  # [N] normalizer of force rows
@@ -136,6 +142,7 @@ class StopAndHold:
         self._cols = np.flatnonzero(h)
         self._stuck_wrench = self.M[:, s] @ self.f_max[s]
         self._speeds: list[float] = []
+        self._brake_speeds: list[float] = []
 
     def reset(self) -> None:
         """Forget the latched references: the next :meth:`step` starts braking anew."""
@@ -176,18 +183,32 @@ class StopAndHold:
 
     def _guard(self, speed: float) -> None:
         """Runaway guard: the speed rose on each of the last ``GUARD_STEPS`` steps while braking
-        or turning (or above anything the hold commands): the health assumed is wrong, most
-        likely a thruster suspected off that is needed to cancel a stuck-on one. Put the
-        suspected-off thrusters back in use (the stuck-on ones stay out) and brake anew."""
+        or turning (or above anything the hold commands), or braking stalled (over
+        ``GUARD_STALL_STEPS`` steps of the brake phase the speed fell by less than
+        ``GUARD_STALL_DECEL_MPS2``): the health assumed is wrong, most likely a thruster
+        suspected off that is needed to cancel a stuck-on one, or thrusters a wrong estimate
+        left out. Put the suspected-off thrusters back in use (the stuck-on ones stay out) and
+        brake anew."""
         self._speeds.append(speed)
         if len(self._speeds) > GUARD_STEPS + 1:
             self._speeds.pop(0)
-        if len(self._speeds) <= GUARD_STEPS or not self._relax.any():
+        if self.phase == "brake":
+            self._brake_speeds.append(speed)
+            if len(self._brake_speeds) > GUARD_STALL_STEPS + 1:
+                self._brake_speeds.pop(0)
+        else:
+            self._brake_speeds.clear()
+        if not self._relax.any():
+            return
+        b = self._brake_speeds
+        stalled = (len(b) > GUARD_STALL_STEPS and speed >= HOLD_SPEED_MPS
+                   and b[0] - b[-1] < GUARD_STALL_DECEL_MPS2 * GUARD_STALL_STEPS * self.dt)
+        if len(self._speeds) <= GUARD_STEPS and not stalled:
             return
         s = np.array(self._speeds)
-        rising = bool(np.all(np.diff(s) > GUARD_RISE_MPS2 * self.dt))
+        rising = len(s) > GUARD_STEPS and bool(np.all(np.diff(s) > GUARD_RISE_MPS2 * self.dt))
         fast = speed > HOLD_SPEED_MPS + 1.5 * margins.FALLBACK_APPROACH_SPEED_MPS
-        if rising and (self.phase in ("brake", "turn") or fast):
+        if stalled or (rising and (self.phase in ("brake", "turn") or fast)):
             h = (self.healthy | self._relax) & ~self.stuck_on
             self.guard_trips += 1
             self.set_health(h, self.stuck_on)

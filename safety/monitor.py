@@ -461,6 +461,7 @@ class Monitor:
         self._qp_fail = 0
         self._late = 0
         self._latched_reasons: set[str] = set()
+        self._guard_restored: set[int] = set()
         self.isolator.reset()
         self.fallback.set_health(self._base_healthy)
         self._guard_seen = self.fallback.guard_trips
@@ -566,6 +567,7 @@ class Monitor:
         self._qp_fail = 0
         self._late = 0
         self._latched_reasons = set()
+        self._guard_restored = set()
         self.isolator.reset()
         self.fallback.set_health(self.healthy_mask, self.stuck_on_mask)
         self._guard_seen = self.fallback.guard_trips
@@ -638,7 +640,10 @@ class Monitor:
             relax[i] = relax[i] or (self._base_healthy[i] and i not in self.suspected)
         for i, (kind, _) in self.known.items():  # identified off: an estimate the guard may take back
             relax[i] = relax[i] or (kind == "off" and self._base_healthy[i])
-        self.fallback.set_health(self.healthy_mask, self.stuck_on_mask, relax_mask=relax)
+        healthy = self.healthy_mask
+        for i in self._guard_restored:  # the runaway guard took these back: they stay in use
+            healthy[i] = healthy[i] or (relax[i] and not self.stuck_on_mask[i])
+        self.fallback.set_health(healthy, self.stuck_on_mask, relax_mask=relax)
         self._guard_seen = self.fallback.guard_trips
 
     def _check(self, t, x, plan, info, u_prev) -> tuple[list[str], dict]:
@@ -856,6 +861,7 @@ class Monitor:
             # the vehicle kept speeding up under the fallback: it has put the suspected-off
             # thrusters back in use; forget those suspicions so the residual can judge them anew
             self._guard_seen = self.fallback.guard_trips
+            self._guard_restored |= {int(i) for i in np.flatnonzero(self.fallback.healthy)}
             self.suspected = {i: kind for i, kind in self.suspected.items() if kind == "on"}
         return u
 

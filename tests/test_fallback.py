@@ -176,6 +176,24 @@ def test_runaway_guard_puts_a_wrongly_suspected_thruster_back(vehicle):
     assert np.all(U[:, 3] == 0)
 
 
+def test_a_stalled_brake_puts_thrusters_a_wrong_estimate_left_out_back(vehicle):
+    """Nine healthy thrusters wrongly believed failed (a controller's identification under
+    navigation noise did this on the reference flyby): the three left cannot brake along the
+    velocity, so the speed does not fall; the guard re-enables the relaxable ones and the vehicle
+    stops within a few seconds (before: it coasted on at 0.29 m/s for 60 s, 6.7 m off the path)."""
+    left_out = (0, 1, 2, 3, 6, 7, 8, 10, 11)
+    relax = ~_mask(*left_out)
+    fb = StopAndHold(vehicle, DT, _mask(*left_out))
+    fb.set_health(_mask(*left_out), None, relax_mask=relax)
+    v0 = np.array([0.2, 0.2, 0.0])
+    X, _ = _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, v0, 0, 0, 0], 30.0)
+    assert fb.guard_trips == 1 and fb.healthy.all()
+    assert fb.phase == "hold"
+    k_stop = int(np.argmax(np.linalg.norm(X[:, 7:10], axis=1) < 0.01))
+    assert 0 < k_stop * DT < 3.0 + 0.1 * 30 + 5.0  # the stall window, then a healthy stop
+    assert np.linalg.norm(X[k_stop, 0:3]) < 2.5
+
+
 def test_runaway_guard_does_not_trip_on_a_nominal_hold_or_back_away(vehicle):
     relax = np.zeros(12, bool)
     relax[5] = True
