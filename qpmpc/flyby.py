@@ -41,6 +41,10 @@ RESUME_BACK_M = 1.0
 PATH_REBUILD_S = 1.0
 #: a point counts as reached (a turned path then turns at once after it) this close [m]
 POINT_REACHED_M = 0.02
+#: a push within this fraction (per component) of the wanted direction counts as along it. 0:
+#: exactly along it. (0.15 gives the four-off vehicle turns, but the one-off RK4-model flyby took
+#: 253 s with it against 188 s without: the turned references it allows are followed less well.)
+CAPABILITY_CONE = 0.0
 #: body directions of the force-capability grid the turned attitude is chosen on
 CAPABILITY_DIRECTIONS = 200
 
@@ -141,7 +145,7 @@ class FlybyMPC(SequentialMPC):
             if self._nominal_capability is None:
                 self._nominal_capability = Capability(self.dyn.model.allocation, np.zeros(self.nu), self.f_max,
                                                       CAPABILITY_DIRECTIONS)
-            cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS)
+            cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS, CAPABILITY_CONE)
             base = BlendedPath(**kw)
             nom = self._nominal_capability
             slow = slow_points(base, cap, nom)

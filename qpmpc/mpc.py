@@ -419,7 +419,7 @@ class SequentialMPC:
             raise InvalidArgumentError(name, f"expected {self.nu} thruster forces [N], got {u!r}") from None
         if arr.shape != (self.nu,) or not np.all(np.isfinite(arr)):
             raise InvalidArgumentError(name, f"expected {self.nu} finite thruster forces [N], got {np.asarray(u).tolist()!r}")
-        if np.any(arr < -1e-9) or np.any(arr > self.f_max + 1e-9):
+        if np.any(arr < -1e-6) or np.any(arr > self.f_max + 1e-6):
             raise InvalidArgumentError(name, f"forces must be within [0, f_max] per thruster, got {arr.tolist()!r}")
         return np.clip(arr, 0.0, self.f_max)
 

@@ -39,10 +39,14 @@ def sphere_directions(n: int) -> np.ndarray:
     return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
 
 
-def force_capability(allocation: np.ndarray, u_low: np.ndarray, u_high: np.ndarray, dirs: np.ndarray) -> np.ndarray:
-    """``(m,)``: for each body direction ``b`` (rows of ``dirs``), the largest ``alpha >= 0`` with
-    ``M_F u = alpha b``, ``M_tau u = 0`` and ``u_low <= u <= u_high`` (0 if none: the direction
-    cannot be pushed along without a torque)."""
+def force_capability(allocation: np.ndarray, u_low: np.ndarray, u_high: np.ndarray, dirs: np.ndarray,
+                     cone: float = 0.0) -> np.ndarray:
+    """``(m,)``: for each body direction ``b`` (rows of ``dirs``, unit), the largest ``alpha >= 0``
+    with ``M_tau u = 0``, ``u_low <= u <= u_high`` and the force ``M_F u`` within ``cone * alpha``
+    of ``alpha b`` in every component (``cone = 0``: exactly along ``b``). 0 if none: the
+    direction cannot be pushed along without a torque. A small ``cone`` counts a push a few
+    degrees off as a push along ``b`` (what tracking absorbs): with an axis that has no
+    zero-torque push at all, no direction with a component along it is exactly pushable."""
     from scipy.optimize import linprog
 
     M = np.asarray(allocation, dtype=float)
@@ -51,11 +55,20 @@ def force_capability(allocation: np.ndarray, u_low: np.ndarray, u_high: np.ndarr
     c = np.zeros(n + 1)
     c[-1] = -1.0
     bounds = [(float(lo), float(hi)) for lo, hi in zip(u_low, u_high)] + [(0.0, None)]
+    Aeq = np.zeros((3, n + 1))
+    Aeq[:, :n] = M[3:]
     for i, b in enumerate(dirs):
-        A = np.zeros((6, n + 1))
-        A[:, :n] = M
-        A[:3, n] = -b
-        res = linprog(c, A_eq=A, b_eq=np.zeros(6), bounds=bounds, method="highs")
+        if cone > 0.0:
+            # M_F u - alpha b <= cone alpha and -(M_F u - alpha b) <= cone alpha
+            A1 = np.hstack([M[:3], (-b - cone)[:, None]])
+            A2 = np.hstack([-M[:3], (b - cone)[:, None]])
+            res = linprog(c, A_ub=np.vstack([A1, A2]), b_ub=np.zeros(6), A_eq=Aeq, b_eq=np.zeros(3), bounds=bounds,
+                          method="highs")
+        else:
+            A = np.zeros((6, n + 1))
+            A[:, :n] = M
+            A[:3, n] = -b
+            res = linprog(c, A_eq=A, b_eq=np.zeros(6), bounds=bounds, method="highs")
         out[i] = float(res.x[-1]) if res.status == 0 else 0.0
     return out
 
@@ -63,10 +76,11 @@ def force_capability(allocation: np.ndarray, u_low: np.ndarray, u_high: np.ndarr
 class Capability:
     """Force capability on a direction grid, looked up by the nearest grid direction."""
 
-    def __init__(self, allocation, u_low, u_high, n_dirs: int = 400):
+    def __init__(self, allocation, u_low, u_high, n_dirs: int = 400, cone: float = 0.0):
         self.exact = (np.asarray(allocation, dtype=float), np.asarray(u_low, dtype=float), np.asarray(u_high, dtype=float))
+        self.cone = float(cone)
         self.dirs = sphere_directions(n_dirs)
-        self.cap = force_capability(allocation, u_low, u_high, self.dirs)
+        self.cap = force_capability(allocation, u_low, u_high, self.dirs, self.cone)
 
     def __call__(self, b: np.ndarray) -> np.ndarray:
         b = np.atleast_2d(b)
@@ -127,7 +141,7 @@ def choose_turns(bpath: BlendedPath, cap: Capability, nominal: Capability, *, ex
                 idx = np.flatnonzero(ok)
                 order = idx[np.lexsort((np.linalg.norm(cands[idx] - prev, axis=1), ang[idx]))]
                 for c in order[:20]:
-                    if exact is not None and force_capability(*exact, bd[c][None])[0] < need * nom:
+                    if exact is not None and force_capability(*exact, bd[c][None], cap.cone)[0] < need * nom:
                         continue
                     best = c
                     break

@@ -9,7 +9,7 @@ import pytest
 
 from qpmpc.costs import ATT_BETWEEN
 from qpmpc.dynamics import Dynamics, RigidBodyModel
-from qpmpc.flyby import FlybyMPC, FlybySettings
+from qpmpc.flyby import CAPABILITY_CONE, FlybyMPC, FlybySettings
 from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
 from qpmpc.mpc import LingerMPC, MPCSettings
 from qpmpc.rotation import quat_error, quat_to_rot
@@ -57,7 +57,11 @@ def test_with_thruster_0_failed_the_first_leg_is_pushable_only_turned(mission):
     for s, want in ((s_a, d), (s_b, corner)):
         b = quat_to_rot(p.attitude(np.array([s]))[0]).T @ want
         b0 = quat_to_rot(p.quats[0]).T @ want
-        assert force_capability(M, lo, hi, b[None])[0] > 0.2 * force_capability(M, np.zeros(ctrl.nu), ctrl.f_max, b0[None])[0]
+        # (within the cone the planner's tracking absorbs: no direction with a body x part is
+        # exactly pushable without thruster 0)
+        assert force_capability(M, lo, hi, b[None], CAPABILITY_CONE)[0] > 0.2 * force_capability(M, np.zeros(ctrl.nu), ctrl.f_max, b0[None])[0]
+        if want is d:   # unturned, speeding up along the leg is not pushable even within the cone
+            assert force_capability(M, lo, hi, b0[None], CAPABILITY_CONE)[0] < 1e-9
     s_mid = 0.5 * (p.s_points[0] + p.s_points[1])
     # at the points the reference is the point's attitude
     for i, q in enumerate(p.quats):
