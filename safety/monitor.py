@@ -440,6 +440,8 @@ class Monitor:
         #: force of thrusters known or suspected stuck on (a command-based estimate, never the
         #: plant's; it over-counts a commanded thruster that is off, which is conservative)
         self.impulse_used_Ns = 0.0
+        #: time of the first check [s] (the propellant count's start)
+        self.t_first: float | None = None
         #: the certified body-rate limit after a resume (stops judged after a turn from it)
         self.rate_limit: float | None = None
         self.reset()
@@ -601,6 +603,8 @@ class Monitor:
             (``figures["now"]`` holds this step's own reason, if any).
         """
         t0 = time.perf_counter()
+        if self.t_first is None and isinstance(t, (int, float)) and math.isfinite(t):
+            self.t_first = float(t)
         try:
             reasons, figures = self._check(t, x, plan, info, u_applied_prev)
         except Exception as exc:  # noqa: BLE001 - the monitor must never take the loop down

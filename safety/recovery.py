@@ -38,7 +38,8 @@ Certification (all must hold, else the vehicle stays held; every outcome is an e
   monitor's ``cannot_stop`` check allows; at least ``RECOVERY_MIN_SPEED_MPS``;
 * propellant (when the tank is modelled): the vehicle's own estimate
   (:attr:`safety.monitor.Monitor.propellant_left_kg`, from the commands it sent) less the bingo
-  reserve covers :func:`route_impulse` of the rest of the route.
+  reserve covers the rest of the route: the larger of :func:`route_impulse` and the vehicle's
+  own mean thrust so far times the time the rest takes.
 
 **Rest-of-route impulse** (:func:`route_impulse`, conservative): every remaining leg (the one the
 vehicle is on counts whole) is flown as a start from rest to ``v_max`` and a stop, in the
@@ -542,12 +543,19 @@ class RecoverySupervisor:
                                v_max, w_max, faults, fig)
         # propellant: the vehicle's own estimate
         route = route_impulse(veh, self.mission.points, x[0:3], v_max, w_max, healthy, stuck)
-        fig.update({"route_impulse_Ns": route["impulse_Ns"], "route_time_s": route["time_s"], "route_legs": route["legs"],
+        # what the vehicle has really been burning: its own mean thrust so far, over the time the
+        # rest takes (a degraded vehicle's attitude and coupling corrections burn all along)
+        elapsed = t - mon.t_first if mon.t_first is not None else 0.0
+        rate = mon.impulse_used_Ns / elapsed if elapsed > 0 else 0.0
+        measured = rate * route["time_s"]
+        need_Ns = max(route["impulse_Ns"], measured)
+        fig.update({"route_impulse_Ns": need_Ns, "route_model_Ns": route["impulse_Ns"], "route_measured_Ns": measured,
+                    "mean_thrust_N": rate, "route_time_s": route["time_s"], "route_legs": route["legs"],
                     "route_length_m": route["length_m"]})
         left = mon.propellant_left_kg
         if left is not None:
             reserve = propellant_reserve_kg(veh, healthy, stuck, v_max)
-            need = route["impulse_Ns"] / (veh.isp * G0)
+            need = need_Ns / (veh.isp * G0)
             fig.update({"propellant_left_est_kg": left, "reserve_kg": reserve, "route_propellant_kg": need})
             if not left - reserve >= need:
                 return Certificate(False, f"propellant: {left:.4g} kg left (estimate), the rest of the route needs "

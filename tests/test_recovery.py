@@ -390,3 +390,25 @@ def test_no_resume_after_bingo_or_past_the_resume_limit(vehicle, station):
     assert sup.final and "resume limit" in mon.events[-1].figures["why"]
     with pytest.raises(ValueError, match="max_resumes"):
         RecoverySupervisor(mon, ctrl, _mission(), max_resumes=-1)
+
+
+def test_certification_counts_the_vehicles_own_burn_rate(station):
+    """The rest of the route needs at least the vehicle's own mean thrust so far times the time
+    the rest takes: a degraded vehicle whose corrections burn all along is not certified on the
+    start-and-stop model alone."""
+    veh = _vehicle(0.3)  # 118 N s
+    mon = _monitor(veh, station)
+    mon.check(0.0, _state(r=(1.0, 2.0, 0.0)), None, None, None)  # latched (keep_in), t_first = 0
+    sup = RecoverySupervisor(mon, Controller({}), _mission())
+    x = _state(r=(1.0, 0.0, 0.0))
+    mon.impulse_used_Ns = 5.0
+    ok = sup.certify(100.0, x)  # 0.05 N on average: the model is the larger
+    assert ok.ok and ok.figures["route_impulse_Ns"] == ok.figures["route_model_Ns"]
+    mon.impulse_used_Ns = 60.0
+    bad = sup.certify(20.0, x)  # 3 N on average
+    f = bad.figures
+    assert f["mean_thrust_N"] == pytest.approx(3.0)
+    assert f["route_measured_Ns"] == pytest.approx(3.0 * f["route_time_s"]) and f["route_measured_Ns"] > f["route_model_Ns"]
+    left_Ns = (f["propellant_left_est_kg"] - f["reserve_kg"]) * veh.isp * G0
+    assert f["route_model_Ns"] < left_Ns < f["route_measured_Ns"]  # the model alone would have certified it
+    assert not bad.ok and bad.reason.startswith("propellant")
