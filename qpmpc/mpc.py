@@ -32,6 +32,12 @@ not usable (non-finite entries, or a quaternion whose norm is off 1 by more than
 (``SolveStatus.NON_FINITE``) that sends the shifted previous plan's command (zero thrust before
 any plan). A forward jump longer than the horizon's span re-initializes the plan from the mode's
 reference (as on the first step), so a step's work is bounded whatever ``t``.
+
+A recovery supervisor flies the vehicle while it holds: :meth:`SequentialMPC.observe` folds those
+measurements and commands into the identification, :meth:`~SequentialMPC.set_limits` sets
+degraded limits and :meth:`~SequentialMPC.resume` plans again from where the vehicle is
+(docs/architecture.md, "The recovery supervisor's interface"). The plan uses what was identified
+(stuck-on forces as fixed inputs, thrust scales in ``B``, mass and inertia factors; same page).
 """
 
 from __future__ import annotations
