@@ -30,9 +30,11 @@ the last one ended with. After a hard QP (a binding keep-out, a fault) that rho 
 the next, usually easy, QP needs (the binding corridor drifted to 256, 500x the 0.5 set), and the
 QPs after it ran long. The backend therefore puts rho back to its initial value
 (``update_rho``, one extra factorization) before a solve whose predecessor adapted it; a solve
-that did not adapt costs nothing extra. Measured (whole flights of the bench suite, iterations):
-binding corridor 18 -> 5 steps at the 2000-iteration budget, flyby with four thrusters off
-49 -> 27, nominal flights unchanged (docs/bench.md, "The worst case").
+that did not adapt costs nothing extra. Measured (100 s of each bench suite class, one process,
+rho carried -> reset): binding corridor 18 -> 5 steps at the 2000-iteration budget, nominal
+flyby iterations p99 105 -> 65, stuck-on flyby 165 -> 115, linger classes unchanged; the flyby
+with four thrusters off gets worse, 17 -> 27 steps at the budget (there the adapted rho, ~38x
+the initial 0.1, was the better start): docs/bench.md, "The worst case".
 
 **The fallback** (``fallback="piqp"``, ``fallback_after`` iterations, default 200; the backend
 ``"osqp+piqp"``; off in plain ``"osqp"``). Even with the reset, ADMM needs hundreds to thousands of iterations on the QPs whose
