@@ -68,8 +68,9 @@ class MPCSettings:
             must be 0) or "clarabel" (a rebuilt-every-step cross-check). A mission file chooses
             it with ``controller: {solver: piqp}`` (docs/files.md).
         osqp_rho: OSQP's initial ADMM step ``rho`` (``solver_settings`` may override it; OSQP's
-            adapted rho is put back to it before a solve whose predecessor adapted it, unless
-            ``solver_settings = {"reset_rho": False}``: qpmpc/solvers.py, "rho across solves"). Few
+            adapted rho is put back to it before a solve whose predecessor adapted it with
+            ``solver_settings = {"reset_rho": True}``, the default of "osqp+piqp": qpmpc/solvers.py,
+            "rho across solves"). Few
             solves here reach OSQP's first rho adaptation (50 iterations), so the initial value is
             the one used: 0.5 takes the reference linger flight from 35 to 25 iterations a step
             (median) and the binding keep-out case from p90 ~1600 to ~360 (OSQP's default is 0.1).

@@ -24,7 +24,7 @@ step more (over the 50 us budget). Any other version, or an extension object wit
 methods, gets the public API (the fallback branch below); ``tests/test_solvers.py`` checks that
 the private path is the one in use with the pinned version and gives the public path's answer.
 
-**rho across solves** (``reset_rho``, default on). OSQP adapts its ADMM step ``rho`` during a
+**rho across solves** (``reset_rho``: off in ``"osqp"``, on in ``"osqp+piqp"``). OSQP adapts its ADMM step ``rho`` during a
 solve, and an OSQP that is set up once and only ``update()``-d starts the next solve at the rho
 the last one ended with. After a hard QP (a binding keep-out, a fault) that rho is far from what
 the next, usually easy, QP needs (the binding corridor drifted to 256, 500x the 0.5 set), and the
@@ -34,7 +34,10 @@ that did not adapt costs nothing extra. Measured (100 s of each bench suite clas
 rho carried -> reset): binding corridor 18 -> 5 steps at the 2000-iteration budget, nominal
 flyby iterations p99 105 -> 65, stuck-on flyby 165 -> 115, linger classes unchanged; the flyby
 with four thrusters off gets worse, 17 -> 27 steps at the budget (there the adapted rho, ~38x
-the initial 0.1, was the better start): docs/bench.md, "The worst case".
+the initial 0.1, was the better start), and so does the small binding keep-out flight of
+tests/test_mpc.py (max 1130 -> 2000 iterations, one step at the budget). Mixed, so plain OSQP
+keeps its rho unless asked (``solver_settings={"reset_rho": True}``); with the fallback below,
+which takes over the QPs the reset makes slow, it is on (docs/bench.md, "The worst case").
 
 **The fallback** (``fallback="piqp"``, ``fallback_after`` iterations, default 200; the backend
 ``"osqp+piqp"``; off in plain ``"osqp"``). Even with the reset, ADMM needs hundreds to thousands of iterations on the QPs whose
@@ -89,8 +92,9 @@ OSQP_SIGINT = 10
 
 #: OSQP's own initial rho when the settings give none
 OSQP_DEFAULT_RHO = 0.1
-#: whether OsqpBackend puts rho back to its initial value after a solve that adapted it
-DEFAULT_RESET_RHO = True
+#: whether OsqpBackend puts rho back to its initial value after a solve that adapted it (plain
+#: OSQP: off, the measured effect is mixed; the "osqp+piqp" backend: on)
+DEFAULT_RESET_RHO = False
 #: OSQP iterations after which the fallback backend (if any) takes over the QP
 DEFAULT_FALLBACK_AFTER = 200
 #: QPs after a fallback that go to the fallback directly (1 s at 10 Hz)
@@ -609,6 +613,7 @@ class OsqpPiqpBackend(OsqpBackend):
 
     def __init__(self, qp: QPData, **settings):
         settings.setdefault("fallback", "piqp")
+        settings.setdefault("reset_rho", True)  # measured with it (docs/bench.md)
         if settings["fallback"] != "piqp":
             raise SolverError(f"the 'osqp+piqp' backend falls back to piqp, got fallback={settings['fallback']!r}")
         super().__init__(qp, **settings)

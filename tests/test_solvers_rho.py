@@ -1,11 +1,12 @@
 """OsqpBackend's rho across solves: put back to its initial value before a solve when the
-previous solve adapted it (``reset_rho``, the default), so a warm-started solve starts where a
+previous solve adapted it (``reset_rho``; on in "osqp+piqp", off in plain "osqp"), so a warm-started solve starts where a
 fresh setup would instead of at the rho the last (hard) QP adapted to (docs/bench.md, "The worst
 case"). Iteration counts are deterministic for a given osqp version."""
 
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from qpmpc.mpc import LingerMPC, MPCSettings
 from qpmpc.qp import QPData, SparseBuilder
@@ -60,9 +61,11 @@ def test_no_reset_when_rho_was_not_adapted():
     assert b.rho_resets == 0 and its[0] == its[1] == its[2]
 
 
-def test_the_controller_resets_rho_by_default_and_can_keep_it(small_mission):
-    assert DEFAULT_RESET_RHO is True
-    assert LingerMPC(small_mission, 10.0, MPCSettings(horizon=10)).backend.reset_rho is True
-    c = LingerMPC(small_mission, 10.0, MPCSettings(horizon=10, solver_settings={"reset_rho": False}))
-    assert c.backend.reset_rho is False
+def test_plain_osqp_keeps_rho_unless_asked_and_osqp_piqp_resets_it(small_mission):
+    assert DEFAULT_RESET_RHO is False
+    assert LingerMPC(small_mission, 10.0, MPCSettings(horizon=10)).backend.reset_rho is False
+    c = LingerMPC(small_mission, 10.0, MPCSettings(horizon=10, solver_settings={"reset_rho": True}))
+    assert c.backend.reset_rho is True
     assert "reset_rho" not in c.backend.settings  # ours, never handed to OSQP
+    pytest.importorskip("piqp")
+    assert LingerMPC(small_mission, 10.0, MPCSettings(horizon=10, solver="osqp+piqp")).backend.reset_rho is True
