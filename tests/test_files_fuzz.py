@@ -18,6 +18,8 @@ from sim.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 LINE = re.compile(r"^error: .+: .+: .+$")
+#: what `check` may print on stderr for a valid file: warnings naming the file and the field (mission_warnings)
+WARNING = re.compile(r"^warning: .+: .+: .+$")
 DOCS = {
     "mission": yaml.safe_load((REPO / "missions" / "gateway.yaml").read_text()),
     "station": yaml.safe_load((REPO / "sim" / "data" / "gateway.yaml").read_text()),
@@ -50,7 +52,9 @@ def assert_contract(data: bytes) -> int:
     assert "Traceback" not in err and "internal error" not in err, err
     assert rc in (0, 2), (rc, err)
     if rc == 0:
-        assert err == "" and "valid" in out
+        assert "valid" in out
+        for line in err.splitlines():
+            assert WARNING.match(line), line
     else:
         lines = err.splitlines()
         assert lines and out == ""
