@@ -122,7 +122,8 @@ class SequentialMPC:
     n_vs = 0  # extra inputs (flyby progress speed)
 
     def __init__(self, mission: Mission, control_rate_hz: float = 10.0, settings: MPCSettings | None = None,
-                 *, model_vehicle=None, constraints=()):
+                 *, model_vehicle=None, constraints=(), nav_noise=None):
+        from .health import nav_noise_floors
         from .vehicle import Vehicle
 
         _check_mission(mission)
@@ -138,6 +139,9 @@ class SequentialMPC:
         self.mission = mission
         self.settings = st = settings or MPCSettings()
         self.control_dt = 1.0 / rate
+        # the navigation's stated white-noise sigmas (position m, velocity m/s, attitude rad, rate
+        # rad/s): the identification's residual floors grow with them (qpmpc/health.py)
+        self._noise_floors = nav_noise_floors(nav_noise, self.control_dt)
         # the knots keep their length in seconds whatever the rate, and are never finer than the
         # control period (the time a command is held)
         self.dt = max(float(st.dt) if st.dt is not None else DEFAULT_KNOT_DT, self.control_dt)
@@ -189,7 +193,7 @@ class SequentialMPC:
         if st.estimate_health:
             from .health import ThrusterHealthEstimator
 
-            self.estimator = ThrusterHealthEstimator(self.dyn, self.control_dt)
+            self.estimator = ThrusterHealthEstimator(self.dyn, self.control_dt, **self._noise_floors)
 
     # ---- the QP's parts ------------------------------------------------------------------------
     def _constraints(self) -> list[Constraint]:

@@ -113,11 +113,13 @@ def make_controller(mission: Mission, cfg: FlightConfig):
         st["horizon"] = cfg.horizon
     if mission.solver is not None:  # the mission file's controller: {solver: ...}; an override wins
         st.setdefault("solver", mission.solver)
+    # the navigation's stated noise, as the monitor is told it: the identification's floors grow with it
+    noise = tuple(cfg.nav_noise) or None
     if mission.mode is Mode.LINGER:
-        return LingerMPC(mission, cfg.rate_hz, MPCSettings(**st))
+        return LingerMPC(mission, cfg.rate_hz, MPCSettings(**st), nav_noise=noise)
     from qpmpc.flyby import FlybyMPC, FlybySettings
 
-    return FlybyMPC(mission, cfg.rate_hz, FlybySettings(**st))
+    return FlybyMPC(mission, cfg.rate_hz, FlybySettings(**st), nav_noise=noise)
 
 
 def make_monitor(mission: Mission, cfg: FlightConfig):

@@ -1,0 +1,71 @@
+"""The controller's identification under navigation noise: told the navigation's stated noise, it
+names no healthy thruster failed in a nominal flight, and still names a real stuck-off thruster.
+
+Flown on the reference dynamics (qpmpc/dynamics_reference.py) with white noise on every measured
+state: 2 mm, 0.5 mm/s, 1 mrad, 0.2 mrad/s (the campaign's navigation dispersion). Not told, the
+identifier takes the 7 mm/s^2 of noise in its one-step velocity residual for thruster faults and the
+MPC plans without healthy thrusters (7 of 12 in the nominal flight below).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from test_mpc_fault_planning import IDENT, RefPlant
+
+from qpmpc.errors import InvalidArgumentError
+from qpmpc.health import nav_noise_floors
+from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
+from qpmpc.mpc import LingerMPC, MPCSettings
+from qpmpc.rotation import quat_exp, quat_mul
+from qpmpc.station import Body, Ellipsoid, Sphere, Station
+from sim.bench import start_state
+
+NOISE = (2e-3, 5e-4, 1e-3, 2e-4)
+
+
+@pytest.fixture(scope="module")
+def three_points(ref_vehicle):
+    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
+    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.5), InspectionPoint(8.0, 0.0, [3.0, 0.6, 0.0], IDENT, 0.5),
+           InspectionPoint(16.0, 0.0, [3.0, 0.6, 0.6], IDENT, 0.5))
+    return Mission("three", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+
+
+def _fly(mission, vehicle, *, told: bool, off=(), steps=200, seed=7):
+    c = LingerMPC(mission, 10.0, MPCSettings(), nav_noise=NOISE if told else None)
+    plant = RefPlant(vehicle, off=off)
+    rng = np.random.default_rng(seed)
+    sig = np.repeat(NOISE, 3)
+    x = start_state(mission)
+    for k in range(steps):
+        t = 0.1 * k
+        e = sig * rng.standard_normal(12)
+        q = quat_mul(x[3:7], quat_exp(e[6:9]))
+        xm = np.r_[x[0:3] + e[0:3], q / np.linalg.norm(q), x[7:10] + e[3:6], x[10:13] + e[9:12]]
+        x = plant.step(x, c.step(xm, t).u, t)
+    return c, x
+
+
+def test_told_the_noise_no_healthy_thruster_is_declared_failed(three_points, ref_vehicle):
+    told, x = _fly(three_points, ref_vehicle, told=True)
+    assert told.believed_failed == () and told.fault_estimate == {}
+    assert np.linalg.norm(x[0:3] - three_points.points[-1].r) < 0.02
+    not_told, _ = _fly(three_points, ref_vehicle, told=False)
+    assert len(not_told.believed_failed) >= 1  # what the floors fix (7 of 12 with this seed)
+
+
+def test_told_the_noise_a_stuck_off_thruster_is_still_named(three_points, ref_vehicle):
+    c, _ = _fly(three_points, ref_vehicle, told=True, off=(3,))
+    assert c.believed_failed == (3,) and c.fault_estimate == {"3": "off"}
+
+
+def test_floors_follow_the_stated_noise():
+    assert nav_noise_floors(None, 0.1) == {}
+    f0 = nav_noise_floors((0, 0, 0, 0), 0.1)
+    f = nav_noise_floors(NOISE, 0.1)
+    assert f["accel_floor"] == pytest.approx(np.hypot(f0["accel_floor"], np.sqrt(2) * 5e-4 / 0.1))
+    assert f["ang_accel_floor"] == pytest.approx(np.hypot(f0["ang_accel_floor"], np.sqrt(2) * 2e-4 / 0.1))
+    for bad in ((1, 2, 3), (0, -1, 0, 0), (0, float("nan"), 0, 0), "abc"):
+        with pytest.raises(InvalidArgumentError, match="nav_noise"):
+            nav_noise_floors(bad, 0.1)
