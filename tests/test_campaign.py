@@ -409,3 +409,31 @@ def test_ctrl_c_exits_130_keeps_rows_and_writes_no_summary(files, tmp_path):
     rows = output.read_rows(out / "campaign.csv")
     assert 1 <= len(rows) < 2 * RUNS and all(r["error"] == "" for r in rows)  # an interrupt is no flight's error
     assert "Traceback" not in err
+
+
+def test_one_monitor_setting_flies_those_rows_of_the_same_draws(files, reference, tmp_path, capsys):
+    """--monitor on flies only the monitor-on rows: the same indices, draws and figures as the
+    reference campaign's monitor-on rows; campaign.json has that setting alone; a resume keeps it."""
+    out = tmp_path / "on"
+    assert _campaign(files, out, "--monitor", "on") == 0
+    on = _rows(out)
+    ref_on = [r for r in _rows(reference) if r["monitor"] == "True"]
+    assert on == ref_on and len(on) == RUNS
+    doc = json.loads((out / "campaign.json").read_text())
+    doc = doc if isinstance(doc, list) else [doc]
+    assert [g["monitor"] for g in doc] == [True] and doc[0]["runs"] == RUNS
+    assert json.loads((out / "campaign-setup.json").read_text())["monitor"] == "on"
+    capsys.readouterr()
+    assert main(["campaign", "--resume", str(out), "--monitor", "off"]) == 2
+    assert "--monitor: off differs from the campaign being resumed (on)" in capsys.readouterr().err
+    assert main(["campaign", "--resume", str(out)]) == 0  # nothing missing: flies nothing
+    assert _rows(out) == on
+
+
+def test_every_committed_dispersions_file_is_valid():
+    from sim.campaign.draws import load_dispersions
+
+    files = sorted((Path(__file__).resolve().parent.parent / "campaigns").glob("*.yaml"))
+    assert files
+    for p in files:
+        assert load_dispersions(p).navigation is not None, p

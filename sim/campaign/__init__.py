@@ -34,16 +34,18 @@ from .draws import AFTER_ONSET_S, ONSET_MAX_S, ONSET_MIN_S, draw_fault  # noqa: 
 
 SETUP = "campaign-setup.json"
 SETUP_VERSION = 1
+#: ``--monitor``: the monitor settings flown for each draw
+MONITOR_SETTINGS = {"both": (True, False), "on": (True,), "off": (False,)}
 MAX_RUNS = 1_000_000
 
 
 def add_arguments(m) -> None:
     """Arguments of ``qpmpc campaign``."""
     m.description = ("A seeded Monte Carlo of fault-injected (and, with --dispersions, dispersed) flights, each flown "
-                     "with the monitor on and off. Rows are appended to DIR/campaign.csv as flights finish; "
+                     "with the monitor on and off (--monitor on|off: one setting). Rows are appended to DIR/campaign.csv as flights finish; "
                      "--resume DIR flies only the missing ones.")
     m.add_argument("mission", nargs="?", help="mission file (not needed with --resume)")
-    m.add_argument("--runs", type=int, default=None, help="number of draws (each flown monitor on and off)")
+    m.add_argument("--runs", type=int, default=None, help="number of draws (each flown monitor on and off, or as --monitor says)")
     m.add_argument("--seed", type=int, default=None, help="campaign seed, an integer >= 0 (default 0)")
     m.add_argument("--workers", type=int, default=1,
                    help="worker processes (local processes, or the Dask LocalCluster); capped at the flights to fly")
@@ -56,6 +58,9 @@ def add_arguments(m) -> None:
     m.add_argument("--resume", default=None, metavar="DIR", help="complete the campaign in DIR (flies the missing flights)")
     m.add_argument("--out", default=None, help="output folder (default runs/<mission name>-campaign); must not hold a campaign")
     m.add_argument("--mode", choices=["flyby", "linger"], default=None, help="overrides the mission file's mode")
+    m.add_argument("--monitor", choices=list(MONITOR_SETTINGS), default=None,
+                   help="the monitor settings flown for each draw: both (default), on, or off (e.g. --monitor on "
+                   "for a large campaign about the monitor's own claims; the rows keep their indices)")
 
 
 def _cmd(flag: str, message: str) -> str:
@@ -97,8 +102,9 @@ def _setup(args, problems: list):
         except (OSError, ValueError) as exc:
             problems.append(_cmd("--resume", f"{sp} cannot be read: {exc}"))
             return None
+        setup.setdefault("monitor", "both")  # campaigns from before --monitor flew both
         given = {"mission": args.mission and os.path.abspath(args.mission), "runs": args.runs, "seed": args.seed,
-                 "mode": args.mode}
+                 "mode": args.mode, "monitor": getattr(args, "monitor", None)}
         for key, v in given.items():
             if v is not None and v != setup[key]:
                 problems.append(_cmd(f"--{key}" if key != "mission" else "MISSION",
@@ -133,7 +139,7 @@ def _setup(args, problems: list):
         spec = load_dispersions(args.dispersions)  # InputError -> exit 2
     return {"version": SETUP_VERSION, "mission": os.path.abspath(args.mission), "mode": args.mode,
             "mission_sha256": _sha256(args.mission) if os.path.isfile(args.mission) else None,
-            "runs": int(args.runs), "seed": int(seed),
+            "runs": int(args.runs), "seed": int(seed), "monitor": getattr(args, "monitor", None) or "both",
             "dispersions": None if args.dispersions is None else os.path.abspath(args.dispersions),
             "dispersions_spec": spec_document(spec), "out": args.out, "spec": spec}
 
@@ -183,6 +189,7 @@ def main(args) -> int:
 
     runs, seed = setup["runs"], setup["seed"]
     sampler = Sampler(spec, seed, runs, n_thr)
+    settings = MONITOR_SETTINGS[setup["monitor"]]
     mission_arg = setup["mission"]
     jobs, draw_files = [], []
     for i in range(runs):
@@ -190,10 +197,10 @@ def main(args) -> int:
         draw_file = None
         if draw.dispersed:
             path = out / "draws" / f"{i}.yaml"
-            if row_index(i, True) not in done or row_index(i, False) not in done or not path.exists():
+            if any(row_index(i, mon) not in done for mon in settings) or not path.exists():
                 draw_files.append((draw, path))
             draw_file = str(path.resolve())
-        for monitor in (True, False):
+        for monitor in settings:
             idx = row_index(i, monitor)
             if idx in done:
                 continue
@@ -258,12 +265,12 @@ def main(args) -> int:
                 progress.close()
         if interrupted:
             n = len(output.read_rows(csv_path))
-            print(f"interrupted: {n} of {2 * runs} flights kept in {csv_path}; no campaign.json written. "
+            print(f"interrupted: {n} of {len(settings) * runs} flights kept in {csv_path}; no campaign.json written. "
                   f"Resume with: qpmpc campaign --resume {out}", file=sys.stderr)
             return 130
 
     rows = output.read_rows(csv_path)
-    expected = {row_index(i, m) for i in range(runs) for m in (True, False)}
+    expected = {row_index(i, m) for i in range(runs) for m in settings}
     missing = expected - {r["index"] for r in rows}
     if missing:  # cannot happen unless the file was edited meanwhile
         print(f"internal error: {len(missing)} flights missing from {csv_path}; run --resume {out}", file=sys.stderr)
