@@ -44,7 +44,10 @@ Runaway guard: when the speed rose on each of the last ``GUARD_STEPS`` steps whi
 turning (or above 1.5 x the hold's approach cap), or braking stalled (``GUARD_STALL_STEPS`` brake
 steps with less than ``GUARD_STALL_DECEL_MPS2`` of deceleration), the thrusters left out only on
 suspicion of being off (``relax_mask`` of :meth:`StopAndHold.set_health`) are put back in use,
-stuck-on ones stay out, and braking starts anew (``guard_trips``).
+stuck-on ones stay out, and braking starts anew (``guard_trips``). Before that, a stalled brake
+whose commands were not delivered (the velocity change they should have made did not come) sets
+the thrusters it commanded aside as dead (``dead``, ``dead_trips``): thrusters that failed off
+before the controller or the monitor named them.
 
 Cost: one LP per braking step (~1 ms); the first step, and a re-planned turn (at most
 ``MAX_REPLANS``), search turns about the clean axes: up to ~50 LPs (~70 ms) after failures.
@@ -76,6 +79,14 @@ GUARD_RISE_MPS2 = 0.002  #: [m/s^2] smallest acceleration away that counts as ri
 #: certified one ~0.1 too; a vehicle left with too few thrusters by a wrong estimate coasts)
 GUARD_STALL_STEPS = 30
 GUARD_STALL_DECEL_MPS2 = 0.005
+#: a stalled brake with nothing left to put back: the thrusters it commanded on average above
+#: this force [N] over the stalled window gave nothing and are set aside as dead (at most
+#: DEAD_TRIPS times); a thruster that failed off before anyone could tell (the controller and
+#: the monitor's isolator had not named it) otherwise kept the brake commanding it, and the
+#: vehicle coasted at 0.25 m/s for 40 s, 5 m out of the tube (campaign draw 130 of seed 2026)
+DEAD_MIN_N = 0.05
+DEAD_TRIPS = 3
+DEAD_DELIVERED = 0.3  #: of the commanded velocity change, what a working brake delivers at least
 _PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
 _REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
 _F_SCALE = 1.0  # [N] normalizer of force rows
@@ -122,6 +133,9 @@ class StopAndHold:
         self.f_max = vehicle.f_max
         self.errors = 0  #: steps that raised inside (their command was zero)
         self.guard_trips = 0  #: times the runaway guard put suspected-off thrusters back in use
+        self.dead = np.zeros(vehicle.n_thrusters, dtype=bool)  #: set aside by a stalled brake (kept)
+        self.dead_trips = 0  #: times a stalled brake set commanded thrusters aside
+        self._cmd_window: list[np.ndarray] = []
         self.set_health(healthy_mask, stuck_on_mask)
         self.reset()
 
@@ -137,12 +151,14 @@ class StopAndHold:
         """
         h, s = health_masks(self.vehicle, healthy_mask, stuck_on_mask)
         _, r = health_masks(self.vehicle, None, relax_mask)
+        h = h & ~self.dead  # what a stalled brake showed gives nothing stays aside
         self.healthy, self.stuck_on = h, s
         self._relax = r & ~h & ~s
         self._cols = np.flatnonzero(h)
         self._stuck_wrench = self.M[:, s] @ self.f_max[s]
         self._speeds: list[float] = []
         self._brake_speeds: list[float] = []
+        self._cmd_window = []
 
     def reset(self) -> None:
         """Forget the latched references: the next :meth:`step` starts braking anew."""
@@ -179,6 +195,14 @@ class StopAndHold:
         u = np.where(np.isfinite(u), u, 0.0)
         u = np.clip(u, 0.0, self.f_max)
         u[~self.healthy] = 0.0
+        if self.phase == "brake":  # what this command should do to the velocity (S), for the stall test
+            R = quat_to_rot(x[3:7] / qn)
+            dv = R @ (self.M[:3] @ u + self._stuck_wrench[:3]) * (self.dt / self.vehicle.mass)
+            self._cmd_window.append((u.copy(), dv, x[7:10].copy()))
+            if len(self._cmd_window) > GUARD_STALL_STEPS + 1:
+                self._cmd_window.pop(0)
+        else:
+            self._cmd_window.clear()
         return u
 
     def _guard(self, speed: float) -> None:
@@ -198,11 +222,13 @@ class StopAndHold:
                 self._brake_speeds.pop(0)
         else:
             self._brake_speeds.clear()
-        if not self._relax.any():
-            return
         b = self._brake_speeds
         stalled = (len(b) > GUARD_STALL_STEPS and speed >= HOLD_SPEED_MPS
                    and b[0] - b[-1] < GUARD_STALL_DECEL_MPS2 * GUARD_STALL_STEPS * self.dt)
+        if stalled and self._set_aside_dead():
+            return
+        if not self._relax.any():
+            return
         if len(self._speeds) <= GUARD_STEPS and not stalled:
             return
         s = np.array(self._speeds)
@@ -213,6 +239,33 @@ class StopAndHold:
             self.guard_trips += 1
             self.set_health(h, self.stuck_on)
             self.reset()
+
+    def _set_aside_dead(self) -> bool:
+        """A stalled brake: did the thrusters it commanded give what they were asked? Over the
+        stalled window the velocity change the commands should have made (``E``, in S, with the
+        stuck-on wrench) is compared with the measured one (``D``). When less than
+        ``DEAD_DELIVERED`` of it came (``D.E < DEAD_DELIVERED |E|^2``, ``|E|`` > 0.01 m/s), the
+        thrusters commanded on average above ``DEAD_MIN_N`` failed off before anyone named them:
+        set them aside (kept across :meth:`set_health`) and brake anew with the others. Not when
+        none would be left, nor more than ``DEAD_TRIPS`` times. A brake whose thrusters push but
+        cannot decelerate along the velocity (a wrong estimate left too few) is not this case:
+        the guard's relaxing is. Returns whether thrusters were set aside."""
+        w = self._cmd_window
+        if self.dead_trips >= DEAD_TRIPS or len(w) < GUARD_STALL_STEPS:
+            return False
+        E = np.sum([dv for _, dv, _ in w[:-1]], axis=0)
+        D = w[-1][2] - w[0][2]
+        if not float(np.linalg.norm(E)) > 0.01 or float(D @ E) >= DEAD_DELIVERED * float(E @ E):
+            return False
+        mean = np.mean([u for u, _, _ in w], axis=0)
+        new = (mean > DEAD_MIN_N) & self.healthy
+        if not new.any() or not (self.healthy & ~new).any():
+            return False
+        self.dead_trips += 1
+        self.dead = self.dead | new
+        self.set_health(self.healthy & ~new, self.stuck_on, relax_mask=self._relax & ~new)
+        self.reset()
+        return True
 
     def _step(self, x: np.ndarray, q: np.ndarray) -> np.ndarray:
         self.steps += 1

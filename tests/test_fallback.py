@@ -223,3 +223,29 @@ def test_a_turn_obeys_the_fallback_rate_limit_and_stops_within_the_planned_dista
     travelled = float(np.linalg.norm(X[k_stop, 0:3] - x0[0:3]))
     assert travelled <= b.distance  # the monitor's estimate (0.8 of the deceleration) is conservative
     assert travelled > 0.5 * b.distance  # and not wildly so
+
+
+def test_a_stalled_brake_sets_aside_thrusters_that_give_nothing(vehicle):
+    """T2 and T3 (the -x pushers) failed off and nobody has named them: braking a +x velocity
+    commands them and nothing happens. The stall test sees the commanded velocity change not
+    delivered, sets them aside, and the fallback turns and stops the vehicle (before: it coasted
+    on at 0.2 m/s, commanding the dead pair, for as long as it flew)."""
+    fb = StopAndHold(vehicle, DT, _mask())
+    X, U = _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0.2, 0, 0, 0, 0, 0], 80.0, plant_failed=(2, 3))
+    assert fb.dead_trips == 1 and sorted(np.flatnonzero(fb.dead)) == [2, 3]
+    assert not fb.healthy[2] and not fb.healthy[3] and fb.healthy.sum() == 10
+    assert fb.phase == "hold"
+    assert np.max(np.linalg.norm(X[-50:, 7:10], axis=1)) < 0.01
+    assert np.all(U[-50:, [2, 3]] == 0)
+    fb.set_health(_mask(), None)  # a later health update keeps what the brake showed
+    assert not fb.healthy[2] and not fb.healthy[3]
+
+
+def test_a_brake_that_pushes_but_cannot_decelerate_sets_nothing_aside(vehicle):
+    """The thrusters commanded deliver what they are asked (a wrong estimate left too few): not
+    the dead-thruster case; the guard's relaxing puts the others back instead."""
+    left_out = (0, 1, 2, 3, 6, 7, 8, 10, 11)
+    fb = StopAndHold(vehicle, DT, _mask(*left_out))
+    fb.set_health(_mask(*left_out), None, relax_mask=~_mask(*left_out))
+    _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0.2, 0.2, 0.0, 0, 0, 0], 30.0)
+    assert fb.dead_trips == 0 and not fb.dead.any() and fb.guard_trips == 1
