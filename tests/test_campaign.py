@@ -287,17 +287,19 @@ def test_campaign_outputs_and_statistics(reference):
     import pyarrow.parquet as pq
 
     assert pq.read_table(reference / "campaign.parquet").to_pylist() == rows
-    # the kept flights are exactly those that collided, entered a keep-out, left the tube or ended held
+    # the kept flights are exactly those that collided, entered a keep-out, left the tube, ended
+    # held or triggered the monitor
     flights = reference / "flights"
     kept = {int(p.name) for p in flights.iterdir() if (p / "trajectory.csv").exists()} if flights.exists() else set()
     assert kept == {r["index"] for r in rows if r["collided"] or r["keepout_violation_m"] > 0
-                    or r["keepin_violation_m"] > 0 or r["held"]}
+                    or r["keepin_violation_m"] > 0 or r["held"] or r["triggered"]}
+    assert any(r["triggered"] and not r["held"] for r in rows if r["index"] in kept)  # the case now kept too
 
 
 def test_the_rows_command_reproduces_the_flight(reference):
     rows = output.read_rows(reference / "campaign.csv")
     kept = [r for r in rows if (reference / "flights" / str(r["index"]) / "trajectory.csv").exists()]
-    assert kept  # a flight that left the tube (every class here has a fault)
+    assert kept  # a flight the monitor took over (every class here has a fault)
     r = kept[0]
     assert r["kind"] in ("off", "on", "scale") and "--fail " in r["command"] and "--draw " in r["command"]
     argv = shlex.split(r["command"])

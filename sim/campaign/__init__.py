@@ -14,8 +14,8 @@ Layout (``docs/campaign.md`` tells the user's side):
 
 Output folder ``DIR``: ``campaign-setup.json`` (what ``--resume`` needs), ``campaign.csv``,
 ``draws/<flight>.yaml`` (a dispersed flight's draw file, for its command), ``flights/<index>/``
-(summary, trajectory and events of each flight that collided, entered a keep-out, left the tube
-or ended held), and at the end ``campaign.parquet`` and ``campaign.json``. An interrupted
+(summary, trajectory and events of each flight that collided, entered a keep-out, left the tube,
+ended held or triggered the monitor), and at the end ``campaign.parquet`` and ``campaign.json``. An interrupted
 campaign (Ctrl-C: exit 130) keeps its rows and has no ``campaign.json``; ``--resume DIR`` flies
 the rest.
 """

@@ -108,11 +108,13 @@ def _outcome(mission, job: Job, res) -> dict:
 
 
 def kept(row: dict) -> bool:
-    """Flights whose files are kept: collided, in a keep-out, out of the tube, or ended held."""
+    """Flights whose files are kept: collided, in a keep-out, out of the tube, ended held, or
+    triggered the monitor (a trigger not followed by a hold at rest within the flight is the
+    evidence a reviewer asks for first: the report's "triggered but not held" verdict)."""
     if row["error"]:
         return False
     return bool(row["collided"] or (row["keepout_violation_m"] or 0) > 0 or (row["keepin_violation_m"] or 0) > 0
-                or row["held"])
+                or row["held"] or row["triggered"])
 
 
 def fly_job(mission, job: Job):
