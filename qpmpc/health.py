@@ -27,37 +27,47 @@ import math
 import numpy as np
 
 from .dynamics import Dynamics
-from .identify import Estimate, FaultIdentifier
+from .identify import ACCEL_FLOOR, ANG_ACCEL_FLOOR, Estimate, FaultIdentifier
+
+
+def nav_noise_sigmas(nav_noise) -> np.ndarray:
+    """The stated navigation noise ``(4,)``: white-noise sigmas of position [m], velocity [m/s],
+    attitude [rad] and rate [rad/s]; zeros for ``None`` or an empty sequence. The controller and
+    the runtime monitor both read it so.
+
+    Raises :class:`~qpmpc.errors.InvalidArgumentError` (a ``ValueError``) unless 4 finite sigmas >= 0.
+    """
+    from .errors import InvalidArgumentError
+
+    expected = "expected 4 finite sigmas >= 0 (position m, velocity m/s, attitude rad, rate rad/s)"
+    if nav_noise is None:
+        return np.zeros(4)
+    try:
+        a = np.asarray(nav_noise, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidArgumentError("nav_noise", f"{expected}, got {nav_noise!r}") from None
+    if a.size == 0:
+        return np.zeros(4)
+    if a.shape != (4,) or not np.all(np.isfinite(a)) or np.any(a < 0):
+        raise InvalidArgumentError("nav_noise", f"{expected}, got {np.asarray(nav_noise).tolist()}")
+    return a
 
 
 def nav_noise_floors(nav_noise, dt: float) -> dict:
     """The identification's residual floors for a navigation with white-noise sigmas ``nav_noise``
-    ``(position m, velocity m/s, attitude rad, rate rad/s)`` (None: no stated noise, the defaults).
+    (:func:`nav_noise_sigmas`; None: no stated noise, the defaults).
 
     A one-step velocity residual differences two noisy measurements, so white velocity noise of
     sigma ``s_v`` puts ``sqrt(2) s_v / dt`` of acceleration noise into it (the rate likewise); the
     floor is that added in quadrature to the model floor. Without it, 2 mm / 0.5 mm/s navigation
     noise (7 mm/s^2 in the residual against a 2 mm/s^2 floor) made the identifier name healthy
     thrusters off, and the MPC planned without 7 of 12 (tests/test_identify_noise.py).
-    Raises :class:`~qpmpc.errors.InvalidArgumentError` unless four finite sigmas >= 0.
     """
-    import inspect
-
-    from .errors import InvalidArgumentError
-
     if nav_noise is None:
         return {}
-    try:
-        a = np.asarray(nav_noise, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        a = np.array([np.nan])
-    if a.shape != (4,) or not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise InvalidArgumentError("nav_noise", "expected 4 finite sigmas >= 0 (position m, velocity m/s, attitude rad, "
-                                                f"rate rad/s), got {nav_noise!r}")
-    defaults = inspect.signature(FaultIdentifier.__init__).parameters
-    acc0, ang0 = defaults["accel_floor"].default, defaults["ang_accel_floor"].default
-    return {"accel_floor": float(math.hypot(acc0, math.sqrt(2.0) * a[1] / dt)),
-            "ang_accel_floor": float(math.hypot(ang0, math.sqrt(2.0) * a[3] / dt))}
+    a = nav_noise_sigmas(nav_noise)
+    return {"accel_floor": float(math.hypot(ACCEL_FLOOR, math.sqrt(2.0) * a[1] / dt)),
+            "ang_accel_floor": float(math.hypot(ANG_ACCEL_FLOOR, math.sqrt(2.0) * a[3] / dt))}
 
 
 class ThrusterHealthEstimator:

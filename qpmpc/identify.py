@@ -66,6 +66,10 @@ import numpy as np
 from .rotation import quat_to_rot
 
 KINDS = ("off", "on", "scale")
+#: the model's residual floors without navigation noise: velocity residual as an acceleration
+#: [m/s^2] and rate residual [rad/s^2] (qpmpc.health.nav_noise_floors adds the stated noise)
+ACCEL_FLOOR = 2e-3
+ANG_ACCEL_FLOOR = 1e-2
 
 
 class IdentificationError(ValueError):
@@ -127,8 +131,8 @@ class FaultIdentifier:
             which the step is unexplained; the first of a run of such steps is an onset.
     """
 
-    def __init__(self, allocation, mass, inertia, dt, *, window: int = 30, accel_floor: float = 2e-3,
-                 ang_accel_floor: float = 1e-2, rel_err: float = 0.02, confirm: int = 1, min_info: float = 9.0,
+    def __init__(self, allocation, mass, inertia, dt, *, window: int = 30, accel_floor: float = ACCEL_FLOOR,
+                 ang_accel_floor: float = ANG_ACCEL_FLOOR, rel_err: float = 0.02, confirm: int = 1, min_info: float = 9.0,
                  max_faults: int = 4, stuck_extra: float = 2.0, vehicle_params: bool = True,
                  onset_energy: float = 36.0, min_stuck_force: float = 0.05,
                  scale_range: tuple = (0.0, 1.5), mass_range: tuple = (0.25, 4.0)):

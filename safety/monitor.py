@@ -49,6 +49,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel, state_error
+from qpmpc.health import nav_noise_sigmas
 from qpmpc.plan import Plan, StepInfo
 from qpmpc.rotation import quat_to_rot
 from qpmpc.station import Station
@@ -370,27 +371,6 @@ class FaultIsolator:
                           method="highs")
             hit = self._eq_cache[key] = res.status == 0
         return hit
-
-
-def nav_noise_sigmas(nav_noise) -> np.ndarray:
-    """The stated navigation noise ``(4,)`` (position m, velocity m/s, attitude rad, rate rad/s),
-    zeros for ``None`` or an empty sequence.
-
-    Raises:
-        ValueError: not 4 finite numbers >= 0.
-    """
-    if nav_noise is None:
-        return np.zeros(4)
-    try:
-        a = np.asarray(nav_noise, dtype=float).reshape(-1)
-    except (TypeError, ValueError):
-        raise ValueError(f"nav_noise: expected 4 sigmas (position m, velocity m/s, attitude rad, rate rad/s), got {nav_noise!r}") from None
-    if a.size == 0:
-        return np.zeros(4)
-    if a.shape != (4,) or not np.all(np.isfinite(a)) or np.any(a < 0):
-        raise ValueError("nav_noise: expected 4 finite sigmas >= 0 (position m, velocity m/s, attitude rad, rate rad/s), "
-                         f"got {np.asarray(nav_noise).tolist()}")
-    return a
 
 
 # ---- the monitor -----------------------------------------------------------------------------------

@@ -1,9 +1,10 @@
-"""Helpers shared by the file-format tests (plain functions; fixtures live in conftest.py)."""
+"""Helpers shared by the tests (plain functions; fixtures live in conftest.py)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 REPO = Path(__file__).resolve().parents[1]
@@ -42,3 +43,18 @@ class RaisingSolve:
 
     def __getattr__(self, name):
         return getattr(self._raw, name)
+
+
+IDENT = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def ball_mission(vehicle, points, *, name: str, mode=None, r_in: float = 0.5, limits=(0.2, 0.1)):
+    """A mission around one sphere of radius 1 m at the origin (keep-out radius 1.4 m), flying
+    ``points``, each ``(t, t_l, r)``, at identity attitude with keep-in radius ``r_in``
+    (``mode``: linger unless given). The short closed loops of the MPC tests fly it."""
+    from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
+    from qpmpc.station import Body, Ellipsoid, Sphere, Station
+
+    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
+    pts = tuple(InspectionPoint(t, t_l, list(r), IDENT, r_in) for t, t_l, r in points)
+    return Mission(name, Mode.LINGER if mode is None else mode, pts, Station("ball", (ball,)), vehicle, Limits(*limits))

@@ -11,14 +11,13 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from test_mpc_fault_planning import IDENT, RefPlant
+from _helpers import ball_mission
+from test_mpc_fault_planning import RefPlant
 
 from qpmpc.errors import InvalidArgumentError
 from qpmpc.health import nav_noise_floors
-from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
 from qpmpc.mpc import LingerMPC, MPCSettings
 from qpmpc.rotation import quat_exp, quat_mul
-from qpmpc.station import Body, Ellipsoid, Sphere, Station
 from sim.bench import start_state
 
 NOISE = (2e-3, 5e-4, 1e-3, 2e-4)
@@ -26,10 +25,8 @@ NOISE = (2e-3, 5e-4, 1e-3, 2e-4)
 
 @pytest.fixture(scope="module")
 def three_points(ref_vehicle):
-    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
-    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.5), InspectionPoint(8.0, 0.0, [3.0, 0.6, 0.0], IDENT, 0.5),
-           InspectionPoint(16.0, 0.0, [3.0, 0.6, 0.6], IDENT, 0.5))
-    return Mission("three", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+    return ball_mission(ref_vehicle, [(0.0, 0.0, [3.0, 0.0, 0.0]), (8.0, 0.0, [3.0, 0.6, 0.0]), (16.0, 0.0, [3.0, 0.6, 0.6])],
+                        name="three")
 
 
 def _fly(mission, vehicle, *, told: bool, off=(), steps=200, seed=7):

@@ -6,18 +6,17 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _helpers import IDENT, ball_mission
 
 from qpmpc.costs import ATT_BETWEEN
 from qpmpc.dynamics import Dynamics, RigidBodyModel
 from qpmpc.flyby import CAPABILITY_CONE, FlybyMPC, FlybySettings
-from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
+from qpmpc.mission import Mode
 from qpmpc.mpc import LingerMPC, MPCSettings
 from qpmpc.rotation import quat_error, quat_to_rot
-from qpmpc.station import Body, Ellipsoid, Sphere, Station
 from qpmpc.turning import TurnedPath, force_capability
 from sim.bench import start_state
 
-IDENT = np.array([0.0, 0.0, 0.0, 1.0])
 DT = 0.1
 
 
@@ -25,11 +24,8 @@ DT = 0.1
 def mission(ref_vehicle):
     """Three points; the first leg has a body +x component (thruster 0's push, with 0 failed no
     zero-torque push remains along it at the points' attitude)."""
-    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
-    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.6),
-           InspectionPoint(20.0, 2.0, [3.8, 1.2, 0.0], IDENT, 0.6),
-           InspectionPoint(40.0, 2.0, [3.8, 1.2, 1.2], IDENT, 0.6))
-    return Mission("turn", Mode.FLYBY, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.12))
+    return ball_mission(ref_vehicle, [(0.0, 0.0, [3.0, 0.0, 0.0]), (20.0, 2.0, [3.8, 1.2, 0.0]), (40.0, 2.0, [3.8, 1.2, 1.2])],
+                        name="turn", mode=Mode.FLYBY, r_in=0.6, limits=(0.2, 0.12))
 
 
 def _failed0(n):
@@ -103,9 +99,7 @@ def test_flyby_with_a_failed_thruster_keeps_the_points_attitude(mission):
 
 
 def test_linger_lowers_the_attitude_weight_only_while_moving(ref_vehicle):
-    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
-    pts = (InspectionPoint(0.0, 1.0, [3.0, 0.0, 0.0], IDENT, 0.5), InspectionPoint(8.0, 1.0, [3.0, 0.6, 0.0], IDENT, 0.5))
-    mission = Mission("short", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+    mission = ball_mission(ref_vehicle, [(0.0, 1.0, [3.0, 0.0, 0.0]), (8.0, 1.0, [3.0, 0.6, 0.0])], name="short")
     ctrl = LingerMPC(mission, 10.0, MPCSettings(horizon=20))
     x = start_state(mission)
     ctrl.step(x, 0.0)

@@ -5,35 +5,29 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _helpers import ball_mission
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel
 from qpmpc.errors import InvalidArgumentError
 from qpmpc.flyby import FlybyMPC, FlybySettings
-from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
+from qpmpc.mission import Mission, Mode
 from qpmpc.mpc import LingerMPC, MPCSettings
-from qpmpc.station import Body, Ellipsoid, Sphere, Station
 from sim.bench import start_state
 
-IDENT = np.array([0.0, 0.0, 0.0, 1.0])
 DT = 0.1
 
 
 @pytest.fixture(scope="module")
 def short_mission(ref_vehicle):
     """A sphere station (radius 1 m) and two points 0.6 m apart, arrival at t = 8 s."""
-    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
-    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.5), InspectionPoint(8.0, 0.0, [3.0, 0.6, 0.0], IDENT, 0.5))
-    return Mission("short", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+    return ball_mission(ref_vehicle, [(0.0, 0.0, [3.0, 0.0, 0.0]), (8.0, 0.0, [3.0, 0.6, 0.0])], name="short")
 
 
 @pytest.fixture(scope="module")
 def three_points(ref_vehicle):
     """Three points on an L (1.2 m, then 1.2 m), for flyby progress and linger re-timing."""
-    ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
-    pts = (InspectionPoint(0.0, 0.0, [3.0, 0.0, 0.0], IDENT, 0.5),
-           InspectionPoint(15.0, 3.0, [3.0, 1.2, 0.0], IDENT, 0.5),
-           InspectionPoint(35.0, 2.0, [3.0, 1.2, 1.2], IDENT, 0.5))
-    return Mission("ell", Mode.LINGER, pts, Station("ball", (ball,)), ref_vehicle, Limits(0.2, 0.1))
+    return ball_mission(ref_vehicle, [(0.0, 0.0, [3.0, 0.0, 0.0]), (15.0, 3.0, [3.0, 1.2, 0.0]), (35.0, 2.0, [3.0, 1.2, 1.2])],
+                        name="ell")
 
 
 def _plant(mission):

@@ -5,32 +5,30 @@ a small local stand-in with the interface the supervisor uses (observe, needs_ex
 estimator, set_limits, resume)."""
 
 import math
+from dataclasses import replace
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 
+from qpmpc.builders import reference_vehicle
 from qpmpc.dynamics import Dynamics, RigidBodyModel
 from qpmpc.identify import Estimate
 from qpmpc.station import Body, Box, Station, enclosing_ellipsoid
-from qpmpc.vehicle import G0, Thruster, Vehicle
+from qpmpc.vehicle import G0
 from safety import margins
 from safety.monitor import Monitor
 from safety.reach import braking, stop_models, thrust_cost
 from safety.recovery import RecoverySupervisor, route_impulse
 
-_POS = [(-0.17, 0, 0.12), (-0.17, 0, -0.12), (0.17, 0, 0.12), (0.17, 0, -0.12), (0.12, -0.17, 0), (-0.12, -0.17, 0),
-        (0.12, 0.17, 0), (-0.12, 0.17, 0), (0, 0.12, -0.17), (0, -0.12, -0.17), (0, 0.12, 0.17), (0, -0.12, 0.17)]
-_DIR = [(1, 0, 0)] * 2 + [(-1, 0, 0)] * 2 + [(0, 1, 0)] * 2 + [(0, -1, 0)] * 2 + [(0, 0, 1)] * 2 + [(0, 0, -1)] * 2
 DT = 0.1
 SUB = 5
 ID = np.array([0, 0, 0, 1.0])
 
 
 def _vehicle(propellant=None):
-    thr = tuple(Thruster(np.array(p, float), np.array(d, float), 0.5) for p, d in zip(_POS, _DIR))
-    return Vehicle("ref_inspector_10kg", 10.0, np.diag([0.1989, 0.1850, 0.2104]), 0.3, 40.0, thr, 0.3, 0.15,
-                   propellant_mass=propellant)
+    """The reference inspector (qpmpc.builders), with ``propellant`` kg in its tank (None: not modelled)."""
+    return replace(reference_vehicle(), propellant_mass=propellant, camera=None)
 
 
 @pytest.fixture(scope="module")
