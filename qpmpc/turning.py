@@ -46,10 +46,50 @@ def force_capability(allocation: np.ndarray, u_low: np.ndarray, u_high: np.ndarr
     of ``alpha b`` in every component (``cone = 0``: exactly along ``b``). 0 if none: the
     direction cannot be pushed along without a torque. A small ``cone`` counts a push a few
     degrees off as a push along ``b`` (what tracking absorbs): with an axis that has no
-    zero-torque push at all, no direction with a component along it is exactly pushable."""
+    zero-torque push at all, no direction with a component along it is exactly pushable.
+
+    The ``m`` programs are independent, so they are solved as one block-diagonal LP (maximize
+    the sum of the ``alpha``: each block's optimum is its own), one HiGHS call instead of ``m``
+    (0.28 s -> a few ms for 200 directions; scipy's per-call overhead was the cost). When some
+    direction has no feasible point at all (only possible with a stuck-on thruster whose torque
+    cannot be cancelled while pushing along it) the joint LP is infeasible, and the directions
+    are solved one by one as before (:func:`_force_capability_each`)."""
     from scipy.optimize import linprog
+    from scipy.sparse import block_diag, csc_matrix
 
     M = np.asarray(allocation, dtype=float)
+    dirs = np.atleast_2d(np.asarray(dirs, dtype=float))
+    m, n = len(dirs), M.shape[1]
+    if m == 0:
+        return np.zeros(0)
+    if m == 1:
+        return _force_capability_each(M, u_low, u_high, dirs, cone)
+    c = np.tile(np.r_[np.zeros(n), -1.0], m)
+    bounds = np.tile(np.column_stack([np.r_[np.asarray(u_low, dtype=float), 0.0],
+                                      np.r_[np.asarray(u_high, dtype=float), np.inf]]), (m, 1))
+    if cone > 0.0:
+        eq = [np.hstack([M[3:], np.zeros((3, 1))])] * m
+        ub = [np.vstack([np.hstack([M[:3], (-b - cone)[:, None]]), np.hstack([-M[:3], (b - cone)[:, None]])])
+              for b in dirs]
+        res = linprog(c, A_ub=csc_matrix(block_diag(ub)), b_ub=np.zeros(6 * m), A_eq=csc_matrix(block_diag(eq)),
+                      b_eq=np.zeros(3 * m), bounds=bounds, method="highs")
+    else:
+        blocks = []
+        for b in dirs:
+            A = np.zeros((6, n + 1))
+            A[:, :n] = M
+            A[:3, n] = -b
+            blocks.append(A)
+        res = linprog(c, A_eq=csc_matrix(block_diag(blocks)), b_eq=np.zeros(6 * m), bounds=bounds, method="highs")
+    if res.status != 0:
+        return _force_capability_each(M, u_low, u_high, dirs, cone)
+    return np.maximum(res.x.reshape(m, n + 1)[:, n], 0.0)
+
+
+def _force_capability_each(M: np.ndarray, u_low, u_high, dirs: np.ndarray, cone: float) -> np.ndarray:
+    """:func:`force_capability` one LP per direction (an infeasible direction gives 0)."""
+    from scipy.optimize import linprog
+
     n = M.shape[1]
     out = np.zeros(len(dirs))
     c = np.zeros(n + 1)
@@ -139,12 +179,12 @@ def choose_turns(bpath: BlendedPath, cap: Capability, nominal: Capability, *, ex
                 # the grid is coarse: confirm with the exact LP, smallest turn first (then the
                 # nearest to the previous fraction's)
                 idx = np.flatnonzero(ok)
-                order = idx[np.lexsort((np.linalg.norm(cands[idx] - prev, axis=1), ang[idx]))]
-                for c in order[:20]:
-                    if exact is not None and force_capability(*exact, bd[c][None], cap.cone)[0] < need * nom:
-                        continue
-                    best = c
-                    break
+                order = idx[np.lexsort((np.linalg.norm(cands[idx] - prev, axis=1), ang[idx]))][:20]
+                if exact is None:
+                    best = order[0]
+                else:  # the first of them the exact LP confirms (all 20 in one LP)
+                    good = force_capability(*exact, bd[order], cap.cone) >= need * nom
+                    best = order[int(np.argmax(good))] if good.any() else None
             out[i, k] = prev = cands[0 if best is None else best]
     return out
 

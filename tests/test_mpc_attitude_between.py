@@ -117,3 +117,34 @@ def test_linger_lowers_the_attitude_weight_only_while_moving(ref_vehicle):
     ctrl.set_health(np.ones(ctrl.nu, dtype=bool))
     ctrl.step(x, 0.2)
     np.testing.assert_allclose(ctrl.qp.P.values[blk].reshape(ctrl.N, 12)[:, 3:6], full)
+
+
+@pytest.mark.parametrize("case", ["healthy", "off0", "off0279", "on3", "on0_on1_rest_off"])
+@pytest.mark.parametrize("cone", [0.0, 0.05])
+def test_force_capability_in_one_lp_equals_one_lp_per_direction(ref_vehicle, case, cone):
+    """The block-diagonal LP gives each direction its own optimum, and an infeasible direction
+    (stuck-on thrust that cannot be cancelled) still gives 0 through the per-direction path."""
+    from qpmpc.turning import _force_capability_each, sphere_directions
+
+    M = np.asarray(ref_vehicle.allocation)
+    n = M.shape[1]
+    f = np.asarray(ref_vehicle.f_max, dtype=float)
+    lo, hi = np.zeros(n), f.copy()
+    if case == "off0":
+        hi[0] = 0.0
+    elif case == "off0279":
+        hi[[0, 2, 7, 9]] = 0.0
+    elif case == "on3":
+        lo[3] = f[3]
+    elif case == "on0_on1_rest_off":  # nothing can cancel: every direction infeasible
+        hi[:] = 0.0
+        lo[[0, 1]] = hi[[0, 1]] = f[[0, 1]]
+    dirs = sphere_directions(60)
+    one = force_capability(M, lo, hi, dirs, cone)
+    each = _force_capability_each(M, lo, hi, dirs, cone)
+    assert one.shape == (60,)
+    np.testing.assert_allclose(one, each, rtol=1e-7, atol=1e-9)
+    if case == "healthy":
+        assert np.all(one > 0.1)
+    if case == "on0_on1_rest_off":
+        assert np.all(one == 0.0)
