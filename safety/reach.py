@@ -2,7 +2,8 @@ r"""Reachability: can the vehicle still stop, how far does it go before it does,
 
 Thrusters have three health states: healthy (any force in ``[0, f_max]``), failed off (0 N) and
 stuck on (``f_max``, a forced contribution that the healthy ones must cancel). Capabilities are
-linear programs over the healthy thrusters (``scipy.optimize.linprog``, HiGHS):
+linear programs over the healthy thrusters (HiGHS through ``highspy``, each LP solved and accepted
+as ``scipy.optimize.linprog(method="highs")`` would; see the notes at ``_Program``):
 
 .. math::
     a(d) = \frac{1}{m} \max \{\alpha : M_F u = \alpha d,\ M_\tau u = 0,\ u \in U\}
@@ -31,8 +32,18 @@ import math
 from dataclasses import dataclass, field
 from functools import lru_cache
 
+import os
+import threading
+from collections import OrderedDict
+
 import numpy as np
 from scipy.optimize import linprog
+
+try:
+    import highspy
+except ImportError as exc:  # the safety extra lists it; say so instead of failing later
+    raise ImportError("safety.reach needs the 'highspy' package (the HiGHS LP solver) for its linear programs: "
+                      "pip install 'freeflyer-qpmpc[safety]' (or pip install highspy)") from exc
 
 from qpmpc.rotation import quat_to_rot
 from qpmpc.vehicle import Vehicle
@@ -83,24 +94,163 @@ def thrust_bounds(vehicle: Vehicle, healthy=None, stuck_on=None) -> tuple[np.nda
 
 
 # ---- linear programs ---------------------------------------------------------------------------
+#
+# Every LP here is solved by HiGHS through highspy, as ``scipy.optimize.linprog(method="highs")``
+# would solve it (same model: the matrix's non-zeros column by column, presolve on, a cold start
+# every time) and accepted as linprog accepts it: an optimal model status, a finite solution and
+# the bounds and equalities met within linprog's ``sqrt(1e-9) * 10`` (its ``_check_result``);
+# anything else is "no optimum" (``None``), as linprog's non-zero status was. What linprog adds
+# around HiGHS is input checking and conversion (~2 ms per call for these 13-variable LPs); the
+# deceleration LP of every monitor step keeps its HiGHS model per (allocation, bounds) and only
+# replaces the direction's column. tests/test_monitor_speed_equivalence.py compares both with
+# linprog.
+
+#: linprog's tolerance for accepting HiGHS's optimum (scipy.optimize._linprog_util._check_result)
+_ACCEPT_TOL = math.sqrt(1e-9) * 10
+_INF = highspy.kHighsInf
+
+
+class _Program:
+    """``min c^T z`` subject to ``A z = b`` and ``lo <= z <= hi`` in a HiGHS instance of its own.
+
+    :meth:`replace_last_column` swaps the last column (its matrix entries; cost and bounds stay),
+    so one model serves a family of LPs that differ only there."""
+
+    __slots__ = ("_h", "_c", "_A", "_b", "_lo", "_hi", "_j")
+
+    def __init__(self, c, A, b, lo, hi):
+        c = np.asarray(c, dtype=float)
+        n = c.size
+        A = np.zeros((0, n)) if A is None else np.asarray(A, dtype=float).reshape(-1, n)
+        self._c, self._A = c, A.copy()
+        self._b = np.zeros(A.shape[0]) if b is None else np.asarray(b, dtype=float).reshape(A.shape[0])
+        self._lo = np.asarray(lo, dtype=float)
+        self._hi = np.asarray(hi, dtype=float)
+        self._j = n - 1
+        lp = highspy.HighsLp()
+        lp.num_col_, lp.num_row_ = n, A.shape[0]
+        lp.col_cost_ = c
+        lp.col_lower_ = np.maximum(self._lo, -_INF)
+        lp.col_upper_ = np.minimum(self._hi, _INF)
+        lp.row_lower_ = self._b
+        lp.row_upper_ = self._b
+        start, index, value = [0], [], []
+        for j in range(n):  # column-wise non-zeros in row order, as linprog's CSC matrix
+            rows = np.flatnonzero(A[:, j])
+            index.extend(int(i) for i in rows)
+            value.extend(float(v) for v in A[rows, j])
+            start.append(len(index))
+        m = lp.a_matrix_
+        m.format_ = highspy.MatrixFormat.kColwise
+        m.num_col_, m.num_row_ = n, A.shape[0]
+        m.start_, m.index_, m.value_ = start, index, value
+        h = highspy.Highs()
+        h.setOptionValue("output_flag", False)
+        if h.passModel(lp) != highspy.HighsStatus.kOk:
+            raise RuntimeError("HiGHS refused a linear program of safety.reach")
+        self._h = h
+
+    def replace_last_column(self, col: np.ndarray) -> None:
+        """The last column of ``A`` becomes ``col`` (zeros not stored, as in a fresh model)."""
+        j = self._j
+        h = self._h
+        h.deleteCols(1, np.array([j], dtype=np.int32))
+        rows = np.flatnonzero(col).astype(np.int32)
+        h.addCol(float(self._c[j]), float(max(self._lo[j], -_INF)), float(min(self._hi[j], _INF)),
+                 len(rows), rows, np.asarray(col, dtype=float)[rows])
+        self._A[:, j] = col
+
+    def minimum(self) -> float | None:
+        """The optimal value, or ``None`` when HiGHS finds none (infeasible, unbounded, a limit)
+        or its answer fails linprog's acceptance test."""
+        h = self._h
+        h.clearSolver()  # a cold start: the answer does not depend on earlier solves
+        h.run()
+        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+            return None
+        x = np.asarray(h.getSolution().col_value, dtype=float)
+        fun = float(h.getObjectiveValue())
+        tol = _ACCEPT_TOL
+        if x.shape != self._c.shape or np.isnan(x).any() or math.isnan(fun):
+            return None
+        if not (np.all(x >= self._lo - tol) and np.all(x <= self._hi + tol)):
+            return None
+        if self._A.shape[0] and np.any(np.abs(self._b - self._A @ x) > tol):
+            return None
+        return fun
+
+
+def _bounds_arrays(bounds) -> tuple[np.ndarray, np.ndarray]:
+    lo = np.array([-math.inf if b[0] is None else float(b[0]) for b in bounds])
+    hi = np.array([math.inf if b[1] is None else float(b[1]) for b in bounds])
+    return lo, hi
+
 
 def _lp_max(c_obj: np.ndarray, A_eq: np.ndarray, b_eq: np.ndarray, bounds) -> float | None:
     """``max c^T z`` subject to ``A_eq z = b_eq`` and bounds, or ``None`` when infeasible."""
-    res = linprog(-c_obj, A_eq=A_eq, b_eq=b_eq, bounds=bounds, method="highs")
-    if res.status != 0:
-        return None
-    return float(-res.fun)
+    lo, hi = _bounds_arrays(bounds)
+    v = _Program(-np.asarray(c_obj, dtype=float), A_eq, b_eq, lo, hi).minimum()
+    return None if v is None else float(-v)
+
+
+class _Programs(threading.local):
+    """The deceleration LPs' HiGHS models, per thread (a HiGHS instance is not shared between
+    threads) and per process (not carried across a fork)."""
+
+    def __init__(self):
+        self.pid = os.getpid()
+        self.decel: OrderedDict = OrderedDict()
+
+
+_PROGRAMS = _Programs()
+_DECEL_MODELS = 64  #: deceleration models kept (one per allocation and health seen lately)
+
+
+def _decel_program(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Program:
+    store = _PROGRAMS
+    if store.pid != os.getpid():
+        store.decel.clear()
+        store.pid = os.getpid()
+    M = np.asarray(M, dtype=float)
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    key = (M.shape, M.tobytes(), lo.tobytes(), hi.tobytes())
+    prog = store.decel.get(key)
+    if prog is not None:
+        store.decel.move_to_end(key)
+        return prog
+    n = M.shape[1]
+    A = np.zeros((6, n + 1))
+    A[:, :n] = M
+    c = np.zeros(n + 1)
+    c[n] = -1.0  # max alpha
+    prog = _Program(c, A, np.zeros(6), np.r_[lo, -math.inf], np.r_[hi, math.inf])
+    store.decel[key] = prog
+    while len(store.decel) > _DECEL_MODELS:
+        store.decel.popitem(last=False)
+    return prog
 
 
 def _decel_lp(M: np.ndarray, lo, hi, d: np.ndarray) -> float | None:
     """Largest ``alpha`` with ``M_F u = alpha d, M_tau u = 0``; ``None`` if no equilibrium."""
+    prog = _decel_program(M, lo, hi)
+    col = np.zeros(6)
+    col[:3] = -np.asarray(d, dtype=float)
+    prog.replace_last_column(col)
+    v = prog.minimum()
+    return None if v is None else float(-v)
+
+
+def _decel_lp_linprog(M: np.ndarray, lo, hi, d: np.ndarray) -> float | None:
+    """:func:`_decel_lp` through ``scipy.optimize.linprog`` (the reference the tests compare with)."""
     n = M.shape[1]
     A = np.zeros((6, n + 1))
     A[:, :n] = M
     A[:3, n] = -d
     c = np.zeros(n + 1)
     c[n] = 1.0
-    return _lp_max(c, A, np.zeros(6), list(zip(lo, hi)) + [(None, None)])
+    res = linprog(-c, A_eq=A, b_eq=np.zeros(6), bounds=list(zip(lo, hi)) + [(None, None)], method="highs")
+    return None if res.status != 0 else float(-res.fun)
 
 
 def max_deceleration(vehicle: Vehicle, direction_B, healthy=None, stuck_on=None) -> float:
