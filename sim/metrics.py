@@ -9,19 +9,33 @@ from __future__ import annotations
 import numpy as np
 
 from qpmpc.mission import Mission
+from qpmpc.station import Body, Box, Capsule, Cylinder, Sphere, Station
 
 
 def polyline_distance(points: np.ndarray, radii: np.ndarray, p: np.ndarray):
-    """Distance of each ``p`` (``(M, 3)``) to the polyline, and the keep-in radius at the nearest point."""
-    best = np.full(len(p), np.inf)
-    rad = np.zeros(len(p))
-    for a, b, ra, rb in zip(points[:-1], points[1:], radii[:-1], radii[1:]):
-        d = b - a
-        tau = np.clip((p - a) @ d / (d @ d), 0.0, 1.0)
-        dist = np.linalg.norm(p - (a + tau[:, None] * d), axis=1)
-        better = dist < best
-        best = np.where(better, dist, best)
-        rad = np.where(better, (1 - tau) * ra + tau * rb, rad)
+    """Distance of each ``p`` (``(M, 3)``) to the polyline, and the keep-in radius at the nearest point.
+
+    All segments at once; on a tie the earlier segment's radius (as a scan keeping the first strict
+    minimum); a degenerate segment (zero length) is never the nearest, as in that scan."""
+    points = np.asarray(points, dtype=float)
+    radii = np.asarray(radii, dtype=float)
+    p = np.asarray(p, dtype=float)
+    a, b = points[:-1], points[1:]
+    if len(a) == 0:
+        return np.full(len(p), np.inf), np.zeros(len(p))
+    d = b - a                                                   # (S, 3)
+    rel = p[None, :, :] - a[:, None, :]                         # (S, M, 3)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        num = np.matmul(rel, d[:, :, None])[..., 0]             # (S, M): (p - a) @ d per segment
+        den = np.array([float(e @ e) for e in d])[:, None]
+        tau = np.clip(num / den, 0.0, 1.0).T                    # (M, S)
+    dist = np.linalg.norm(p[:, None, :] - (a[None] + tau[..., None] * d[None]), axis=2)
+    dist = np.where(np.isnan(dist), np.inf, dist)
+    k = np.argmin(dist, axis=1)                                 # the first of equal minima
+    m = np.arange(len(p))
+    best = dist[m, k]
+    t = tau[m, k]
+    rad = np.where(best < np.inf, (1 - t) * radii[:-1][k] + t * radii[1:][k], 0.0)
     return best, rad
 
 
@@ -74,9 +88,82 @@ def keepout_depth(mission: Mission, p: np.ndarray) -> np.ndarray:
     return out
 
 
+class _StationDistance:
+    """``Station.signed_distance`` for all bodies at once: the primitive bodies grouped by shape
+    kind into arrays (the formulas of ``qpmpc.station.shape_signed_distance``, batched), any other
+    body (a mesh, or a body class with its own ``signed_distance``) through its own method."""
+
+    def __init__(self, station: Station):
+        groups: dict[type, list] = {Sphere: [], Capsule: [], Cylinder: [], Box: []}
+        self.others = []
+        for b in station.bodies:
+            kind = type(b.shape)
+            if kind in groups and type(b).signed_distance is Body.signed_distance:
+                groups[kind].append(b)
+            else:
+                self.others.append(b)
+        self.groups = []
+        for kind, bodies in groups.items():
+            if not bodies:
+                continue
+            C = np.array([np.asarray(b.center, dtype=float) for b in bodies])          # (K, 3)
+            R = np.array([np.asarray(b.rotation, dtype=float) for b in bodies])        # (K, 3, 3)
+            if kind is Box:
+                par = np.array([0.5 * np.asarray(b.shape.size, dtype=float) for b in bodies])[:, None, :]
+            elif kind is Sphere:
+                par = np.array([b.shape.radius for b in bodies], dtype=float)[:, None]
+            else:
+                par = (np.array([b.shape.radius for b in bodies], dtype=float)[:, None],
+                       np.array([0.5 * b.shape.length for b in bodies], dtype=float)[:, None])
+            self.groups.append((kind, C, R, par))
+
+    def __call__(self, p: np.ndarray) -> np.ndarray:
+        p = np.asarray(p, dtype=float)
+        P = p.reshape(-1, 3)
+        parts = []
+        for kind, C, R, par in self.groups:
+            local = np.matmul(P[None, :, :] - C[:, None, :], R)                      # (K, M, 3)
+            if kind is Sphere:
+                parts.append(np.linalg.norm(local, axis=-1) - par)
+            elif kind is Capsule:
+                r, h = par
+                q = local.copy()
+                q[..., 2] = local[..., 2] - np.clip(local[..., 2], -h, h)
+                parts.append(np.linalg.norm(q, axis=-1) - r)
+            elif kind is Cylinder:
+                r, h = par
+                d = np.stack([np.linalg.norm(local[..., :2], axis=-1) - r, np.abs(local[..., 2]) - h], -1)
+                parts.append(_box_like(d))
+            else:  # Box
+                parts.append(_box_like(np.abs(local) - par))
+        for b in self.others:
+            parts.append(np.asarray(b.signed_distance(P), dtype=float).reshape(1, -1))
+        return np.min(np.concatenate(parts, axis=0), axis=0).reshape(p.shape[:-1])
+
+
+def _box_like(d: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(np.maximum(d, 0.0), axis=-1) + np.minimum(np.max(d, axis=-1), 0.0)
+
+
+_DISTANCES: dict[int, tuple] = {}  # id(station) -> (station, _StationDistance), the last few stations
+
+
+def station_signed_distance(station: Station, p: np.ndarray) -> np.ndarray:
+    """``station.signed_distance(p)`` (smallest signed distance [m] to any body, < 0 inside one),
+    computed for all bodies at once; the arrays are built once per station."""
+    if type(station).signed_distance is not Station.signed_distance:
+        return station.signed_distance(p)
+    hit = _DISTANCES.get(id(station))
+    if hit is None or hit[0] is not station:
+        if len(_DISTANCES) >= 8:
+            _DISTANCES.pop(next(iter(_DISTANCES)))
+        hit = _DISTANCES[id(station)] = (station, _StationDistance(station))
+    return hit[1](p)
+
+
 def sphere_clearance(mission: Mission, p: np.ndarray) -> np.ndarray:
     """Distance from the vehicle sphere's surface to the nearest body (negative if overlapping)."""
-    return mission.station.signed_distance(p) - mission.vehicle.radius
+    return station_signed_distance(mission.station, p) - mission.vehicle.radius
 
 
 def route_floor_impulse(mission: Mission, inspect_time: float) -> float:

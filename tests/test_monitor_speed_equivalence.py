@@ -150,3 +150,128 @@ def test_safety_reach_says_what_is_missing_without_highspy():
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert p.returncode != 0
     assert "ImportError" in p.stderr and "highspy" in p.stderr and "pip install" in p.stderr
+
+
+# ---- sim.metrics: the station's signed distance and the polyline distance, batched -------------
+
+def _all_kinds_station():
+    from qpmpc.rotation import quat_exp
+    from qpmpc.station import Body, Box, Capsule, Cylinder, Ellipsoid, Sphere, Station
+
+    rng = np.random.default_rng(5)
+    shapes = [Sphere(0.7), Sphere(0.2), Box(np.array([1.0, 2.0, 0.5])), Box(np.array([0.3, 0.3, 3.0])),
+              Cylinder(0.5, 2.0), Cylinder(1.2, 0.4), Capsule(0.3, 1.5), Capsule(0.6, 0.2)]
+    bodies = []
+    for i, sh in enumerate(shapes):
+        c = rng.uniform(-4, 4, 3)
+        q = quat_exp(rng.normal(size=3))
+        bodies.append(Body(f"b{i}", sh, c, q, Ellipsoid(c, np.full(3, 5.0), q)))
+    return Station("all-kinds", tuple(bodies)), rng
+
+
+def _points_near(station, rng):
+    """Far, near the surface (both sides) and deep inside every body."""
+    pts = [rng.uniform(-7, 7, size=(400, 3))]
+    for b in station.bodies:
+        R = np.asarray(b.rotation)
+        for scale in (0.05, 0.3, 1.0, 2.0):
+            local = rng.normal(size=(60, 3)) * scale
+            pts.append(np.asarray(b.center) + local @ R.T)
+        pts.append(np.asarray(b.center)[None])  # the centre itself
+    return np.vstack(pts)
+
+
+def _mission_with(station):
+    from qpmpc.mission import InspectionPoint, Limits, Mission, Mode
+
+    v = reference_vehicle()
+    q = np.array([0.0, 0.0, 0.0, 1.0])
+    pts = (InspectionPoint(0.0, 0.0, [10.0, 0.0, 0.0], q, 1.0), InspectionPoint(50.0, 0.0, [10.0, 5.0, 0.0], q, 1.0))
+    return Mission("m", Mode.FLYBY, pts, station, v, Limits(v.v_max, v.w_max))
+
+
+def test_sphere_clearance_equals_station_signed_distance():
+    from sim import metrics
+
+    station, rng = _all_kinds_station()
+    m = _mission_with(station)
+    P = _points_near(station, rng)
+    want = station.signed_distance(P) - m.vehicle.radius
+    got = metrics.sphere_clearance(m, P)
+    assert got.shape == want.shape
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert np.any(want < -m.vehicle.radius) and np.any(want > 0)  # inside some body, and clear
+    # one point at a time, as the flight log asks, and a (..., 3) batch shape
+    for p in P[::97]:
+        assert float(metrics.sphere_clearance(m, p[None])[0]) == pytest.approx(
+            float(station.signed_distance(p[None])[0] - m.vehicle.radius), abs=1e-12)
+    np.testing.assert_allclose(metrics.station_signed_distance(station, P[:12].reshape(3, 4, 3)),
+                               station.signed_distance(P[:12].reshape(3, 4, 3)), atol=1e-12)
+
+
+def test_sphere_clearance_of_the_reference_station(reference_mission):
+    from sim import metrics
+
+    st = reference_mission.station
+    rng = np.random.default_rng(9)
+    P = _points_near(st, rng)
+    np.testing.assert_allclose(metrics.sphere_clearance(reference_mission, P),
+                               st.signed_distance(P) - reference_mission.vehicle.radius, rtol=0, atol=1e-12)
+
+
+def test_station_signed_distance_uses_a_body_s_own_method():
+    """A body class with its own signed_distance (a mesh body) is asked, not re-derived."""
+    from dataclasses import dataclass
+
+    from qpmpc.station import Body, Station
+    from sim import metrics
+
+    @dataclass(frozen=True)
+    class Shifted(Body):
+        def signed_distance(self, p):
+            return super().signed_distance(p) - 0.25
+
+    station, rng = _all_kinds_station()
+    b0 = station.bodies[0]
+    odd = Shifted("odd", b0.shape, b0.center, b0.q, b0.keep_out)
+    st2 = Station("mixed", (odd,) + station.bodies[1:])
+    P = _points_near(st2, rng)
+    np.testing.assert_allclose(metrics.station_signed_distance(st2, P), st2.signed_distance(P), atol=1e-12)
+    assert not np.allclose(metrics.station_signed_distance(st2, P), metrics.station_signed_distance(station, P))
+
+
+def _polyline_loop(points, radii, p):
+    """The former per-segment scan of sim.metrics.polyline_distance."""
+    best = np.full(len(p), np.inf)
+    rad = np.zeros(len(p))
+    for a, b, ra, rb in zip(points[:-1], points[1:], radii[:-1], radii[1:]):
+        d = b - a
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tau = np.clip((p - a) @ d / (d @ d), 0.0, 1.0)
+        dist = np.linalg.norm(p - (a + tau[:, None] * d), axis=1)
+        better = dist < best
+        best = np.where(better, dist, best)
+        rad = np.where(better, (1 - tau) * ra + tau * rb, rad)
+    return best, rad
+
+
+def test_polyline_distance_equals_the_segment_scan(reference_mission):
+    from sim import metrics
+
+    rng = np.random.default_rng(13)
+    P = reference_mission.positions
+    radii = rng.uniform(0.5, 1.5, len(P))
+    pts = np.vstack([rng.uniform(-12, 12, size=(500, 3)), P, 0.5 * (P[:-1] + P[1:])])
+    for poly in (P, np.vstack([P[:3], P[2:3], P[3:]])):  # the second with a zero-length segment
+        r = radii if len(poly) == len(P) else np.r_[radii[:3], radii[2], radii[3:]]
+        got_d, got_r = metrics.polyline_distance(poly, r, pts)
+        want_d, want_r = _polyline_loop(poly, r, pts)
+        np.testing.assert_array_equal(got_d, want_d)
+        np.testing.assert_array_equal(got_r, want_r)
+    # a tie (a point equidistant from the first and the last leg of a U) keeps the earlier leg's radius
+    u = np.array([[0.0, 0.0, 0.0], [2.0, 0.0, 0.0], [2.0, 2.0, 0.0], [0.0, 2.0, 0.0]])
+    ru = np.array([1.0, 2.0, 4.0, 8.0])
+    q = np.array([[0.0, 1.0, 0.0]])
+    d, r = metrics.polyline_distance(u, ru, q)
+    dl, rl = _polyline_loop(u, ru, q)
+    assert d[0] == dl[0] == 1.0 and r[0] == rl[0] == 1.0
