@@ -46,7 +46,6 @@ import time
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linprog
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel, state_error
 from qpmpc.health import nav_noise_sigmas
@@ -57,7 +56,7 @@ from qpmpc.vehicle import G0, Vehicle
 
 from . import margins as mg
 from .fallback import StopAndHold
-from .reach import Braking, braking, capability, health_masks, thrust_cost
+from .reach import Braking, _lp_max, braking, capability, health_masks, thrust_cost
 from .world import FclWorld
 
 
@@ -367,9 +366,9 @@ class FaultIsolator:
                     hi[h] = 0.0
                 else:
                     lo[h - n] = hi[h - n] = self.f_max[h - n]
-            res = linprog(np.zeros(n), A_eq=self.vehicle.allocation, b_eq=np.zeros(6), bounds=list(zip(lo, hi)),
-                          method="highs")
-            hit = self._eq_cache[key] = res.status == 0
+            # a feasibility LP, solved and accepted as linprog would (safety.reach._lp_max)
+            hit = self._eq_cache[key] = _lp_max(np.zeros(n), self.vehicle.allocation, np.zeros(6),
+                                                list(zip(lo, hi))) is not None
         return hit
 
 

@@ -267,6 +267,25 @@ def max_deceleration(vehicle: Vehicle, direction_B, healthy=None, stuck_on=None)
     return 0.0 if a is None or a < _EPS_FORCE else a / vehicle.mass
 
 
+@lru_cache(maxsize=256)
+def _cap_bounds(key: "_VehicleKey", healthy: tuple, stuck_on: tuple) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`thrust_bounds` of checked mask tuples (a :class:`Capability`'s), kept."""
+    lo, hi = thrust_bounds(key.vehicle, np.array(healthy, dtype=bool), np.array(stuck_on, dtype=bool))
+    lo.setflags(write=False)
+    hi.setflags(write=False)
+    return lo, hi
+
+
+def _cap_deceleration(vehicle: Vehicle, cap: "Capability", direction_B: np.ndarray) -> float:
+    """:func:`max_deceleration` with ``cap``'s masks, for a direction computed here (finite,
+    non-zero): the same normalization and LP without re-checking the inputs."""
+    a = np.asarray(direction_B, dtype=float)
+    d = a / float(np.linalg.norm(a))
+    lo, hi = _cap_bounds(_VehicleKey(vehicle), cap.healthy, cap.stuck_on)
+    v = _decel_lp(vehicle.allocation, lo, hi, d)
+    return 0.0 if v is None or v < _EPS_FORCE else v / vehicle.mass
+
+
 def _unit(v, name: str) -> np.ndarray:
     a = np.asarray(v, dtype=float)
     if a.shape != (3,) or not np.all(np.isfinite(a)):
@@ -516,7 +535,7 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
                        float(speed * t_turn), float(lat + speed * t_turn + bd), np.array(D, float), np.array(axis, float),
                        float(alpha))
 
-    a0 = max_deceleration(vehicle, d_B, cap.healthy, cap.stuck_on) * decel_factor
+    a0 = _cap_deceleration(vehicle, cap, d_B) * decel_factor
     best = option("straight", a0, 0.0, 0.0, d_B, zero) if a0 > 0 else None
     if allow_turn and cap.alpha > 0:
         ang = np.arccos(np.clip(cap.directions @ d_B, -1.0, 1.0))
@@ -539,7 +558,7 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
             alpha_e = min(cap.clean_torque[i], cap.clean_torque[i + 3]) / J_max
             for phi in np.deg2rad(np.arange(-165.0, 181.0, 15.0)):
                 D = _rotate(d_B, e, -phi)  # rotating D by phi about e gives d_B
-                a = max_deceleration(vehicle, D, cap.healthy, cap.stuck_on) * decel_factor
+                a = _cap_deceleration(vehicle, cap, D) * decel_factor
                 if a <= 0:
                     continue
                 t_turn = turn_time(abs(phi), w, alpha_e)
@@ -595,7 +614,7 @@ def can_stop(vehicle: Vehicle, healthy_mask, stuck_on_mask, v_body) -> bool:
     if speed < margins.REST_SPEED_MPS:
         return True
     d = -v / speed
-    if max_deceleration(vehicle, d, cap.healthy, cap.stuck_on) > 0:
+    if _cap_deceleration(vehicle, cap, d) > 0:
         return True
     if len(cap.torque_axes) >= 2:
         return cap.can_push
@@ -611,7 +630,7 @@ def can_stop(vehicle: Vehicle, healthy_mask, stuck_on_mask, v_body) -> bool:
         s = math.sqrt(max(0.0, 1.0 - c * c))
         for phi in np.linspace(0.0, 2 * math.pi, 181)[:-1]:
             dd = c * e + s * (math.cos(phi) * t1 + math.sin(phi) * t2)
-            if max_deceleration(vehicle, dd, cap.healthy, cap.stuck_on) > 0:
+            if _cap_deceleration(vehicle, cap, dd) > 0:
                 return True
         return False
     return False
@@ -725,8 +744,11 @@ def _thrust_cost(key: _VehicleKey, healthy: tuple, stuck_on: tuple) -> ThrustCos
     f_on = float(vehicle.f_max[s].sum())
 
     def least(wrench) -> float:
-        res = linprog(np.ones(len(cols)), A_eq=Mh, b_eq=wrench, bounds=bounds, method="highs")
-        return float(res.fun) if res.status == 0 else math.inf
+        if not len(cols):  # no variable at all: as linprog judges it
+            res = linprog(np.ones(len(cols)), A_eq=Mh, b_eq=wrench, bounds=bounds, method="highs")
+            return float(res.fun) if res.status == 0 else math.inf
+        v = _Program(np.ones(len(cols)), Mh, wrench, np.zeros(len(cols)), vehicle.f_max[cols]).minimum()
+        return math.inf if v is None else float(v)
 
     per = 0.0
     for d, a in zip(cap.directions, cap.accel):

@@ -145,6 +145,62 @@ def test_capability_equals_the_linprog_one(monkeypatch):
     assert any(not c.equilibrium for c in new) and any(c.equilibrium for c in new)
 
 
+def test_thrust_cost_equals_the_linprog_one(monkeypatch):
+    """The propellant bookkeeping's least-thrust LPs (per table direction, and the hold)."""
+    import math
+
+    rng = np.random.default_rng(17)
+    cases = _health_cases(12, rng, 8)
+    v_new = reference_vehicle()
+    new = [reach.thrust_cost(v_new, h, s) for h, s in cases]
+    v_ref = reference_vehicle()
+
+    real_program = reach._Program
+
+    class _ViaLinprog:  # the former call: linprog(ones, A_eq, b_eq, bounds)
+        def __init__(self, c, A, b, lo, hi):
+            self.args = (c, A, b, list(zip(lo, hi)))
+
+        def minimum(self):
+            c, A, b, bounds = self.args
+            res = linprog(c, A_eq=A, b_eq=b, bounds=bounds, method="highs")
+            return float(res.fun) if res.status == 0 else None
+
+    monkeypatch.setattr(reach, "_decel_lp", reach._decel_lp_linprog)
+    monkeypatch.setattr(reach, "_lp_max", _linprog_max)
+    monkeypatch.setattr(reach, "_Program", _ViaLinprog)
+    ref = [reach.thrust_cost(v_ref, h, s) for h, s in cases]
+    monkeypatch.setattr(reach, "_Program", real_program)
+    for a, b in zip(new, ref):
+        for f in ("per_impulse", "hold_thrust"):
+            x, y = getattr(a, f), getattr(b, f)
+            assert (math.isinf(x) and math.isinf(y)) or x == pytest.approx(y, rel=1e-12), (f, x, y)
+    assert any(c.hold_thrust > 0 and math.isfinite(c.hold_thrust) for c in new)  # a stuck-on case was costed
+    assert any(math.isfinite(c.per_impulse) for c in new)
+
+
+def test_isolator_equilibrium_equals_linprog(vehicle):
+    from safety.monitor import FaultIsolator
+
+    iso = FaultIsolator(vehicle, 0.1)
+    n = vehicle.n_thrusters
+    rng = np.random.default_rng(19)
+    seen = set()
+    for _ in range(120):
+        k = int(rng.integers(0, 5))
+        S = tuple(sorted({int(h) for h in rng.choice(2 * n, size=k, replace=False)}))
+        lo, hi = np.zeros(n), vehicle.f_max.copy()
+        for h in S:
+            if h < n:
+                hi[h] = 0.0
+            else:
+                lo[h - n] = hi[h - n] = vehicle.f_max[h - n]
+        res = linprog(np.zeros(n), A_eq=vehicle.allocation, b_eq=np.zeros(6), bounds=list(zip(lo, hi)), method="highs")
+        assert iso._equilibrium(S) == (res.status == 0), S
+        seen.add(res.status == 0)
+    assert seen == {True, False}
+
+
 def test_safety_reach_says_what_is_missing_without_highspy():
     code = "import sys; sys.modules['highspy'] = None; import safety.reach"
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
