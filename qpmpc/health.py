@@ -7,7 +7,13 @@ healthy, stuck off, stuck on, or with a thrust scale, plus a mass and an inertia
 module for the fit, the penalized score, the persistence rule and excitation).
 
 What :meth:`ThrusterHealthEstimator.update` returns to the controller is the mask of thrusters
-identified **stuck off** (latching until :meth:`reset`): the MPC plans without them. A thruster
+the identification currently holds **stuck off**: the MPC plans without them. It is the
+identification's judgement, not a latch: a thruster held off stays off while the residuals say
+nothing about it (the plan no longer commands it, so it is carried over, see
+:meth:`~qpmpc.identify.FaultIdentifier.update`), and comes back only when residuals with enough
+information on it (it was commanded: an excitation pulse while held, a recovery) explain it as
+healthy. (The mask latched every thruster ever identified off until :meth:`reset` before, so a
+transient wrong identification took a healthy thruster away for the rest of the flight.) A thruster
 identified stuck **on** is *not* in that mask: it still produces thrust, a known wrench the MPC
 could use (planning with it is issue 12 item 2); masking it would also not stop it. Declaring the
 *canceller* of a stuck-on thruster failed (what the previous effectiveness estimate did: the
@@ -94,23 +100,26 @@ class ThrusterHealthEstimator:
 
     def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x_now: np.ndarray, pred: np.ndarray | None = None,
                dt: float | None = None) -> np.ndarray:
-        """Fold in one step; returns the mask of thrusters identified stuck off (latching).
+        """Fold in one step; returns the mask of thrusters held stuck off (the current
+        judgement, see the module; a fresh array each call).
 
         ``pred`` is the nominal model's prediction ``f(x_prev, u_prev)`` over the step when the
         caller has it already (the MPC computes it in its batched linearization); ``dt`` the
         step's span [s] (default the control period).
         """
         if not math.isfinite(float(np.sum(x_prev) + np.sum(u_prev) + np.sum(x_now))):
-            return self.failed
+            return self.failed.copy()
         h = self.dt if dt is None else float(dt)
         if pred is None:
             pred = self.dyn.step(x_prev, u_prev, h)
         held = self.identifier.update(x_prev, u_prev, x_now, pred, dt=None if dt is None else h)
+        failed = np.zeros(self.n, dtype=bool)
         for h in held:
             kind, j = self.identifier.describe(h)
             if kind == "off":
-                self.failed[j] = True
-        return self.failed
+                failed[j] = True
+        self.failed = failed
+        return failed.copy()
 
     # ---- what was identified ------------------------------------------------------------------
     def estimate(self) -> dict[int, Estimate]:

@@ -447,8 +447,8 @@ class SequentialMPC:
         """Fold one residual (previous measurement and command -> ``x`` over ``gap``) into the
         estimate; update the mask and the planning model. True if the planning model changed."""
         failed = self.estimator.update(self._x_prev, self._u_prev, x, pred=pred, dt=gap)
-        if np.any(failed & ~self.inferred_failed):
-            self.inferred_failed = failed.copy()
+        if not np.array_equal(failed, self.inferred_failed):  # the identification's judgement, both ways
+            self.inferred_failed = failed
             self.health = self.told_healthy & ~self.inferred_failed
         changed = self._set_fault_model(*self.estimator.parameters())
         self._refresh_bounds()

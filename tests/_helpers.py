@@ -58,3 +58,15 @@ def ball_mission(vehicle, points, *, name: str, mode=None, r_in: float = 0.5, li
     ball = Body("ball", Sphere(1.0), np.zeros(3), IDENT, Ellipsoid(np.zeros(3), [1.4, 1.4, 1.4], IDENT))
     pts = tuple(InspectionPoint(t, t_l, list(r), IDENT, r_in) for t, t_l, r in points)
     return Mission(name, Mode.LINGER if mode is None else mode, pts, Station("ball", (ball,)), vehicle, Limits(*limits))
+
+
+def hold_off(ctrl, j: int) -> None:
+    """Make the controller's identification hold thruster ``j`` stuck off, as if its residuals
+    had shown it (the controller plans with what the identification holds, so setting the
+    controller's mask alone would be taken back at its next residual)."""
+    ident = ctrl.estimator.identifier
+    ident.held = tuple(sorted(set(ident.held) | {int(j)}))
+    ctrl.estimator.failed[j] = True
+    ctrl.inferred_failed[j] = True
+    ctrl.health[j] = False
+    ctrl._refresh_bounds()

@@ -215,6 +215,26 @@ def test_a_failed_thruster_stays_identified_when_no_longer_commanded(model):
     assert np.isnan(est.estimate()[2].confidence)  # carried: no evidence in the window
 
 
+def test_a_thruster_that_works_again_is_given_back(model):
+    """Off for 20 steps (a valve stuck, then freed), then commanded and delivering: the estimate
+    returns it; the mask is the current judgement, not a latch."""
+    rng = np.random.default_rng(17)
+    U = _commands(rng, 12, 0.5, 80)
+    U[:, 3] = rng.uniform(0.1, 0.5, 80)
+
+    def off(u):
+        v = u.copy()
+        v[3] = 0.0
+        return v
+
+    est, hist = _fly(model, U[:20], off)
+    assert hist[-1][0] == {"3": "off"} and np.flatnonzero(hist[-1][1]).tolist() == [3]
+    est, hist = _fly(model, U[20:], lambda u: u, est=est, x0=_fly.last_x)
+    assert hist[-1][0] == {} and not hist[-1][1].any()
+    back = next(k for k, (_, f) in enumerate(hist) if not f.any())
+    assert all(not f.any() for _, f in hist[back:])  # and it stays given back
+
+
 def test_four_stuck_off(model):
     rng = np.random.default_rng(17)
     dead = [0, 2, 7, 9]

@@ -17,6 +17,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from _helpers import hold_off
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel
 from qpmpc.errors import InvalidArgumentError, QpmpcError
@@ -298,8 +299,7 @@ def test_reset_keeps_what_set_health_was_told(ctrl, short_mission):
     h = np.ones(ctrl.nu, bool)
     h[[2, 7]] = False
     ctrl.set_health(h)
-    ctrl.inferred_failed[4] = True           # as if the estimate had inferred thruster 4
-    ctrl.health[4] = False
+    hold_off(ctrl, 4)                        # as if the estimate had inferred thruster 4
     x, out = _steps(ctrl, short_mission, 3)
     assert out.info.believed_failed == (2, 4, 7)
     ctrl.reset()

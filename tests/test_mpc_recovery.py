@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _helpers import ball_mission
+from _helpers import ball_mission, hold_off
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel
 from qpmpc.errors import InvalidArgumentError
@@ -64,6 +64,32 @@ def test_observe_identifies_a_fault_while_the_mpc_is_not_stepped(short_mission):
     # the next step plans without it
     out = ctrl.step(x, 3.0)
     assert out.u[2] == 0.0 and np.all(out.plan.inputs[:, 2] == 0.0)
+
+
+
+def test_a_thruster_wrongly_held_off_is_given_back_once_excited(short_mission):
+    """The controller plans with what the identification holds, not with a latch: thruster 2
+    held off (a transient or a wrong identification) is carried while nothing is said about it,
+    and given back when excitation pulses show it thrusting. The latch this replaces kept it
+    off for the rest of the flight."""
+    ctrl = LingerMPC(short_mission, 10.0, MPCSettings(horizon=10))
+    plant = _plant(short_mission)
+    x = start_state(short_mission)
+    hold_off(ctrl, 2)
+    ctrl.observe(x, 0.0, np.zeros(ctrl.nu))
+    for k in range(1, 15):  # thruster 2 not commanded: no evidence, carried
+        u = _excite(ctrl.nu, 5, 0.3)
+        x = plant.step(x, u)
+        ctrl.observe(x, DT * k, u)
+    assert ctrl.believed_failed == (2,) and ctrl.fault_estimate == {"2": "off"}
+    for k in range(15, 45):  # pulses on 2 and 5 in turn, all delivered
+        u = _excite(ctrl.nu, 2 + 3 * (k % 2), 0.3)
+        x = plant.step(x, u)
+        ctrl.observe(x, DT * k, u)
+    assert ctrl.fault_estimate == {}, ctrl.fault_estimate
+    assert ctrl.believed_failed == () and ctrl.health.all()
+    out = ctrl.step(x, 4.5)
+    assert out.info.believed_failed == ()
 
 
 @pytest.mark.parametrize("pattern", [lambda k: k % 2 == 0, lambda k: k < 10 or k > 25, lambda k: k % 3 == 0])
@@ -226,8 +252,7 @@ def test_resume_forgets_the_plan_not_the_identification(short_mission):
     h = np.ones(ctrl.nu, bool)
     h[4] = False
     ctrl.set_health(h)
-    ctrl.inferred_failed[6] = True
-    ctrl.health[6] = False
+    hold_off(ctrl, 6)
     x = start_state(short_mission)
     ctrl.step(x, 0.0)
     ctrl.step(x, 0.1)
