@@ -2,8 +2,9 @@ r"""Reachability: can the vehicle still stop, how far does it go before it does,
 
 Thrusters have three health states: healthy (any force in ``[0, f_max]``), failed off (0 N) and
 stuck on (``f_max``, a forced contribution that the healthy ones must cancel). Capabilities are
-linear programs over the healthy thrusters (HiGHS through ``highspy``, each LP solved and accepted
-as ``scipy.optimize.linprog(method="highs")`` would; see the notes at ``_Program``):
+linear programs over the healthy thrusters (HiGHS, each LP solved and accepted as
+``scipy.optimize.linprog(method="highs")`` does, by the HiGHS build linprog runs; see the notes at
+``_Program``):
 
 .. math::
     a(d) = \frac{1}{m} \max \{\alpha : M_F u = \alpha d,\ M_\tau u = 0,\ u \in U\}
@@ -38,12 +39,6 @@ from collections import OrderedDict
 
 import numpy as np
 from scipy.optimize import linprog
-
-try:
-    import highspy
-except ImportError as exc:  # the safety extra lists it; say so instead of failing later
-    raise ImportError("safety.reach needs the 'highspy' package (the HiGHS LP solver) for its linear programs: "
-                      "pip install 'freeflyer-qpmpc[safety]' (or pip install highspy)") from exc
 
 from qpmpc.rotation import quat_to_rot
 from qpmpc.vehicle import Vehicle
@@ -95,28 +90,55 @@ def thrust_bounds(vehicle: Vehicle, healthy=None, stuck_on=None) -> tuple[np.nda
 
 # ---- linear programs ---------------------------------------------------------------------------
 #
-# Every LP here is solved by HiGHS through highspy, as ``scipy.optimize.linprog(method="highs")``
-# would solve it (same model: the matrix's non-zeros column by column, presolve on, a cold start
-# every time) and accepted as linprog accepts it: an optimal model status, a finite solution and
-# the bounds and equalities met within linprog's ``sqrt(1e-9) * 10`` (its ``_check_result``);
-# anything else is "no optimum" (``None``), as linprog's non-zero status was. What linprog adds
-# around HiGHS is input checking and conversion (~2 ms per call for these 13-variable LPs); the
-# deceleration LP of every monitor step keeps its HiGHS model per (allocation, bounds) and only
-# replaces the direction's column. tests/test_monitor_speed_equivalence.py compares both with
-# linprog.
+# Every LP here is what ``scipy.optimize.linprog(method="highs")`` would solve, solved the way it
+# does it, minus its ~2 ms of input checking and conversion per call (these LPs have 13 variables):
+# the same HiGHS build (scipy's own binding, ``scipy.optimize._highspy._core``, which linprog
+# calls), the same options (presolve on, dual simplex, no output), the same model (the matrix's
+# non-zeros column by column), a cold start every time, and linprog's acceptance: an optimal model
+# status, a finite solution, and the bounds and equalities met within linprog's
+# ``sqrt(1e-9) * 10`` (its ``_check_result``); anything else is "no optimum" (``None``), as
+# linprog's non-zero status was. Not another HiGHS (e.g. highspy's): a different version answers
+# differently where an LP is feasible only within the tolerances (a stuck-on wrench cancelled
+# only up to 1e-9 N), and "infeasible" there is the conservative answer the monitor relied on.
+# Where scipy's binding is missing or has changed, every LP goes through linprog itself (slower,
+# the same answers). The per-step deceleration LP keeps its model per (allocation, bounds) and
+# only replaces the direction's column. tests/test_monitor_speed_equivalence.py compares with
+# linprog and checks that the fast path is the one in use.
 
 #: linprog's tolerance for accepting HiGHS's optimum (scipy.optimize._linprog_util._check_result)
 _ACCEPT_TOL = math.sqrt(1e-9) * 10
-_INF = highspy.kHighsInf
+
+
+def _scipy_highs():
+    """scipy's own HiGHS binding (the build linprog runs), or ``None`` when it is not there as
+    expected (then :class:`_Program` uses linprog)."""
+    try:
+        from scipy.optimize._highspy import _core as core
+        h = core._Highs()
+    except Exception:  # noqa: BLE001 - a private module: any change means "not available"
+        return None
+    names = ("HighsLp", "MatrixFormat", "HighsStatus", "HighsModelStatus", "kHighsInf")
+    methods = ("setOptionValue", "passModel", "clearSolver", "run", "getModelStatus", "getSolution",
+               "getObjectiveValue")
+    if not all(hasattr(core, a) for a in names) or not all(hasattr(h, m) for m in methods):
+        return None
+    return core
+
+
+_HIGHS = _scipy_highs()
+#: linprog's options for method="highs" (scipy.optimize._linprog_highs), the defaults it passes
+_HIGHS_OPTIONS = (("presolve", "on"), ("simplex_strategy", 1), ("highs_debug_level", 0),
+                  ("log_to_console", False), ("output_flag", False))
 
 
 class _Program:
     """``min c^T z`` subject to ``A z = b`` and ``lo <= z <= hi`` in a HiGHS instance of its own.
 
-    :meth:`replace_last_column` swaps the last column (its matrix entries; cost and bounds stay),
-    so one model serves a family of LPs that differ only there."""
+    :meth:`replace_last_column` swaps the last column (its matrix entries; cost and bounds stay)
+    and passes the whole model again, so one instance serves a family of LPs that differ only
+    there, each solved as a fresh model."""
 
-    __slots__ = ("_h", "_c", "_A", "_b", "_lo", "_hi", "_j")
+    __slots__ = ("_h", "_lp", "_ok", "_c", "_A", "_b", "_lo", "_hi", "_lo_tol", "_hi_tol", "_head", "_j")
 
     def __init__(self, c, A, b, lo, hi):
         c = np.asarray(c, dtype=float)
@@ -126,12 +148,18 @@ class _Program:
         self._b = np.zeros(A.shape[0]) if b is None else np.asarray(b, dtype=float).reshape(A.shape[0])
         self._lo = np.asarray(lo, dtype=float)
         self._hi = np.asarray(hi, dtype=float)
+        self._lo_tol = self._lo - _ACCEPT_TOL
+        self._hi_tol = self._hi + _ACCEPT_TOL
         self._j = n - 1
-        lp = highspy.HighsLp()
+        if _HIGHS is None:
+            self._h = None
+            return
+        inf = _HIGHS.kHighsInf
+        lp = _HIGHS.HighsLp()
         lp.num_col_, lp.num_row_ = n, A.shape[0]
         lp.col_cost_ = c
-        lp.col_lower_ = np.maximum(self._lo, -_INF)
-        lp.col_upper_ = np.minimum(self._hi, _INF)
+        lp.col_lower_ = np.maximum(self._lo, -inf)
+        lp.col_upper_ = np.minimum(self._hi, inf)
         lp.row_lower_ = self._b
         lp.row_upper_ = self._b
         start, index, value = [0], [], []
@@ -140,42 +168,59 @@ class _Program:
             index.extend(int(i) for i in rows)
             value.extend(float(v) for v in A[rows, j])
             start.append(len(index))
+        self._head = (start[:-1], index[:start[-2]], value[:start[-2]]) if n else ([], [], [])
         m = lp.a_matrix_
-        m.format_ = highspy.MatrixFormat.kColwise
+        m.format_ = _HIGHS.MatrixFormat.kColwise
         m.num_col_, m.num_row_ = n, A.shape[0]
         m.start_, m.index_, m.value_ = start, index, value
-        h = highspy.Highs()
-        h.setOptionValue("output_flag", False)
-        if h.passModel(lp) != highspy.HighsStatus.kOk:
-            raise RuntimeError("HiGHS refused a linear program of safety.reach")
+        self._lp = lp
+        h = _HIGHS._Highs()
+        for name, value in _HIGHS_OPTIONS:
+            h.setOptionValue(name, value)
         self._h = h
+        self._pass()
+
+    def _pass(self) -> None:
+        # as linprog: a warning (e.g. |entries| below HiGHS's small_matrix_value, which it drops)
+        # is accepted, an error means no optimum
+        self._ok = self._h.passModel(self._lp) != _HIGHS.HighsStatus.kError
 
     def replace_last_column(self, col: np.ndarray) -> None:
         """The last column of ``A`` becomes ``col`` (zeros not stored, as in a fresh model)."""
-        j = self._j
-        h = self._h
-        h.deleteCols(1, np.array([j], dtype=np.int32))
-        rows = np.flatnonzero(col).astype(np.int32)
-        h.addCol(float(self._c[j]), float(max(self._lo[j], -_INF)), float(min(self._hi[j], _INF)),
-                 len(rows), rows, np.asarray(col, dtype=float)[rows])
-        self._A[:, j] = col
+        col = np.asarray(col, dtype=float)
+        if self._h is None:
+            self._A[:, self._j] = col
+            return
+        rows = np.flatnonzero(col)
+        start, index, value = self._head
+        index = index + rows.tolist()
+        m = self._lp.a_matrix_
+        m.start_ = start + [len(index)]
+        m.index_ = index
+        m.value_ = value + col[rows].tolist()
+        self._A[:, self._j] = col
+        self._pass()
 
     def minimum(self) -> float | None:
         """The optimal value, or ``None`` when HiGHS finds none (infeasible, unbounded, a limit)
         or its answer fails linprog's acceptance test."""
         h = self._h
-        h.clearSolver()  # a cold start: the answer does not depend on earlier solves
-        h.run()
-        if h.getModelStatus() != highspy.HighsModelStatus.kOptimal:
+        if h is None:  # scipy's binding is not there: linprog itself
+            res = linprog(self._c, A_eq=self._A if self._A.shape[0] else None, b_eq=self._b if self._A.shape[0] else None,
+                          bounds=list(zip(self._lo, self._hi)), method="highs")
+            return float(res.fun) if res.status == 0 else None
+        if not self._ok:
             return None
-        x = np.asarray(h.getSolution().col_value, dtype=float)
+        h.clearSolver()  # a cold start: the answer does not depend on earlier solves
+        if h.run() == _HIGHS.HighsStatus.kError or h.getModelStatus() != _HIGHS.HighsModelStatus.kOptimal:
+            return None
+        x = np.array(h.getSolution().col_value, dtype=float)
         fun = float(h.getObjectiveValue())
-        tol = _ACCEPT_TOL
         if x.shape != self._c.shape or np.isnan(x).any() or math.isnan(fun):
             return None
-        if not (np.all(x >= self._lo - tol) and np.all(x <= self._hi + tol)):
+        if not ((x >= self._lo_tol).all() and (x <= self._hi_tol).all()):
             return None
-        if self._A.shape[0] and np.any(np.abs(self._b - self._A @ x) > tol):
+        if self._A.shape[0] and (np.abs(self._b - self._A @ x) > _ACCEPT_TOL).any():
             return None
         return fun
 
@@ -280,10 +325,16 @@ def _cap_deceleration(vehicle: Vehicle, cap: "Capability", direction_B: np.ndarr
     """:func:`max_deceleration` with ``cap``'s masks, for a direction computed here (finite,
     non-zero): the same normalization and LP without re-checking the inputs."""
     a = np.asarray(direction_B, dtype=float)
-    d = a / float(np.linalg.norm(a))
+    d = a / _norm(a)
     lo, hi = _cap_bounds(_VehicleKey(vehicle), cap.healthy, cap.stuck_on)
     v = _decel_lp(vehicle.allocation, lo, hi, d)
     return 0.0 if v is None or v < _EPS_FORCE else v / vehicle.mass
+
+
+def _norm(a: np.ndarray) -> float:
+    """``float(np.linalg.norm(a))`` of a 1-D float array, without its dispatch: numpy computes
+    exactly ``sqrt(a.dot(a))`` there (the same bits)."""
+    return math.sqrt(a.dot(a))
 
 
 def _unit(v, name: str) -> np.ndarray:
@@ -518,15 +569,15 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
     if not (0 < decel_factor <= 1):
         raise ValueError(f"decel_factor: must be in (0, 1], got {decel_factor}")
     v = x[7:10]
-    speed = float(np.linalg.norm(v))
+    speed = _norm(v)
     zero = np.zeros(3)
     if speed < margins.REST_SPEED_MPS:
         return Braking(speed, zero, "at_rest", 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, zero)
     vhat = v / speed
-    R = quat_to_rot(x[3:7] / np.linalg.norm(x[3:7]))
+    R = quat_to_rot(x[3:7] / _norm(x[3:7]))
     d_B = -(R.T @ vhat)  # the body direction that has to push
     lat = speed * latency
-    w = float(np.linalg.norm(x[10:13]))
+    w = _norm(x[10:13])
     cap = capability(vehicle, healthy, stuck_on)
 
     def option(strategy, a, angle, t_turn, D, axis, alpha=0.0):
@@ -538,7 +589,7 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
     a0 = _cap_deceleration(vehicle, cap, d_B) * decel_factor
     best = option("straight", a0, 0.0, 0.0, d_B, zero) if a0 > 0 else None
     if allow_turn and cap.alpha > 0:
-        ang = np.arccos(np.clip(cap.directions @ d_B, -1.0, 1.0))
+        ang = np.arccos(np.minimum(np.maximum(cap.directions @ d_B, -1.0), 1.0))  # clip, cheaper
         t_turn = turn_time(ang, w, cap.alpha)
         acc = cap.accel * decel_factor
         total = lat + speed * t_turn + speed * speed / (2 * np.where(acc > 0, acc, np.nan))

@@ -1,16 +1,13 @@
 """The monitor's faster paths give the answers of the slower ones they replaced.
 
-* safety.reach solves its LPs with highspy directly (a persistent model per allocation and bounds
-  for the per-step deceleration LP) instead of through ``scipy.optimize.linprog``: the optimum,
-  and which LPs have none, must be linprog's.
+* safety.reach solves its LPs with scipy's own HiGHS binding directly (a kept model per allocation
+  and bounds for the per-step deceleration LP) instead of through ``scipy.optimize.linprog``: the
+  optimum, and which LPs have none, must be linprog's.
 * sim.metrics.sphere_clearance computes the station's signed distance for all bodies at once:
   it must equal ``Station.signed_distance`` minus the vehicle radius.
 """
 
 from __future__ import annotations
-
-import subprocess
-import sys
 
 import numpy as np
 import pytest
@@ -55,8 +52,11 @@ def test_deceleration_lp_equals_linprog(vehicle):
     n_cases = n_none = n_pos = 0
     for healthy, stuck in _health_cases(n, rng, 60):
         lo, hi = reach.thrust_bounds(vehicle, healthy, stuck)
+        # random, table and axis directions, and axes with tiny components (a rotated body axis:
+        # HiGHS drops matrix entries below 1e-9 with a warning, as it does under linprog)
+        tiny = np.array([[1.0, 1e-12, -3e-17], [2e-10, -1.0, 5e-9], [-4e-17, 1e-16, 1.0], [1.0, 1e-9, 0.0]])
         dirs = np.vstack([rng.normal(size=(8, 3)), reach._DIRS[rng.choice(len(reach._DIRS), 6, replace=False)],
-                          np.eye(3), -np.eye(3)])
+                          np.eye(3), -np.eye(3), tiny, -tiny])
         for d in dirs:
             d = d / np.linalg.norm(d)
             new = reach._decel_lp(M, lo, hi, d)
@@ -201,11 +201,60 @@ def test_isolator_equilibrium_equals_linprog(vehicle):
     assert seen == {True, False}
 
 
-def test_safety_reach_says_what_is_missing_without_highspy():
-    code = "import sys; sys.modules['highspy'] = None; import safety.reach"
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
-    assert p.returncode != 0
-    assert "ImportError" in p.stderr and "highspy" in p.stderr and "pip install" in p.stderr
+def test_the_fast_path_is_in_use():
+    """With the scipy this project installs, the LPs go through scipy's own HiGHS binding (the
+    build linprog runs): a scipy whose private binding changed would silently fall back to linprog
+    (correct, but ~15x slower); this says so instead."""
+    assert reach._HIGHS is not None
+    p = reach._Program(np.array([-1.0]), None, None, np.array([0.0]), np.array([2.0]))
+    assert p._h is not None and p.minimum() == -2.0
+
+
+def test_a_stuck_on_wrench_cancelled_only_within_tolerance_stays_infeasible(vehicle):
+    """Thrusters 4 and 11 stuck on, 1, 6 off: along +y the stuck-on wrench is cancelled at exactly
+    one deceleration, and with 1.5e-9 of z in the direction only within HiGHS's tolerances. linprog
+    (HiGHS 1.12 in scipy 1.17) calls that infeasible; another HiGHS (highspy 1.16) found an optimum.
+    The monitor keeps linprog's conservative answer: no deceleration."""
+    h = np.array([1, 0, 1, 1, 1, 1, 0, 1, 1, 1, 1, 0], bool)
+    s = np.zeros(12, bool)
+    s[[4, 11]] = True
+    lo, hi = reach.thrust_bounds(vehicle, h, s)
+    d = np.array([-1.3166172898743666e-09, 1.0, 1.4980020463193883e-09])
+    d /= np.linalg.norm(d)
+    ref = reach._decel_lp_linprog(vehicle.allocation, lo, hi, d)
+    assert reach._decel_lp(vehicle.allocation, lo, hi, d) == ref
+    assert reach.max_deceleration(vehicle, d, h, s) == (0.0 if ref is None else ref / vehicle.mass)
+    assert reach._decel_lp(vehicle.allocation, lo, hi, np.array([0.0, 1.0, 0.0])) == pytest.approx(1.0)
+
+
+def test_tiny_direction_components_sweep_equals_linprog(vehicle):
+    """Axis directions with components from 1e-17 to 1e-8 (rotated body axes), random health."""
+    rng = np.random.default_rng(3)
+    M = vehicle.allocation
+    for healthy, stuck in _health_cases(12, rng, 60):
+        lo, hi = reach.thrust_bounds(vehicle, healthy, stuck)
+        axes = np.eye(3)[rng.integers(0, 3, 6)] * rng.choice([-1, 1], (6, 1))
+        dirs = axes + rng.normal(size=(6, 3)) * 10.0 ** rng.uniform(-17, -8, (6, 1))
+        for d in dirs / np.linalg.norm(dirs, axis=1, keepdims=True):
+            new, ref = reach._decel_lp(M, lo, hi, d), reach._decel_lp_linprog(M, lo, hi, d)
+            assert _same(new, ref, tol=0.0), (healthy.tolist(), stuck.tolist(), d.tolist(), new, ref)
+
+
+def test_without_scipy_s_binding_the_lps_go_through_linprog(vehicle, monkeypatch):
+    monkeypatch.setattr(reach, "_HIGHS", None)
+    rng = np.random.default_rng(23)
+    M = vehicle.allocation
+    for healthy, stuck in _health_cases(12, rng, 10):
+        lo, hi = reach.thrust_bounds(vehicle, healthy, stuck)
+        prog = reach._Program(np.r_[np.zeros(12), -1.0], np.c_[M, np.zeros(6)], np.zeros(6),
+                              np.r_[lo, -np.inf], np.r_[hi, np.inf])
+        assert prog._h is None
+        for d in rng.normal(size=(4, 3)):
+            d /= np.linalg.norm(d)
+            prog.replace_last_column(np.r_[-d, 0.0, 0.0, 0.0])
+            v = prog.minimum()
+            ref = reach._decel_lp_linprog(M, lo, hi, d)
+            assert (v is None and ref is None) or -v == ref
 
 
 # ---- sim.metrics: the station's signed distance and the polyline distance, batched -------------
