@@ -56,7 +56,7 @@ from qpmpc.vehicle import G0, Vehicle
 
 from . import margins as mg
 from .fallback import StopAndHold
-from .reach import Braking, _lp_max, braking, capability, health_masks, thrust_cost
+from .reach import Braking, _lp_max, _norm, braking, capability, health_masks, thrust_cost
 from .world import FclWorld
 
 
@@ -118,6 +118,14 @@ class KeepIn:
             raise ValueError("keep_in: at least one point is needed")
         self.positions = np.array(pos)
         self.radii = np.array(rad)
+        # the tube is fixed: read-only arrays, and the per-segment quantities of every query once
+        self.positions.setflags(write=False)
+        self.radii.setflags(write=False)
+        self._a = self.positions[:-1]
+        self._ab = self.positions[1:] - self._a
+        self._L2 = np.maximum(np.einsum("ij,ij->i", self._ab, self._ab), 1e-300)
+        self._r0 = self.radii[:-1][None]
+        self._r1 = self.radii[1:][None]
 
     def leg(self, p) -> int:
         """Index of the segment nearest to the point ``p`` (the leg the vehicle is on; -1 for a
@@ -125,10 +133,8 @@ class KeepIn:
         if len(self.positions) < 2:
             return -1
         p = np.asarray(p, dtype=float).reshape(3)
-        a = self.positions[:-1]
-        ab = self.positions[1:] - a
-        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-        tau = np.clip(np.einsum("ij,ij->i", p[None] - a, ab) / L2, 0.0, 1.0)
+        a, ab, L2 = self._a, self._ab, self._L2
+        tau = np.minimum(np.maximum(np.einsum("ij,ij->i", p[None] - a, ab) / L2, 0.0), 1.0)  # clip to [0, 1]
         d = np.linalg.norm(p[None] - (a + tau[:, None] * ab), axis=1)
         return int(len(d) - 1 - np.argmin(d[::-1]))
 
@@ -138,17 +144,15 @@ class KeepIn:
         the projection."""
         p = np.asarray(p, dtype=float)
         flat = p.reshape(-1, 3)
-        a = self.positions[:-1]
-        b = self.positions[1:]
+        a = self._a
         if len(a) == 0:  # a single point: a sphere
             out = np.linalg.norm(flat - self.positions[0], axis=1) - self.radii[0]
             return out.reshape(p.shape[:-1])
-        ab = b - a
-        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-        tau = np.clip(np.einsum("pij,ij->pi", flat[:, None, :] - a[None], ab) / L2, 0.0, 1.0)
+        ab, L2 = self._ab, self._L2
+        tau = np.minimum(np.maximum(np.einsum("pij,ij->pi", flat[:, None, :] - a[None], ab) / L2, 0.0), 1.0)
         proj = a[None] + tau[..., None] * ab[None]
         d = np.linalg.norm(flat[:, None, :] - proj, axis=2)
-        r = (1 - tau) * self.radii[:-1][None] + tau * self.radii[1:][None]
+        r = (1 - tau) * self._r0 + tau * self._r1
         return np.min(d - r, axis=1).reshape(p.shape[:-1])
 
 
@@ -235,11 +239,10 @@ class FaultIsolator:
         kept while it explains the run as well as the best fresh one (see :meth:`_isolate`)."""
         x_pred = self.dyn.step(np.asarray(x_prev, float), np.asarray(u_prev, float), dt)
         e = state_error(np.asarray(x, float), x_pred)
-        a_cmd = float(np.linalg.norm(self.MF_m @ u_prev))
-        al_cmd = float(np.linalg.norm(self.Ja @ u_prev))
+        a_cmd = _norm(self.MF_m @ u_prev)
+        al_cmd = _norm(self.Ja @ u_prev)
         thr_r, thr_q, thr_v, thr_w = self.thresholds(dt, a_cmd, al_cmd)
-        ratio = max(float(np.linalg.norm(e[0:3])) / thr_r, float(np.linalg.norm(e[3:6])) / thr_q,
-                    float(np.linalg.norm(e[6:9])) / thr_v, float(np.linalg.norm(e[9:12])) / thr_w)
+        ratio = max(_norm(e[0:3]) / thr_r, _norm(e[3:6]) / thr_q, _norm(e[6:9]) / thr_v, _norm(e[9:12]) / thr_w)
         exceeded = ratio > 1.0
         suspects: dict = {}
         if exceeded:
@@ -499,7 +502,7 @@ class Monitor:
 
     def _count_propellant(self, u_sent: np.ndarray, h: float) -> None:
         on = self.stuck_on_mask
-        burn = float(np.sum(np.clip(u_sent, 0.0, self.vehicle.f_max)[~on]))
+        burn = float(np.sum(np.minimum(np.maximum(u_sent, 0.0), self.vehicle.f_max)[~on]))  # clip
         for i in np.flatnonzero(on):
             kind, value = self.known.get(int(i), ("on", float(self.vehicle.f_max[i])))
             burn += float(value) if kind == "on" else float(self.vehicle.f_max[i])
@@ -640,7 +643,7 @@ class Monitor:
         if xa is None or xa.shape != (13,) or not np.all(np.isfinite(xa)):
             self._x_prev = None
             return ["non_finite_state"], fig
-        qn = float(np.linalg.norm(xa[3:7]))
+        qn = _norm(xa[3:7])
         fig["quat_norm"] = qn
         if abs(qn - 1.0) > mg.QUAT_NORM_TOL:
             reasons.append("invalid_attitude")
@@ -790,7 +793,7 @@ class Monitor:
         # -- propellant: bingo (the vehicle's own estimate down to a stop, a hold and a margin) ---
         left = self.propellant_left_kg
         if left is not None:
-            reserve = self.propellant_reserve_kg(float(np.linalg.norm(xs[7:10])))
+            reserve = self.propellant_reserve_kg(_norm(xs[7:10]))
             fig["propellant_left_est_kg"], fig["bingo_reserve_kg"] = left, reserve
             if left <= reserve:
                 reasons.append("bingo")

@@ -35,6 +35,7 @@ What was checked about python-fcl 0.7 (and is pinned by ``tests/test_world.py``)
 
 from __future__ import annotations
 
+import bisect
 import math
 from typing import NamedTuple
 
@@ -48,6 +49,9 @@ from qpmpc.station import Box, Capsule, Cylinder, Sphere, Station
 _PRUNE_FLOOR = 1e-9
 #: Radius of the sphere that stands for a point in FCL's distance queries [m].
 _POINT_RADIUS = 1e-9
+#: The default distance request, shared: python-fcl's request is plain data that fcl.distance only
+#: reads (the *result* is what must be fresh per query)
+_DISTANCE_REQUEST = fcl.DistanceRequest()
 
 
 class Clearance(NamedTuple):
@@ -219,7 +223,7 @@ class FclWorld:
         """Narrow phase for one body: exact separation, or minus the exact penetration depth."""
         self.narrow_calls += 1
         res = fcl.DistanceResult()  # fresh: FCL results keep the smallest value ever seen
-        d = fcl.distance(body_obj, query_obj, fcl.DistanceRequest(), res)
+        d = fcl.distance(body_obj, query_obj, _DISTANCE_REQUEST, res)
         i = self._index.get(id(res.o1), self._index.get(id(res.o2), -1))
         if d > 0:
             return float(d), i
@@ -239,7 +243,7 @@ class FclWorld:
         self.narrow_calls += 1
         res = fcl.DistanceResult()
         dc = float(fcl.distance(body_obj, fcl.CollisionObject(fcl.Sphere(_POINT_RADIUS), fcl.Transform(p)),
-                                fcl.DistanceRequest(), res)) + _POINT_RADIUS
+                                _DISTANCE_REQUEST, res)) + _POINT_RADIUS
         dc = max(dc, 0.0)
         closed = self._meshes[i]
         if closed is not None and closed.contains(p):
@@ -299,11 +303,15 @@ class FclWorld:
         cum = np.concatenate([[0.0], np.cumsum(seg_len)])
         total = float(cum[-1])
 
+        n_seg = len(seg_len)
+        cum_l, len_l = cum.tolist(), seg_len.tolist()  # Python floats: the same values, cheaper to index
+
         def at(s: float) -> np.ndarray:
-            k = int(np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(seg_len) - 1)) if len(seg_len) else 0
-            if not len(seg_len) or seg_len[k] == 0.0:
+            # the segment of arc length s: searchsorted(cum, s, "right") - 1, clipped to the segments
+            k = min(max(bisect.bisect_right(cum_l, s) - 1, 0), n_seg - 1) if n_seg else 0
+            if not n_seg or len_l[k] == 0.0:
                 return pts[min(k, len(pts) - 1)]
-            return pts[k] + seg[k] * ((s - cum[k]) / seg_len[k])
+            return pts[k] + seg[k] * ((s - cum_l[k]) / len_l[k])
 
         # Samples go by arc length, not by vertex: a plan's knots are often much closer than h,
         # and the clearance is 1-Lipschitz along the path whatever its corners.
