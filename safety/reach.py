@@ -268,8 +268,9 @@ def _decel_program(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Program:
     A = np.zeros((6, n + 1))
     A[:, :n] = M
     c = np.zeros(n + 1)
-    c[n] = -1.0  # max alpha
-    prog = _Program(c, A, np.zeros(6), np.r_[lo, -math.inf], np.r_[hi, math.inf])
+    c[n] = 1.0
+    # max alpha: minimize -alpha, with the costs linprog(-c) passes (its signed zeros too)
+    prog = _Program(-c, A, np.zeros(6), np.r_[lo, -math.inf], np.r_[hi, math.inf])
     store.decel[key] = prog
     while len(store.decel) > _DECEL_MODELS:
         store.decel.popitem(last=False)
