@@ -87,6 +87,12 @@ GUARD_STALL_DECEL_MPS2 = 0.005
 DEAD_MIN_N = 0.05
 DEAD_TRIPS = 3
 DEAD_DELIVERED = 0.3  #: of the commanded velocity change, what a working brake delivers at least
+#: a coupled turn (no clean turn, no straight brake: see _start) that has not converged after this
+#: many times the braking model's turn time, plus COUPLED_TURN_EXTRA_STEPS, is given up for the
+#: force-priority brake
+COUPLED_TURN_TIME_FACTOR = 2.0
+MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled force-priority brake)
+COUPLED_TURN_EXTRA_STEPS = 50
 _PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
 _REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
 _F_SCALE = 1.0  # [N] normalizer of force rows
@@ -170,6 +176,14 @@ class StopAndHold:
         self.forced_steps = 0  #: steps whose force needed torque (a rotation was accepted)
         self._replans = 0
         self._turn_alpha = 0.0
+        self.coupled_turns = 0  #: turns made with coupled thrusters (no clean turn could help)
+        self._coupled = False  # the current turn is one of them
+        self.coupled_timeouts = 0  #: coupled turns given up (not converged in time)
+        self._want_coupled = False
+        self._forced_at_stall = -1
+        self._coupled_dir = np.zeros(3)
+        self._turn_steps = 0
+        self._turn_limit = 0
 
     # ---- control ----------------------------------------------------------------------------------
     def step(self, x) -> np.ndarray:
@@ -227,6 +241,16 @@ class StopAndHold:
                    and b[0] - b[-1] < GUARD_STALL_DECEL_MPS2 * GUARD_STALL_STEPS * self.dt)
         if stalled and self._set_aside_dead():
             return
+        if (stalled and self.phase == "brake" and self.forced_steps > self._forced_at_stall
+                and self.coupled_turns < MAX_COUPLED_TURNS
+                and capability(self.vehicle, self.healthy, self.stuck_on).coupled_alpha > 0):
+            # before taking back what an estimate left out: a stalled force-priority brake turns
+            # with coupled thrusters first (a wrong estimate that leaves no coupled turn either
+            # goes to the relaxing below at once)
+            self._forced_at_stall = self.forced_steps
+            self._want_coupled = True  # the next _step turns with coupled thrusters (see _start)
+            self._brake_speeds.clear()
+            return
         if not self._relax.any():
             return
         if len(self._speeds) <= GUARD_STEPS and not stalled:
@@ -234,6 +258,8 @@ class StopAndHold:
         s = np.array(self._speeds)
         rising = len(s) > GUARD_STEPS and bool(np.all(np.diff(s) > GUARD_RISE_MPS2 * self.dt))
         fast = speed > HOLD_SPEED_MPS + 1.5 * margins.FALLBACK_APPROACH_SPEED_MPS
+        if self._coupled and self.phase == "turn" and not stalled:
+            return  # a coupled turn has its own time limit (its force may raise the speed a while)
         if stalled or (rising and (self.phase in ("brake", "turn") or fast)):
             h = (self.healthy | self._relax) & ~self.stuck_on
             self.guard_trips += 1
@@ -275,10 +301,20 @@ class StopAndHold:
         speed = float(np.linalg.norm(v))
         if self.phase == "idle":
             self._start(x, q, speed)
+        elif self._want_coupled:
+            self._want_coupled = False
+            self._start(x, q, speed, coupled=True)
+        if self.phase == "turn" and self._coupled and speed >= HOLD_SPEED_MPS:
+            # re-aimed every step: the turn's own force moves the velocity it turns against
+            self.q_ref = self._coupled_target(q, v / speed)
         if self.phase == "turn":
             err = quat_error(q, self.q_ref)
+            self._turn_steps += 1
             if np.linalg.norm(err) < TURN_DONE_RAD and np.linalg.norm(w) < TURN_DONE_RATE_RADPS:
                 self.phase = "brake"
+            elif self._coupled and self._turn_steps > self._turn_limit:
+                self.phase = "brake"  # a coupled turn that does not converge: brake as before
+                self.coupled_timeouts += 1
         if self.phase == "brake" and speed < HOLD_SPEED_MPS:
             self._latch_hold(r)
 
@@ -291,8 +327,14 @@ class StopAndHold:
             # energy into a rotation (it only acts on the half-cycles it can); damp the rate only,
             # and keep only torque that removes rotational energy (checked after allocation).
             tau = -self.kw * (self.J @ w)
-        if self.phase == "turn":  # about a clean axis: torque without force
-            return self.allocate(np.concatenate([np.zeros(3), self._turn_torque(q, w)]), force_first=False)
+        if self.phase == "turn":
+            F_turn = np.zeros(3)
+            if self._coupled and speed > 0:
+                # a coupled turn's torque comes with force: ask for braking force at the low
+                # weight, so what force there is goes against the velocity where it can
+                F_turn = R.T @ (-m * min(cap.best[1], speed / self.dt) * (v / speed))
+            # about a clean axis: torque without force
+            return self.allocate(np.concatenate([F_turn, self._turn_torque(q, w)]), force_first=False)
         if self.phase == "brake":
             vhat = v / speed
             a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
@@ -342,19 +384,64 @@ class StopAndHold:
             w_des = -dth / ang * rate
         return self.J @ ((w_des - w) / (2.0 * self.dt)) + np.cross(w, self.J @ w)
 
-    def _start(self, x: np.ndarray, q: np.ndarray, speed: float) -> None:
+    def _start(self, x: np.ndarray, q: np.ndarray, speed: float, coupled: bool = False) -> None:
         self.q_ref = q.copy()
         self._turn_alpha = 0.0
+        self._coupled = False
         if speed < HOLD_SPEED_MPS:
             self._latch_hold(x[0:3])
             return
+        if coupled:
+            # The force-priority brake (nothing pushes against v without torque in this attitude,
+            # no clean turn brings a direction that does) has stalled: the body spins, the force
+            # turns with it and the velocity only rotates (campaign seed 2027, 0, 4, 5, 9 off at
+            # 0.27 m/s: 0.07 m/s after 5 s, still 0.055 m/s after 60 s, into PPE). Turn with
+            # coupled thrusters (torque of both signs, with some net force) until the best
+            # zero-torque direction points against v, then brake along it.
+            bc = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0,
+                         coupled_turns=True)
+            if bc.strategy == "coupled_turn":
+                self._coupled_dir = np.array(bc.body_direction, dtype=float)
+                self.q_ref = self._coupled_target(q, x[7:10] / speed)
+                self._turn_alpha = float(bc.turn_alpha)
+                self.phase = "turn"
+                self._coupled = True
+                # the model's turn time is for a half turn at the coupled acceleration; a turn
+                # the thrusters left cannot finish (the needed torque sign is gone about its
+                # axis, or the velocity keeps moving the target) gives up after this
+                self._turn_steps = 0
+                self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * bc.turn_time / self.dt) + COUPLED_TURN_EXTRA_STEPS
+                self.coupled_turns += 1
+                return
+            self.phase = "brake"
+            return
         b = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0, axis_turns=True)
+        if b.strategy == "none":
+            self._start(x, q, speed, coupled=True)
+            return
         if b.strategy == "turn_first":
             self.q_ref = quat_mul(q, quat_exp(b.turn_angle * b.turn_axis))
             self._turn_alpha = float(b.turn_alpha)
             self.phase = "turn"
         else:
             self.phase = "brake"
+
+    def _coupled_target(self, q: np.ndarray, vhat: np.ndarray) -> np.ndarray:
+        """The attitude, nearest ``q``, at which the coupled turn's push direction (body) points
+        against ``vhat`` (S)."""
+        D = self._coupled_dir
+        d_B = -(quat_to_rot(q).T @ vhat)
+        axis = np.cross(D, d_B)
+        n = float(np.linalg.norm(axis))
+        ang = math.acos(min(max(float(D @ d_B), -1.0), 1.0))
+        if n < 1e-12:
+            if ang < 1e-6:
+                return q.copy()
+            axis, n = (np.cross(D, [1.0, 0.0, 0.0]) if abs(D[0]) < 0.9 else np.cross(D, [0.0, 1.0, 0.0])), 1.0
+            axis = axis / np.linalg.norm(axis)
+        else:
+            axis = axis / n
+        return quat_mul(q, quat_exp(ang * axis))
 
     def _latch_hold(self, r: np.ndarray) -> None:
         self.phase = "hold"

@@ -19,7 +19,9 @@ Each :meth:`Monitor.check` runs, in order of severity (the first failing one is 
 ``cannot_stop``        braking from here with the thrusters believed healthy (neither suspected
                        by the monitor nor believed failed by the controller) would leave the
                        keep-in tube, or stop past the last inspection point, by more than
-                       ``TUBE_TOLERANCE_M`` (or no stop is possible at all)
+                       ``TUBE_TOLERANCE_M``; with no straight brake and no clean turn, the stop
+                       a turn with coupled thrusters gives is judged, and when there is none
+                       either (no stop known at all) it triggers at once (``no_stop``)
 ``plan_clearance``     the plan's predicted sweep comes closer than ``PLAN_CLEARANCE_M``
 ``slack_keep_out``,    a flown plan (solved, or stopped by its budget and passed by the
 ``slack_keep_in``      controller's re-check) used more than ``SLACK_TOL`` of slack on a safety group
@@ -697,7 +699,14 @@ class Monitor:
         else:
             fig["brake_clearance_m"] = c.distance
         if self.keep_in is not None and not self.latched:
-            where = self._stop_outside(r, b)
+            bs = b
+            if b.strategy == "none" and not self.resumes:
+                # no straight or clean-turn stop: judge the stop a coupled turn gives (the model a
+                # resumed flight is judged by), and hand over at once when there is none at all
+                bs = braking(self.vehicle, xs, self.dt + mg.REACH_EXTRA_LATENCY_S, self.healthy_mask,
+                             self.stuck_on_mask, axis_turns=False, coupled_turns=True, rate_limit=self.rate_limit)
+                fig["coupled_stop_distance_m"] = bs.distance
+            where = "no_stop" if bs.strategy == "none" else self._stop_outside(r, bs)
             if where is not None and plan_ok:
                 # the controller's plan gets the benefit of the doubt: only when its own end
                 # state cannot stop where it must either (it coasts on, or brakes too late) is
@@ -708,10 +717,10 @@ class Monitor:
                 if qe > 0:
                     xe[3:7] /= qe
                     be = braking(self.vehicle, xe, self.dt + mg.REACH_EXTRA_LATENCY_S, self.healthy_mask,
-                                 self.stuck_on_mask, axis_turns=True, coupled_turns=bool(self.resumes),
+                                 self.stuck_on_mask, axis_turns=True, coupled_turns=bs is not b or bool(self.resumes),
                                  rate_limit=self.rate_limit)
                     fig["plan_stop_distance_m"] = be.distance
-                    if self._stop_outside(xe[0:3], be) is None:
+                    if be.strategy != "none" and self._stop_outside(xe[0:3], be) is None:
                         where = None
             if where is not None:
                 fig["cannot_stop"] = where
@@ -808,10 +817,10 @@ class Monitor:
         """Where a stop from ``r`` along braking ``b`` ends up unacceptably: ``"keep_in"`` (the
         braking path leaves the tube by more than ``TUBE_TOLERANCE_M``), ``"last_point"`` (on the
         last leg, the stop lies more than ``TUBE_TOLERANCE_M`` past the last inspection point,
-        along that leg), or ``None``. No verdict (``None``) when the braking model finds no stop
-        at all (``strategy == "none"``): that means "not by a turn about a clean axis and a
-        straight brake", a limit of the model rather than of the vehicle (the fallback may still
-        stop, accepting a rotation); reachability then sweeps the coasting path for clearance."""
+        along that leg), or ``None``. ``b`` with no stop (``strategy == "none"``) has no path
+        to judge here: the caller first tries the coupled-turn stop and calls a vehicle with
+        none either ``no_stop`` (it used to give no verdict, and only the coasting path's sweep
+        for clearance judged it: too late, see tests/test_no_clean_stop.py)."""
         if b.strategy in ("at_rest", "none") or not math.isfinite(b.distance):
             return None
         path = b.path(r)

@@ -505,11 +505,12 @@ def test_a_vehicle_that_would_brake_out_of_the_tube_triggers(vehicle, station):
     mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
     v = mon.check(0.0, x, None, _believing(10, 11), None)
     assert v.reason == "cannot_stop" and v.figures["cannot_stop"] == "keep_in"
-    # when the braking model finds no stop at all (every thruster believed failed) it gives no
-    # verdict: that is the model's limit; reachability sweeps the coasting path instead
+    # when no stop is known at all (every thruster believed failed: no straight brake, no turn,
+    # not even with coupled thrusters) it hands over at once (before: no verdict, and the
+    # coasting path was only swept for clearance; see tests/test_no_clean_stop.py)
     mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
     v = mon.check(0.0, _state([3.0, 0.5, 0.0], v=(0.0, 0.05, 0.0)), None, _believing(*range(12)), None)
-    assert v.figures["stop_strategy"] == "none" and "cannot_stop" not in v.figures["reasons"]
+    assert v.figures["stop_strategy"] == "none" and v.reason == "cannot_stop" and v.figures["cannot_stop"] == "no_stop"
 
 
 def _straight_plan(x0, v_end, stop_at=None, n=20):

@@ -1,0 +1,118 @@
+"""A vehicle left with no straight brake and no clean turn against its velocity (campaign seed
+2027: 0, 4, 5, 9 or 7, 8, 9 off, flying on at 0.27 m/s).
+
+The monitor used to give no ``cannot_stop`` verdict then ("a limit of the braking model") and
+waited for the coasting path to come within 0.05 m of a module: too late (one draw entered a
+keep-out by 0.14 m, four left the tube by 0.4 to 3.5 m). It now judges the stop a turn with
+coupled thrusters gives, and hands over at once when there is none. The fallback's
+force-priority brake stalled there (the body spins, the force turns with it); it now turns with
+coupled thrusters until the best zero-torque push points against the velocity, then brakes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from qpmpc.builders import reference_vehicle
+from qpmpc.dynamics import Dynamics, RigidBodyModel
+from qpmpc.rotation import quat_exp
+from qpmpc.station import Body, Ellipsoid, Sphere, Station
+from safety.fallback import StopAndHold
+from safety.monitor import Monitor
+from safety.reach import braking
+
+DT = 0.1
+ID = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+@pytest.fixture(scope="module")
+def vehicle():
+    return reference_vehicle()
+
+
+@pytest.fixture(scope="module")
+def far_ball():
+    """One sphere 30 m away: nothing near the route (no clearance or reachability trigger)."""
+    return Station("far", (Body("ball", Sphere(1.0), np.array([0.0, 30.0, 0.0]), ID,
+                                Ellipsoid(np.array([0.0, 30.0, 0.0]), [1.4, 1.4, 1.4], ID)),))
+
+
+def _mask(*failed):
+    m = np.ones(12, dtype=bool)
+    m[list(failed)] = False
+    return m
+
+
+def _state(r, v, q=ID, w=(0.0, 0.0, 0.0)):
+    return np.r_[r, q, v, w].astype(float)
+
+
+def test_the_case_has_no_straight_or_clean_stop_but_a_coupled_one(vehicle):
+    x = _state([-1.0, 0.0, 0.0], [-0.27, 0.0, 0.0])
+    h = _mask(0, 4, 5, 9)
+    assert braking(vehicle, x, DT, h, None, axis_turns=True).strategy == "none"
+    bc = braking(vehicle, x, DT, h, None, coupled_turns=True)
+    assert bc.strategy == "coupled_turn" and 2.0 < bc.distance < 4.0
+
+
+def test_a_coupled_stop_that_fits_in_the_tube_does_not_trigger(vehicle, far_ball):
+    mon = Monitor(far_ball, vehicle, DT, keep_in=[([0.0, 0.0, 0.0], 1.0), ([-12.0, 0.0, 0.0], 1.0)],
+                  healthy_mask=_mask(0, 4, 5, 9), check_deadline=False)
+    v = mon.check(0.0, _state([-1.0, 0.0, 0.0], [-0.27, 0.0, 0.0]))
+    assert v.ok, v.reason
+    assert v.figures["stop_strategy"] == "none" and 2.0 < v.figures["coupled_stop_distance_m"] < 4.0
+
+
+def test_a_coupled_stop_past_the_corner_hands_over_while_it_still_fits(vehicle, far_ball):
+    """The leg ends 1 m ahead and turns 90 degrees: the 2.8 m coupled stop leaves the tube."""
+    mon = Monitor(far_ball, vehicle, DT, keep_in=[([0.0, 0.0, 0.0], 1.0), ([-2.0, 0.0, 0.0], 1.0),
+                                                   ([-2.0, 6.0, 0.0], 1.0)],
+                  healthy_mask=_mask(0, 4, 5, 9), check_deadline=False)
+    v = mon.check(0.0, _state([-1.0, 0.0, 0.0], [-0.27, 0.0, 0.0]))
+    assert not v.ok and v.reason == "cannot_stop" and v.figures["cannot_stop"] == "keep_in"
+
+
+def test_no_stop_at_all_hands_over_at_once(vehicle, far_ball):
+    """Three thrusters left (1, 2, 3: body x only): no turn of any kind, nothing pushes along y."""
+    h = np.zeros(12, dtype=bool)
+    h[[1, 2, 3]] = True
+    mon = Monitor(far_ball, vehicle, DT, keep_in=[([0.0, 0.0, 0.0], 1.0), ([10.0, 10.0, 0.0], 1.0)],
+                  healthy_mask=h, check_deadline=False)
+    v = mon.check(0.0, _state([1.0, 1.0, 0.0], [0.2, 0.2, 0.0]))
+    assert not v.ok and v.reason == "cannot_stop" and v.figures["cannot_stop"] == "no_stop"
+
+
+def _fly(vehicle, fb, x, seconds, failed):
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / 10)
+    xs = [x.copy()]
+    for _ in range(int(round(seconds / DT))):
+        u = fb.step(x)
+        assert np.all(u[list(failed)] == 0.0)
+        ua = u.copy()
+        ua[list(failed)] = 0.0
+        for _ in range(10):
+            x = plant.step(x, ua)
+        xs.append(x.copy())
+    return np.array(xs)
+
+
+@pytest.mark.parametrize("relaxable", [False, True])
+def test_the_fallback_stops_with_a_coupled_turn_where_its_brake_stalled(vehicle, relaxable):
+    """The state of campaign draw 168 (seed 2027) when the monitor handed over: 0, 4, 5, 9 off,
+    0.27 m/s. With the failures only believed (``relax_mask``, as the monitor passes an estimate)
+    the coupled turn still comes before taking the estimate back. Before: 0.07 m/s after 5 s and
+    still 0.055 m/s after 60 s, spinning, never at rest."""
+    failed = (0, 4, 5, 9)
+    q = np.array([0.223554, -0.09684, 0.702723, 0.668451])
+    x0 = _state([-0.715, -3.280, -0.138], [-0.0432, 0.0366, -0.2715], q / np.linalg.norm(q), [0.0254, -0.0169, 0.0036])
+    fb = StopAndHold(vehicle, DT, _mask(*failed))
+    if relaxable:
+        fb.set_health(_mask(*failed), None, relax_mask=~_mask(*failed))
+    X = _fly(vehicle, fb, x0, 60.0, failed)
+    assert fb.phase == "hold" and fb.coupled_turns >= 1
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    k_rest = int(np.argmax(speed < 0.01))
+    assert speed[k_rest] < 0.01 and k_rest * DT < 40.0
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 2.0  # inside the 2.8 m model stop
+    assert np.max(speed[k_rest:]) < 0.01
