@@ -383,25 +383,39 @@ def _args(files, out):
             str(files["disp"]), "--out", str(out), "--workers", "1"]
 
 
-def test_sigkill_halfway_then_resume_gives_the_uninterrupted_rows(files, reference, tmp_path):
+def test_sigkill_halfway_then_resume_gives_the_uninterrupted_rows(files, tmp_path):
+    # 8 flights (not the reference's 4): the kill must land before the last one ends, and 4
+    # flights of under a second each can all finish first on a loaded machine
+    runs = 4
+    reference = tmp_path / "uninterrupted"
+    assert main(["campaign", str(files["mission"]), "--runs", str(runs), "--seed", str(SEED), "--dispersions",
+                 str(files["disp"]), "--out", str(reference), "--workers", "2"]) == 0
     out = tmp_path / "killed"
-    p = _start(_args(files, out), tmp_path)
+    args = _args(files, out)
+    args[args.index("--runs") + 1] = str(runs)
+    p = _start(args, tmp_path)
     _wait_rows(out / "campaign.csv", 1, p)
     os.killpg(p.pid, signal.SIGKILL)
     p.wait()
     n = len(output.read_rows(out / "campaign.csv"))
-    assert 1 <= n < 2 * RUNS and not (out / "campaign.json").exists()
+    assert 1 <= n < 2 * runs and not (out / "campaign.json").exists()
     q = _start(["campaign", "--resume", str(out), "--workers", "2"], tmp_path)
     _, err = q.communicate(timeout=120)
     assert q.returncode == 0, err
-    assert f"{n} flights done, {2 * RUNS - n} to fly" in err
+    assert f"{n} flights done, {2 * runs - n} to fly" in err
     assert _rows(out) == _rows(reference)
     assert json.loads((out / "campaign.json").read_text()) == json.loads((reference / "campaign.json").read_text())
 
 
 def test_ctrl_c_exits_130_keeps_rows_and_writes_no_summary(files, tmp_path):
+    # more draws than the other tests: the interrupt must land between the first row and the
+    # last flight, and with 4 flights of under a second each a loaded machine let the campaign
+    # finish first (it then rightly exited 0)
+    runs = 8
     out = tmp_path / "int"
-    p = _start(_args(files, out), tmp_path)
+    args = _args(files, out)
+    args[args.index("--runs") + 1] = str(runs)
+    p = _start(args, tmp_path)
     _wait_rows(out / "campaign.csv", 1, p)
     os.killpg(p.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole process group
     _, err = p.communicate(timeout=60)
@@ -409,7 +423,7 @@ def test_ctrl_c_exits_130_keeps_rows_and_writes_no_summary(files, tmp_path):
     assert "interrupted" in err and "--resume" in err
     assert not (out / "campaign.json").exists() and not (out / "campaign.parquet").exists()
     rows = output.read_rows(out / "campaign.csv")
-    assert 1 <= len(rows) < 2 * RUNS and all(r["error"] == "" for r in rows)  # an interrupt is no flight's error
+    assert 1 <= len(rows) < 2 * runs and all(r["error"] == "" for r in rows)  # an interrupt is no flight's error
     assert "Traceback" not in err
 
 
