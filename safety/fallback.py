@@ -91,6 +91,10 @@ DEAD_DELIVERED = 0.3  #: of the commanded velocity change, what a working brake 
 #: many times the braking model's turn time, plus COUPLED_TURN_EXTRA_STEPS, is given up for the
 #: force-priority brake
 COUPLED_TURN_TIME_FACTOR = 2.0
+COUPLED_REAIM_SPEED_MPS = 0.1  #: [m/s] above this a coupled turn's target follows the velocity
+#: a coupled turn ends when the speed exceeds this factor of its speed at the start plus the slack
+COUPLED_SPEED_GROWTH = 1.25
+COUPLED_SPEED_SLACK_MPS = 0.02
 MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled force-priority brake)
 COUPLED_TURN_EXTRA_STEPS = 50
 _PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
@@ -162,6 +166,12 @@ class StopAndHold:
         self._relax = r & ~h & ~s
         self._cols = np.flatnonzero(h)
         self._stuck_wrench = self.M[:, s] @ self.f_max[s]
+        if s.any() and getattr(self, "_coupled", False) and self.phase == "turn":
+            # a thruster stuck on was named during a coupled turn (the turn was planned without
+            # its wrench): end the turn, brake with the compensation
+            self.phase = "brake"
+            self._coupled = False
+            self.coupled_aborts += 1
         self._speeds: list[float] = []
         self._brake_speeds: list[float] = []
         self._cmd_window = []
@@ -179,9 +189,11 @@ class StopAndHold:
         self.coupled_turns = 0  #: turns made with coupled thrusters (no clean turn could help)
         self._coupled = False  # the current turn is one of them
         self.coupled_timeouts = 0  #: coupled turns given up (not converged in time)
+        self.coupled_aborts = 0  #: coupled turns ended because their force kept raising the speed
         self._want_coupled = False
         self._forced_at_stall = -1
         self._coupled_dir = np.zeros(3)
+        self._coupled_v0 = 0.0
         self._turn_steps = 0
         self._turn_limit = 0
 
@@ -241,7 +253,7 @@ class StopAndHold:
                    and b[0] - b[-1] < GUARD_STALL_DECEL_MPS2 * GUARD_STALL_STEPS * self.dt)
         if stalled and self._set_aside_dead():
             return
-        if (stalled and self.phase == "brake" and self.forced_steps > self._forced_at_stall
+        if (stalled and self.phase == "brake" and not self.stuck_on.any() and self.forced_steps > self._forced_at_stall
                 and self.coupled_turns < MAX_COUPLED_TURNS
                 and capability(self.vehicle, self.healthy, self.stuck_on).coupled_alpha > 0):
             # before taking back what an estimate left out: a stalled force-priority brake turns
@@ -259,7 +271,16 @@ class StopAndHold:
         rising = len(s) > GUARD_STEPS and bool(np.all(np.diff(s) > GUARD_RISE_MPS2 * self.dt))
         fast = speed > HOLD_SPEED_MPS + 1.5 * margins.FALLBACK_APPROACH_SPEED_MPS
         if self._coupled and self.phase == "turn" and not stalled:
-            return  # a coupled turn has its own time limit (its force may raise the speed a while)
+            # A coupled turn's own force may raise the speed for a while (the guard's ten rising
+            # steps would take the estimate back in the middle of every turn); it has its own
+            # time limit, and it ends when the speed grows past what its start can explain (a
+            # stuck-on thruster nobody named, say): then brake, and the guard judges as before.
+            if speed > COUPLED_SPEED_GROWTH * self._coupled_v0 + COUPLED_SPEED_SLACK_MPS:
+                self.phase = "brake"
+                self._coupled = False
+                self.coupled_aborts += 1
+                self._speeds.clear()
+            return
         if stalled or (rising and (self.phase in ("brake", "turn") or fast)):
             h = (self.healthy | self._relax) & ~self.stuck_on
             self.guard_trips += 1
@@ -304,8 +325,9 @@ class StopAndHold:
         elif self._want_coupled:
             self._want_coupled = False
             self._start(x, q, speed, coupled=True)
-        if self.phase == "turn" and self._coupled and speed >= HOLD_SPEED_MPS:
+        if self.phase == "turn" and self._coupled and speed >= COUPLED_REAIM_SPEED_MPS:
             # re-aimed every step: the turn's own force moves the velocity it turns against
+            # (not when slow: the target would chase the small velocity's every change)
             self.q_ref = self._coupled_target(q, v / speed)
         if self.phase == "turn":
             err = quat_error(q, self.q_ref)
@@ -406,6 +428,7 @@ class StopAndHold:
                 self._turn_alpha = float(bc.turn_alpha)
                 self.phase = "turn"
                 self._coupled = True
+                self._coupled_v0 = float(speed)
                 # the model's turn time is for a half turn at the coupled acceleration; a turn
                 # the thrusters left cannot finish (the needed torque sign is gone about its
                 # axis, or the velocity keeps moving the target) gives up after this
@@ -416,7 +439,7 @@ class StopAndHold:
             self.phase = "brake"
             return
         b = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0, axis_turns=True)
-        if b.strategy == "none":
+        if b.strategy == "none" and not self.stuck_on.any():
             self._start(x, q, speed, coupled=True)
             return
         if b.strategy == "turn_first":
