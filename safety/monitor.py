@@ -631,6 +631,17 @@ class Monitor:
         healthy = self.healthy_mask
         for i in self._guard_restored:  # the runaway guard took these back: they stay in use
             healthy[i] = healthy[i] or (relax[i] and not self.stuck_on_mask[i])
+        if any(kind == "on" for kind in self.suspected.values()):
+            # The monitor's own isolation names a thruster stuck on: what the controller believes
+            # failed was formed without knowing that, and its typical error is exactly the
+            # canceller of the stuck-on thruster named off (campaign seed 2027, row 8: 0 and 9
+            # stuck on at 5.8 s, the controller named 2 and 11 off one step later, and the
+            # fallback, without them, could not cancel the stuck wrench and drifted 0.31 m into
+            # the module). The fallback gets those thrusters back; the isolator's own suspicions
+            # and the health known before the flight or at a resume still hold.
+            for i in self.believed_failed:
+                if self._base_healthy[i] and i not in self.suspected and i not in self.known:
+                    healthy[i] = True
         self.fallback.set_health(healthy, self.stuck_on_mask, relax_mask=relax)
         self._guard_seen = self.fallback.guard_trips
 

@@ -116,3 +116,21 @@ def test_the_fallback_stops_with_a_coupled_turn_where_its_brake_stalled(vehicle,
     assert speed[k_rest] < 0.01 and k_rest * DT < 40.0
     assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 2.0  # inside the 2.8 m model stop
     assert np.max(speed[k_rest:]) < 0.01
+
+
+def test_a_stuck_on_named_by_the_monitor_gives_the_fallback_the_thrusters_the_controller_dropped(vehicle, far_ball):
+    """Campaign seed 2027 (1030 draws), row 8: 0 and 9 stuck on at 5.8 s; one step later the
+    controller believed their cancellers 2 and 11 off. The monitor's isolator named 0 and 9 on,
+    but the fallback kept 2 and 11 out, could not cancel the stuck wrench and drifted 0.31 m into
+    the module. With a stuck-on thruster named by the monitor, the controller's beliefs no longer
+    take thrusters from the fallback (its own suspicions still do)."""
+    mon = Monitor(far_ball, vehicle, DT, check_deadline=False)
+    mon.believed_failed = frozenset({2, 11, 5})
+    mon.suspected = {3: "off"}
+    mon._update_fallback_health()
+    assert not mon.fallback.healthy[[2, 11, 5, 3]].any()  # no stuck-on named: the beliefs hold
+    mon.suspected = {0: "on", 9: "on", 3: "off"}
+    mon._update_fallback_health()
+    fb = mon.fallback
+    assert fb.healthy[[2, 11, 5]].all() and fb.stuck_on[[0, 9]].all()
+    assert not fb.healthy[[0, 9, 3]].any()
