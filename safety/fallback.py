@@ -64,7 +64,7 @@ from qpmpc.rotation import quat_error, quat_exp, quat_mul, quat_to_rot
 from qpmpc.vehicle import Vehicle
 
 from . import margins
-from .reach import braking, capability, health_masks, max_deceleration
+from .reach import _any_normal, braking, capability, health_masks, max_deceleration
 
 HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
 TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
@@ -91,12 +91,12 @@ DEAD_DELIVERED = 0.3  #: of the commanded velocity change, what a working brake 
 #: many times the braking model's turn time, plus COUPLED_TURN_EXTRA_STEPS, is given up for the
 #: force-priority brake
 COUPLED_TURN_TIME_FACTOR = 2.0
+COUPLED_TURN_EXTRA_STEPS = 50
 COUPLED_REAIM_SPEED_MPS = 0.1  #: [m/s] above this a coupled turn's target follows the velocity
 #: a coupled turn ends when the speed exceeds this factor of its speed at the start plus the slack
 COUPLED_SPEED_GROWTH = 1.25
 COUPLED_SPEED_SLACK_MPS = 0.02
 MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled force-priority brake)
-COUPLED_TURN_EXTRA_STEPS = 50
 _PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
 _REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
 _F_SCALE = 1.0  # [N] normalizer of force rows
@@ -146,6 +146,7 @@ class StopAndHold:
         self.dead = np.zeros(vehicle.n_thrusters, dtype=bool)  #: set aside by a stalled brake (kept)
         self.dead_trips = 0  #: times a stalled brake set commanded thrusters aside
         self._cmd_window: list[np.ndarray] = []
+        self.phase, self._coupled = "idle", False  # (reset() below sets every reference)
         self.set_health(healthy_mask, stuck_on_mask)
         self.reset()
 
@@ -166,7 +167,7 @@ class StopAndHold:
         self._relax = r & ~h & ~s
         self._cols = np.flatnonzero(h)
         self._stuck_wrench = self.M[:, s] @ self.f_max[s]
-        if s.any() and getattr(self, "_coupled", False) and self.phase == "turn":
+        if s.any() and self._coupled and self.phase == "turn":
             # a thruster stuck on was named during a coupled turn (the turn was planned without
             # its wrench): end the turn, brake with the compensation
             self.phase = "brake"
@@ -355,7 +356,7 @@ class StopAndHold:
                 # a coupled turn's torque comes with force: ask for braking force at the low
                 # weight, so what force there is goes against the velocity where it can
                 F_turn = R.T @ (-m * min(cap.best[1], speed / self.dt) * (v / speed))
-            # about a clean axis: torque without force
+            # about a clean axis: torque without force; torque first either way
             return self.allocate(np.concatenate([F_turn, self._turn_torque(q, w)]), force_first=False)
         if self.phase == "brake":
             vhat = v / speed
@@ -454,16 +455,15 @@ class StopAndHold:
         against ``vhat`` (S)."""
         D = self._coupled_dir
         d_B = -(quat_to_rot(q).T @ vhat)
+        ang = math.acos(min(max(float(D @ d_B), -1.0), 1.0))
         axis = np.cross(D, d_B)
         n = float(np.linalg.norm(axis))
-        ang = math.acos(min(max(float(D @ d_B), -1.0), 1.0))
-        if n < 1e-12:
-            if ang < 1e-6:
-                return q.copy()
-            axis, n = (np.cross(D, [1.0, 0.0, 0.0]) if abs(D[0]) < 0.9 else np.cross(D, [0.0, 1.0, 0.0])), 1.0
-            axis = axis / np.linalg.norm(axis)
-        else:
+        if n > 1e-12:
             axis = axis / n
+        elif ang < 1e-6:
+            return q.copy()  # already there
+        else:
+            axis = _any_normal(D)  # opposite: any axis normal to D
         return quat_mul(q, quat_exp(ang * axis))
 
     def _latch_hold(self, r: np.ndarray) -> None:
