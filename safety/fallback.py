@@ -64,7 +64,7 @@ from qpmpc.rotation import quat_error, quat_exp, quat_mul, quat_to_rot
 from qpmpc.vehicle import Vehicle
 
 from . import margins
-from .reach import _any_normal, braking, capability, health_masks, max_deceleration
+from .reach import _any_normal, braking, capability, health_masks, max_deceleration, turn_time
 
 HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
 TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
@@ -101,6 +101,12 @@ _PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocati
 _REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
 _F_SCALE = 1.0  # [N] normalizer of force rows
 _TAU_SCALE = 0.12  # [N m] normalizer of torque rows
+
+
+def _has_coupled_turn(cap) -> bool:
+    """A turn with coupled thrusters exists: torque of both signs about every axis, or about two
+    principal axes (an axis-pair turn), and some zero-torque force to brake with after it."""
+    return cap.best[1] > 0 and (cap.coupled_alpha > 0 or len(cap.torque_axes) == 2)
 
 
 class StopAndHold:
@@ -147,6 +153,8 @@ class StopAndHold:
         self.dead_trips = 0  #: times a stalled brake set commanded thrusters aside
         self._cmd_window: list[np.ndarray] = []
         self.phase, self._coupled = "idle", False  # (reset() below sets every reference)
+        self.healthy = np.ones(vehicle.n_thrusters, dtype=bool)
+        self.stuck_on = np.zeros(vehicle.n_thrusters, dtype=bool)
         self.set_health(healthy_mask, stuck_on_mask)
         self.reset()
 
@@ -163,6 +171,7 @@ class StopAndHold:
         h, s = health_masks(self.vehicle, healthy_mask, stuck_on_mask)
         _, r = health_masks(self.vehicle, None, relax_mask)
         h = h & ~self.dead  # what a stalled brake showed gives nothing stays aside
+        changed = not np.array_equal(h, self.healthy) or not np.array_equal(s, self.stuck_on)
         self.healthy, self.stuck_on = h, s
         self._relax = r & ~h & ~s
         self._cols = np.flatnonzero(h)
@@ -172,7 +181,15 @@ class StopAndHold:
             # its wrench): end the turn, brake with the compensation
             self.phase = "brake"
             self._coupled = False
+            self._pair_next, self._pair_free = None, None
             self.coupled_aborts += 1
+        elif changed and self._coupled and self.phase == "turn":
+            # a thruster named off during a coupled turn: the turn it planned may need it (a
+            # turn about all three axes becomes one about two, which it never finishes: campaign
+            # seed 2027, row 984): start anew with what is left
+            self.phase = "idle"
+            self._coupled = False
+            self._pair_next, self._pair_free = None, None
         self._speeds: list[float] = []
         self._brake_speeds: list[float] = []
         self._cmd_window = []
@@ -197,6 +214,9 @@ class StopAndHold:
         self._coupled_v0 = 0.0
         self._turn_steps = 0
         self._turn_limit = 0
+        self._pair_next: tuple | None = None  # the second leg (axis, angle, alpha) of an axis-pair turn
+        self._pair_leg2 = False  # the current turn is the second leg of one
+        self._pair_free: int | None = None  # its third axis (no torque of both signs about it)
 
     # ---- control ----------------------------------------------------------------------------------
     def step(self, x) -> np.ndarray:
@@ -256,7 +276,7 @@ class StopAndHold:
             return
         if (stalled and self.phase == "brake" and not self.stuck_on.any() and self.forced_steps > self._forced_at_stall
                 and self.coupled_turns < MAX_COUPLED_TURNS
-                and capability(self.vehicle, self.healthy, self.stuck_on).coupled_alpha > 0):
+                and _has_coupled_turn(capability(self.vehicle, self.healthy, self.stuck_on))):
             # before taking back what an estimate left out: a stalled force-priority brake turns
             # with coupled thrusters first (a wrong estimate that leaves no coupled turn either
             # goes to the relaxing below at once)
@@ -279,6 +299,7 @@ class StopAndHold:
             if speed > COUPLED_SPEED_GROWTH * self._coupled_v0 + COUPLED_SPEED_SLACK_MPS:
                 self.phase = "brake"
                 self._coupled = False
+                self._pair_next, self._pair_free = None, None
                 self.coupled_aborts += 1
                 self._speeds.clear()
             return
@@ -325,18 +346,29 @@ class StopAndHold:
             self._start(x, q, speed)
         elif self._want_coupled:
             self._want_coupled = False
-            self._start(x, q, speed, coupled=True)
-        if self.phase == "turn" and self._coupled and speed >= COUPLED_REAIM_SPEED_MPS:
+            self._start(x, q, speed, coupled=True, pair=True)
+        if self.phase == "turn" and self._coupled and self._pair_next is None and not self._pair_leg2 \
+                and speed >= COUPLED_REAIM_SPEED_MPS:
             # re-aimed every step: the turn's own force moves the velocity it turns against
             # (not when slow: the target would chase the small velocity's every change)
             self.q_ref = self._coupled_target(q, v / speed)
         if self.phase == "turn":
             err = quat_error(q, self.q_ref)
             self._turn_steps += 1
-            if np.linalg.norm(err) < TURN_DONE_RAD and np.linalg.norm(w) < TURN_DONE_RATE_RADPS:
-                self.phase = "brake"
+            err_t, w_t = err, w
+            if self._pair_free is not None:
+                # an axis-pair turn: nothing can turn the body about the third axis (torque of one
+                # sign at most), so neither its error nor its rate is this turn's to remove
+                keep = np.arange(3) != self._pair_free
+                err_t, w_t = err[keep], w[keep]
+            if np.linalg.norm(err_t) < TURN_DONE_RAD and np.linalg.norm(w_t) < TURN_DONE_RATE_RADPS:
+                if self._pair_next is not None:
+                    self._second_leg(q, v, speed)
+                else:
+                    self.phase = "brake"
             elif self._coupled and self._turn_steps > self._turn_limit:
                 self.phase = "brake"  # a coupled turn that does not converge: brake as before
+                self._pair_next, self._pair_free = None, None
                 self.coupled_timeouts += 1
         if self.phase == "brake" and speed < HOLD_SPEED_MPS:
             self._latch_hold(r)
@@ -352,10 +384,13 @@ class StopAndHold:
             tau = -self.kw * (self.J @ w)
         if self.phase == "turn":
             F_turn = np.zeros(3)
-            if self._coupled and speed > 0:
+            if self._coupled and speed > 0 and self._pair_free is None:
                 # a coupled turn's torque comes with force: ask for braking force at the low
                 # weight, so what force there is goes against the velocity where it can
                 F_turn = R.T @ (-m * min(cap.best[1], speed / self.dt) * (v / speed))
+            # (not in an axis-pair turn: its few push directions are mostly across the velocity
+            # while it turns, and that force turned the velocity with the body: campaign seed
+            # 2027, row 394, 8, 9, 11 off, each turn took off only a third of the speed)
             # about a clean axis: torque without force; torque first either way
             return self.allocate(np.concatenate([F_turn, self._turn_torque(q, w)]), force_first=False)
         if self.phase == "brake":
@@ -397,20 +432,32 @@ class StopAndHold:
     def _turn_torque(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Body torque of the turn: rate-capped deceleration profile toward ``q_ref`` (module notes)."""
         dth = quat_error(q, self.q_ref)
+        if self._pair_free is not None:
+            dth[self._pair_free] = 0.0  # (see below)
         ang = float(np.linalg.norm(dth))
         if self._turn_alpha <= 0:  # no plan figure: the attitude PD
             return self.J @ (-self.kq * dth - self.kw * w) + np.cross(w, self.J @ w)
         w_des = np.zeros(3)
         if ang > 1e-12:
-            rate = min(margins.FALLBACK_MAX_RATE_RADPS, math.sqrt(2.0 * TURN_ALPHA_FRACTION * self._turn_alpha * ang),
+            cap_rate = margins.FALLBACK_PAIR_MAX_RATE_RADPS if self._pair_free is not None else margins.FALLBACK_MAX_RATE_RADPS
+            rate = min(cap_rate, math.sqrt(2.0 * TURN_ALPHA_FRACTION * self._turn_alpha * ang),
                        ang / (3.0 * self.dt))
             w_des = -dth / ang * rate
+        if self._pair_free is not None:
+            # an axis-pair turn: about the third axis only damp the rate (torque of one sign
+            # there: a PD on its error would pump a rotation up that nothing can stop)
+            c = self._pair_free
+            w_des[c] = 0.0
+            tau = self.J @ ((w_des - w) / (2.0 * self.dt)) + np.cross(w, self.J @ w)
+            tau[c] = -self.J[c, c] * w[c] / (2.0 * self.dt)
+            return tau
         return self.J @ ((w_des - w) / (2.0 * self.dt)) + np.cross(w, self.J @ w)
 
-    def _start(self, x: np.ndarray, q: np.ndarray, speed: float, coupled: bool = False) -> None:
+    def _start(self, x: np.ndarray, q: np.ndarray, speed: float, coupled: bool = False, pair: bool = False) -> None:
         self.q_ref = q.copy()
         self._turn_alpha = 0.0
         self._coupled = False
+        self._pair_next, self._pair_leg2, self._pair_free = None, False, None
         if speed < HOLD_SPEED_MPS:
             self._latch_hold(x[0:3])
             return
@@ -422,7 +469,7 @@ class StopAndHold:
             # coupled thrusters (torque of both signs, with some net force) until the best
             # zero-torque direction points against v, then brake along it.
             bc = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0,
-                         coupled_turns=True)
+                         coupled_turns=True, pair_turns=pair)
             if bc.strategy == "coupled_turn":
                 self._coupled_dir = np.array(bc.body_direction, dtype=float)
                 self.q_ref = self._coupled_target(q, x[7:10] / speed)
@@ -435,6 +482,22 @@ class StopAndHold:
                 # axis, or the velocity keeps moving the target) gives up after this
                 self._turn_steps = 0
                 self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * bc.turn_time / self.dt) + COUPLED_TURN_EXTRA_STEPS
+                self.coupled_turns += 1
+                return
+            if bc.strategy == "axis_pair_turn" and pair:
+                # torque of both signs about two principal axes only: turn about the first, then
+                # about the second (re-aimed at the velocity then), then brake along the direction
+                self._coupled_dir = np.array(bc.body_direction, dtype=float)
+                self.q_ref = quat_mul(q, quat_exp(bc.turn_angle * bc.turn_axis))
+                self._turn_alpha = float(bc.turn_alpha)
+                self._pair_next = (np.array(bc.turn_axis2, dtype=float), float(bc.turn_angle2), float(bc.turn_alpha2))
+                self._pair_leg2 = False
+                self._pair_free = 3 - int(np.argmax(np.abs(bc.turn_axis))) - int(np.argmax(np.abs(bc.turn_axis2)))
+                self.phase = "turn"
+                self._coupled = True
+                self._coupled_v0 = float(speed)
+                self._turn_steps = 0
+                self._turn_limit = self._leg_limit(bc.turn_angle, float(np.linalg.norm(x[10:13])), bc.turn_alpha)
                 self.coupled_turns += 1
                 return
             self.phase = "brake"
@@ -465,6 +528,30 @@ class StopAndHold:
         else:
             axis = _any_normal(D)  # opposite: any axis normal to D
         return quat_mul(q, quat_exp(ang * axis))
+
+    def _leg_limit(self, angle: float, w: float, alpha: float) -> int:
+        """Steps after which a coupled turn (leg) that has not converged is given up."""
+        t = turn_time(abs(float(angle)), w, max(float(alpha), 1e-9), margins.FALLBACK_PAIR_MAX_RATE_RADPS)
+        return int(COUPLED_TURN_TIME_FACTOR * t / self.dt) + COUPLED_TURN_EXTRA_STEPS
+
+    def _second_leg(self, q: np.ndarray, v: np.ndarray, speed: float) -> None:
+        """The first leg of an axis-pair turn is done: turn about the second axis by the angle
+        that brings the push direction closest to ``-v`` now (the first leg's coupled forces
+        moved the velocity), ``argmax_t (Rot(u, t) D) . d_B`` in closed form."""
+        u, angle, alpha = self._pair_next
+        self._pair_next = None
+        if speed >= HOLD_SPEED_MPS:
+            d = -(quat_to_rot(q).T @ (v / speed))
+            D = self._coupled_dir
+            a = float(D @ d) - float(u @ D) * float(u @ d)
+            b = float(np.cross(u, D) @ d)
+            if math.hypot(a, b) > 1e-9:
+                angle = math.atan2(b, a)
+        self.q_ref = quat_mul(q, quat_exp(angle * u))
+        self._turn_alpha = alpha
+        self._pair_leg2 = True
+        self._turn_steps = 0
+        self._turn_limit = self._leg_limit(angle, 0.0, alpha)
 
     def _latch_hold(self, r: np.ndarray) -> None:
         self.phase = "hold"

@@ -142,6 +142,13 @@ FALLBACK_APPROACH_SPEED_MPS = 0.05
 #: in ~4 s with the default vehicle's couples (0.12 N m on ~0.2 kg m^2), which is what lets it stop
 #: inside a 1 m tube after losing the thrusters that push against its velocity.
 FALLBACK_MAX_RATE_RADPS = 0.5
+#: [rad/s] the same for an axis-pair turn (torque of both signs about two principal axes only,
+#: with net force: a couple about such an axis pushes too, so a rate costs translation: spinning
+#: a ~0.2 kg m^2 body up to w on a 0.12 m arm pushes ~J w / 0.12 N s, 0.03 m/s of a 10 kg
+#: vehicle's speed at 0.2 rad/s, 0.077 m/s at 0.5). On the RK4 replays of campaign seed 2027
+#: rows 394 and 802 (8, 9, 11 and 3, 8, 9, 11 off) 0.2, 0.35 and 0.5 rad/s all come to rest
+#: within 12 to 15 s; 0.2 travels the least in row 802 (1.02 m against 1.24 m at 0.35).
+FALLBACK_PAIR_MAX_RATE_RADPS = 0.2
 
 # ---- propellant: bingo -----------------------------------------------------------------------
 # The monitor counts the propellant the vehicle used from the commands it sent (plus the force of

@@ -489,8 +489,11 @@ class Braking:
     Attributes:
         speed: |v| [m/s].
         direction: unit velocity direction in S (zeros at rest).
-        strategy: ``"at_rest"``, ``"straight"`` (brake in the current attitude), ``"turn_first"``
-            or ``"none"`` (no deceleration available: it cannot stop).
+        strategy: ``"at_rest"``, ``"straight"`` (brake in the current attitude), ``"turn_first"``,
+            ``"coupled_turn"`` (a turn with coupled thrusters about any axis first),
+            ``"axis_pair_turn"`` (two turns with coupled thrusters about two principal axes
+            first, when only two axes have torque of both signs) or ``"none"`` (no deceleration
+            available: it cannot stop).
         decel: deceleration used [m/s^2] (after ``REACH_DECEL_FACTOR``).
         brake_distance: ``|v|^2 / (2 decel)`` [m].
         latency_distance: ``|v| t_lat`` [m].
@@ -501,6 +504,10 @@ class Braking:
             ``q * Exp(turn_angle * turn_axis)``, which brings ``body_direction`` onto the
             direction the current attitude has for ``-v``.
         turn_alpha: the angular acceleration [rad/s^2] the turn time assumes (0 without a turn).
+        turn_axis2, turn_angle2, turn_alpha2: the second leg of an ``"axis_pair_turn"`` (zeros
+            otherwise): after the first leg the attitude is turned on by ``Exp(turn_angle2 *
+            turn_axis2)`` (a body axis again), so that the new attitude is ``q * Exp(turn_angle *
+            turn_axis) * Exp(turn_angle2 * turn_axis2)``; ``turn_time`` covers both legs.
     """
 
     speed: float
@@ -516,6 +523,9 @@ class Braking:
     body_direction: np.ndarray
     turn_axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
     turn_alpha: float = 0.0
+    turn_axis2: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    turn_angle2: float = 0.0
+    turn_alpha2: float = 0.0
 
     def path(self, r, *, horizon: float = margins.UNSTOPPABLE_HORIZON_S) -> np.ndarray:
         """Centre positions ``(2, 3)`` of the straight braking path from ``r`` (S) [m]; when it
@@ -540,7 +550,8 @@ def turn_time(angle, w, alpha, rate_max: float = margins.FALLBACK_MAX_RATE_RADPS
 
 def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
             decel_factor: float = margins.REACH_DECEL_FACTOR, allow_turn: bool = True,
-            axis_turns: bool = False, coupled_turns: bool = False, rate_limit: float | None = None) -> Braking:
+            axis_turns: bool = False, coupled_turns: bool = False, pair_turns: bool = False,
+            rate_limit: float | None = None) -> Braking:
     """The shortest of the straight and turn-first stops from state ``x`` (see module notes).
 
     Args:
@@ -558,6 +569,14 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
             recovery certification used for its degraded speed limit (the monitor judges a
             resumed flight with it). ``rate_limit``: the body rate [rad/s] such a turn first
             stops (default the current rate).
+        pair_turns: with ``coupled_turns``, and torque of both signs about two principal axes
+            only (``coupled_alpha`` 0), the ``"axis_pair_turn"`` of :func:`axis_pair_turn`
+            instead: two such axes still reach every attitude (:func:`can_stop`). For the
+            fallback's plan after a stalled brake, not for the monitor's verdicts: that stop is
+            slow (legs of up to pi at ``FALLBACK_PAIR_MAX_RATE_RADPS``) and the fallback tries
+            it only after its brake stalled, so the monitor keeps calling such a state
+            ``no_stop`` and hands over at once (campaign seed 2027, row 236: judged by the pair
+            model, it flew on 10 s longer and left the tube by 3.5 m).
 
     Raises:
         ValueError: non-finite state, or ``latency < 0``, or ``decel_factor`` not in (0, 1].
@@ -623,9 +642,99 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
         axis = np.cross(D, d_B)
         axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-12 else _any_normal(D)
         return option("coupled_turn", cap.best[1] * decel_factor, math.pi, t_turn, D, axis, cap.coupled_alpha)
+    if best is None and coupled_turns and pair_turns and cap.coupled_alpha == 0 and len(cap.torque_axes) == 2 \
+            and cap.best[1] > 0:
+        w0 = w if rate_limit is None else max(w, float(rate_limit))
+        pair = axis_pair_turn(cap, d_B, w0, decel_factor, speed, lat)
+        if pair is not None:
+            return pair._replace_speed(speed, vhat)
     if best is None:
         return Braking(speed, vhat, "none", 0.0, math.inf, lat, 0.0, 0.0, 0.0, math.inf, d_B, zero)
     return best
+
+
+@dataclass(frozen=True)
+class _PairPlan:
+    decel: float
+    t_turn: float
+    D: np.ndarray
+    legs: tuple  # ((axis, angle, alpha), (axis, angle, alpha))
+    lat: float
+
+    def _replace_speed(self, speed: float, vhat: np.ndarray) -> Braking:
+        (e1, a1, al1), (e2, a2, al2) = self.legs
+        bd = float(speed * speed / (2 * self.decel))
+        return Braking(speed, vhat, "axis_pair_turn", float(self.decel), bd, self.lat, float(a1), float(self.t_turn),
+                       float(speed * self.t_turn), float(self.lat + speed * self.t_turn + bd), np.array(self.D, float),
+                       np.array(e1, float), float(al1), np.array(e2, float), float(a2), float(al2))
+
+
+def axis_alpha(cap: Capability, i: int) -> float:
+    """Angular acceleration [rad/s^2] assumed for a rest-to-rest turn about principal body axis
+    ``i`` with coupled thrusters: the smaller of the two torque supports about it (forces
+    allowed) over the largest principal inertia; 0 without torque of both signs about it."""
+    if i not in cap.torque_axes:
+        return 0.0
+    return float(min(cap.torque_support[i], cap.torque_support[i + 3]) / cap.j_max)
+
+
+def axis_pair_turn(cap: Capability, d_B, w: float, decel_factor: float, speed: float, lat: float):
+    """The stop by two turns about the two principal body axes with torque of both signs
+    (``cap.torque_axes``, exactly two; coupled thrusters allowed), then braking along a table
+    direction ``D`` with zero-torque deceleration. Two perpendicular axes ``e`` (first) and ``u``
+    (second) bring ``D`` onto ``d_B`` when ``Rot(e, t1) Rot(u, t2) D = d_B``: ``t2`` solves
+    ``(Rot(u, t2) D) . e = d_B . e`` (two roots, when ``|d_B . e|`` is within the circle ``D``
+    sweeps about ``u``), ``t1`` is then the angle about ``e`` between the projections. Every
+    table direction, both orders and both roots are tried; the shortest stop (latency, both
+    rest-to-rest turns at :func:`axis_alpha` and ``FALLBACK_PAIR_MAX_RATE_RADPS``, coasting at the
+    current speed, the first also
+    stopping the rate ``w``, then ``speed^2 / (2 decel)``) is returned as a ``_PairPlan`` (see
+    :func:`braking`), or ``None`` when no direction can be brought onto ``d_B``. As for the
+    ``"coupled_turn"``, the translation the coupled forces give during the turns is not in the
+    model: the monitor keeps judging the flight."""
+    if len(cap.torque_axes) != 2:
+        return None
+    d_B = np.asarray(d_B, dtype=float)
+    ok = cap.accel > 0
+    if not ok.any():
+        return None
+    Ds = cap.directions[ok]
+    acc = cap.accel[ok] * decel_factor
+    best = None
+    for first, second in (cap.torque_axes, cap.torque_axes[::-1]):
+        e, u = np.eye(3)[first], np.eye(3)[second]
+        al_e, al_u = axis_alpha(cap, first), axis_alpha(cap, second)
+        if not (al_e > 0 and al_u > 0):
+            continue
+        A = Ds @ e
+        B = np.cross(u, Ds) @ e
+        c = float(d_B @ e)
+        Rn = np.hypot(A, B)
+        feasible = Rn >= abs(c) - 1e-12
+        if not feasible.any():
+            continue
+        base = np.arctan2(B, A)
+        delta = np.arccos(np.clip(c / np.where(Rn > 1e-12, Rn, 1.0), -1.0, 1.0))
+        for sgn in (1.0, -1.0):
+            t2 = _wrap(base + sgn * delta)
+            cos2, sin2 = np.cos(t2)[:, None], np.sin(t2)[:, None]
+            D2 = Ds * cos2 + np.cross(u, Ds) * sin2 + np.outer(Ds @ u, u) * (1 - cos2)
+            p = D2 - np.outer(D2 @ e, e)
+            s_ = d_B - e * c
+            t1 = np.arctan2(np.cross(p, s_) @ e, p @ s_)
+            rmax = margins.FALLBACK_PAIR_MAX_RATE_RADPS
+            tt = turn_time(np.abs(t1), w, al_e, rmax) + turn_time(np.abs(t2), 0.0, al_u, rmax)
+            total = np.where(feasible, lat + speed * tt + speed * speed / (2 * acc), np.inf)
+            k = int(np.argmin(total))
+            if math.isfinite(total[k]) and (best is None or total[k] < best[0]):
+                best = (float(total[k]), _PairPlan(float(acc[k]), float(tt[k]), Ds[k].copy(),
+                                                   ((e, float(t1[k]), al_e), (u, float(t2[k]), al_u)), float(lat)))
+    return None if best is None else best[1]
+
+
+def _wrap(a):
+    """Angles wrapped to ``(-pi, pi]``."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
 
 
 def _rotate(v: np.ndarray, e: np.ndarray, phi: float) -> np.ndarray:

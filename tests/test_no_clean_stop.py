@@ -134,3 +134,92 @@ def test_a_stuck_on_named_by_the_monitor_gives_the_fallback_the_thrusters_the_co
     fb = mon.fallback
     assert fb.healthy[[2, 11, 5]].all() and fb.stuck_on[[0, 9]].all()
     assert not fb.healthy[[0, 9, 3]].any()
+
+
+# ---- two torque axes: the axis-pair turn ---------------------------------------------------------
+# Campaign seed 2027 (1030 draws) rows 802 (3, 8, 9, 11 off), 984 (0, 3, 4, 8) and 1462 (3, 4, 7,
+# 10): torque of both signs about two principal axes only, so the coupled turn about any axis
+# (``coupled_alpha``) did not exist. The monitor saw ``no_stop`` and handed over; the fallback's
+# force-priority brake stalled, its guard took a right estimate back, and 802 collided while 984
+# and 1462 entered a keep-out. Two perpendicular axes still reach every attitude.
+
+PAIR_CASES = [((3, 8, 9, 11), (1, 2)), ((0, 3, 4, 8), (0, 2)), ((3, 4, 7, 10), (0, 1))]
+
+
+@pytest.mark.parametrize("failed,axes", PAIR_CASES)
+def test_two_torque_axes_give_an_axis_pair_stop_that_points_the_push_against_v(vehicle, failed, axes):
+    from qpmpc.rotation import quat_mul, quat_to_rot
+    from safety.reach import capability
+
+    h = _mask(*failed)
+    cap = capability(vehicle, h, None)
+    assert cap.torque_axes == axes and cap.coupled_alpha == 0.0
+    rng = np.random.default_rng(7)
+    for _ in range(50):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        v = rng.normal(size=3)
+        v *= 0.2 / np.linalg.norm(v)
+        x = _state([0.0, 0.0, 0.0], v, q)
+        assert braking(vehicle, x, DT, h, None, axis_turns=True).strategy == "none"
+        assert braking(vehicle, x, DT, h, None, coupled_turns=True).strategy == "none"  # the monitor's model
+        b = braking(vehicle, x, DT, h, None, coupled_turns=True, pair_turns=True)
+        assert b.strategy == "axis_pair_turn" and np.isfinite(b.distance)
+        # both legs about the two torque axes, in either order
+        i1, i2 = int(np.argmax(np.abs(b.turn_axis))), int(np.argmax(np.abs(b.turn_axis2)))
+        assert {i1, i2} == set(axes)
+        assert np.allclose(np.abs(b.turn_axis), np.eye(3)[i1]) and np.allclose(np.abs(b.turn_axis2), np.eye(3)[i2])
+        q2 = quat_mul(quat_mul(q, quat_exp(b.turn_angle * b.turn_axis)), quat_exp(b.turn_angle2 * b.turn_axis2))
+        assert np.allclose(quat_to_rot(q2) @ b.body_direction, -v / 0.2, atol=1e-9)
+        # and that direction really has zero-torque deceleration
+        assert b.decel > 0 and b.distance > b.speed * b.turn_time
+
+
+def test_a_stalled_brake_with_two_torque_axes_turns_about_them_instead_of_taking_the_estimate_back(vehicle):
+    """Row 802's hand-over state (MuJoCo replay at t = 45.5 s): 3, 8, 9, 11 off, 0.26 m/s, the
+    controller believing 3, 8, 11 (passed as relaxable), 9 named 2.2 s later. The force-priority
+    brake slows the vehicle to 0.07 m/s and stalls. Before, the guard took the right estimate back,
+    the dead-thruster rule set only 8 and 9 aside again and a clean turn planned with 3 and 11
+    never converged: 6.2 m of travel and still at 0.11 m/s after 60 s (the campaign flight
+    collided). Now the stall starts an axis-pair turn, with no braking force asked for while it
+    turns (that force turned the velocity with the body, row 394)."""
+    failed, believed = (3, 8, 9, 11), (3, 8, 11)
+    q = np.array([0.25108376, -0.275587946, 0.657201832, 0.655052656])
+    x0 = _state([-3.09645982, -2.51108335, -2.34720737], [-0.251361196, 0.0740796074, -0.065126964],
+                q / np.linalg.norm(q), [-0.0588931888, -0.0213228972, 0.0368785058])
+    fb = StopAndHold(vehicle, DT, _mask(*believed))
+    fb.set_health(_mask(*believed), None, relax_mask=~_mask(*believed))
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / 10)
+    x, xs = x0.copy(), [x0.copy()]
+    for k in range(int(round(60.0 / DT))):
+        if k == 22:
+            fb.set_health(_mask(*failed), None, relax_mask=~_mask(*failed))
+        u = fb.step(x)
+        u[list(failed)] = 0.0
+        for _ in range(10):
+            x = plant.step(x, u)
+        xs.append(x.copy())
+    X = np.array(xs)
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert fb.guard_trips == 0 and fb.dead_trips == 0 and fb.coupled_turns >= 1
+    assert fb.phase == "hold"
+    k_rest = int(np.argmax(speed < 0.01))
+    assert speed[k_rest] < 0.01 and k_rest * DT < 25.0  # 15 s measured
+    assert np.max(speed[k_rest:]) < 0.02
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 1.5  # 1.02 m measured
+
+
+@pytest.mark.parametrize("failed", [f for f, _ in PAIR_CASES])
+def test_with_two_torque_axes_the_fallback_brakes_first_and_turns_only_after_a_stall(vehicle, failed):
+    """An axis-pair turn is slow (legs of up to pi at 0.2 rad/s); the force-priority brake, which
+    accepts a rotation, stops these states in seconds, so it comes first (turning first made
+    campaign rows 44, 66 and 158 leave the tube by 0.5 to 1.9 m in replays)."""
+    q = quat_exp(np.array([0.3, -0.5, 0.4]))
+    x0 = _state([0.0, 0.0, 0.0], [0.06, -0.12, 0.15], q, [0.02, -0.01, 0.015])
+    fb = StopAndHold(vehicle, DT, _mask(*failed))
+    X = _fly(vehicle, fb, x0, 30.0, failed)
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert fb.phase == "hold" and fb.coupled_turns == 0 and fb.guard_trips == 0
+    k_rest = int(np.argmax(speed < 0.01))
+    assert speed[k_rest] < 0.01 and k_rest * DT < 5.0
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 0.5
