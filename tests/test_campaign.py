@@ -453,3 +453,38 @@ def test_every_committed_dispersions_file_is_valid():
     assert files
     for p in files:
         assert load_dispersions(p).navigation is not None, p
+
+
+def test_a_recovery_campaign_flies_the_monitor_on_rows_to_the_mission_end(files, reference, tmp_path, capsys):
+    """--recovery: the monitor-on flights may resume after a trigger (qpmpc run's default) and are
+    not cut at the fault-safety window (onset + 4 s here); the same draws as without it; the rows'
+    commands say so and reproduce the flights; campaign.json counts the stoppable draws that
+    completed; a resume keeps the setting."""
+    out = tmp_path / "rec"
+    assert _campaign(files, out, "--monitor", "on", "--recovery") == 0
+    rows = output.read_rows(out / "campaign.csv")
+    ref = {r["index"]: r for r in output.read_rows(reference / "campaign.csv")}
+    assert len(rows) == RUNS and json.loads((out / "campaign-setup.json").read_text())["recovery"] is True
+    for r in rows:
+        argv = shlex.split(r["command"])
+        assert "--no-recovery" not in argv and "--max-time" not in argv
+        assert "--no-recovery" in shlex.split(ref[r["index"]]["command"])  # the held campaign's row
+        for c in ("thrusters", "onset_s", "kind", "max_time_s", "dr_x", "nav_seed"):
+            assert r[c] == ref[r["index"]][c], c  # same draw
+        # held campaigns stop at the window; these fly on (to completion or the mission's limit)
+        assert r["completed"] or r["sim_time_s"] > r["max_time_s"] + 1.0
+    doc = json.loads((out / "campaign.json").read_text())
+    g = doc[0] if isinstance(doc, list) else doc
+    assert g["recovery"] is True
+    assert g["completed_stoppable"] == sum(bool(r["completed"]) and r["stoppable"] for r in rows)
+    assert g["completed_stoppable_fraction"] == pytest.approx(g["completed_stoppable"] / g["stoppable"])
+    r = rows[0]
+    argv = shlex.split(r["command"])
+    assert main(argv[1:]) == 0
+    s = json.loads((Path(argv[argv.index("--out") + 1]) / "summary.json").read_text())
+    for key, _ in output.SCALARS:
+        assert s[key] == r[key], key
+    capsys.readouterr()
+    assert main(["campaign", "--resume", str(reference), "--recovery"]) == 2
+    assert "--recovery: True differs from the campaign being resumed (False)" in capsys.readouterr().err
+    assert main(["campaign", "--resume", str(out)]) == 0

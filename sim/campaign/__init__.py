@@ -58,6 +58,10 @@ def add_arguments(m) -> None:
     m.add_argument("--resume", default=None, metavar="DIR", help="complete the campaign in DIR (flies the missing flights)")
     m.add_argument("--out", default=None, help="output folder (default runs/<mission name>-campaign); must not hold a campaign")
     m.add_argument("--mode", choices=["flyby", "linger"], default=None, help="overrides the mission file's mode")
+    m.add_argument("--recovery", action="store_const", const=True, default=None,
+                   help="monitor-on flights resume after a trigger when the recovery supervisor certifies the vehicle "
+                   "(qpmpc run's default) and fly to the mission's time limit; without it they hold to the end of a "
+                   "fault-safety window (onset + 45 s)")
     m.add_argument("--monitor", choices=list(MONITOR_SETTINGS), default=None,
                    help="the monitor settings flown for each draw: both (default), on, or off (e.g. --monitor on "
                    "for a large campaign about the monitor's own claims; the rows keep their indices)")
@@ -103,8 +107,9 @@ def _setup(args, problems: list):
             problems.append(_cmd("--resume", f"{sp} cannot be read: {exc}"))
             return None
         setup.setdefault("monitor", "both")  # campaigns from before --monitor flew both
+        setup.setdefault("recovery", False)  # and before --recovery, held
         given = {"mission": args.mission and os.path.abspath(args.mission), "runs": args.runs, "seed": args.seed,
-                 "mode": args.mode, "monitor": getattr(args, "monitor", None)}
+                 "mode": args.mode, "monitor": getattr(args, "monitor", None), "recovery": getattr(args, "recovery", None)}
         for key, v in given.items():
             if v is not None and v != setup[key]:
                 problems.append(_cmd(f"--{key}" if key != "mission" else "MISSION",
@@ -140,6 +145,7 @@ def _setup(args, problems: list):
     return {"version": SETUP_VERSION, "mission": os.path.abspath(args.mission), "mode": args.mode,
             "mission_sha256": _sha256(args.mission) if os.path.isfile(args.mission) else None,
             "runs": int(args.runs), "seed": int(seed), "monitor": getattr(args, "monitor", None) or "both",
+            "recovery": bool(getattr(args, "recovery", None)),
             "dispersions": None if args.dispersions is None else os.path.abspath(args.dispersions),
             "dispersions_spec": spec_document(spec), "out": args.out, "spec": spec}
 
@@ -205,8 +211,9 @@ def main(args) -> int:
             if idx in done:
                 continue
             rerun = str((out / "flights" / str(idx) / "rerun").resolve())
+            recovery = bool(setup["recovery"]) and monitor
             jobs.append(Job(idx, monitor, draw, seed, command(mission_arg, mission.mode.value, draw, monitor, seed,
-                                                              draw_file, rerun)))
+                                                              draw_file, rerun, recovery=recovery), recovery=recovery))
 
     interrupted = False
     if jobs:
@@ -278,7 +285,7 @@ def main(args) -> int:
     rows = [r for r in rows if r["index"] in expected]
     output.write_sorted(csv_path, rows)
     output.write_parquet(out / "campaign.parquet", rows)
-    summary = statistics.summarize(rows, seed=seed, runs=runs)
+    summary = statistics.summarize(rows, seed=seed, runs=runs, recovery=bool(setup["recovery"]))
     tmp = out / "campaign.json.tmp"
     tmp.write_text(json.dumps(_finite(summary), indent=2, allow_nan=False))
     os.replace(tmp, out / "campaign.json")

@@ -33,12 +33,14 @@ class Job:
     draw: FlightDraw
     seed: int
     command: str
+    recovery: bool = False  #: resume after a trigger when certified, to the mission's time limit (--recovery)
 
 
 def command(mission_path: str, mode: str, draw: FlightDraw, monitor: bool, seed: int, draw_file: str | None,
-            out: str) -> str:
+            out: str, *, recovery: bool = False) -> str:
     """The ``qpmpc run`` line that flies this flight alone (``--no-timing``: the kept
-    ``trajectory.csv`` and the re-flown one are then byte-identical)."""
+    ``trajectory.csv`` and the re-flown one are then byte-identical). ``recovery`` (monitor on
+    only): no ``--no-recovery`` and no ``--max-time`` (the mission's limit, extended at a resume)."""
     argv = ["qpmpc", "run", mission_path, "--mode", mode]
     if draw.kind != "none":
         argv += ["--fail", ",".join(map(str, draw.thrusters)), "--fail-at", repr(float(draw.onset_s)),
@@ -47,9 +49,11 @@ def command(mission_path: str, mode: str, draw: FlightDraw, monitor: bool, seed:
             argv += ["--fail-scale", repr(float(draw.scale))]
     if not monitor:
         argv.append("--no-monitor")
-    else:
+    elif not recovery:
         argv.append("--no-recovery")  # a fault-safety window (onset + 45 s): held, not resumed (flight_config)
-    argv += ["--seed", str(seed), "--max-time", repr(float(draw.max_time_s))]
+    argv += ["--seed", str(seed)]
+    if not (recovery and monitor):
+        argv += ["--max-time", repr(float(draw.max_time_s))]
     if draw_file is not None:
         argv += ["--draw", draw_file]
     argv += ["--no-timing", "--out", out]
@@ -62,9 +66,11 @@ def flight_config(job: Job):
 
     d = job.draw
     fault = d.kind != "none"
+    recov = bool(job.recovery and job.monitor)
     return FlightConfig(fail=tuple(d.thrusters) if fault else (), fail_at=float(d.onset_s) if fault else 0.0,
                         fail_kind=d.kind if fault else "off", fail_scale=float(d.scale) if d.kind == "scale" else 1.0,
-                        monitor=job.monitor, recovery=False, seed=job.seed, max_time=float(d.max_time_s), timing=False,
+                        monitor=job.monitor, recovery=recov, seed=job.seed,
+                        max_time=None if recov else float(d.max_time_s), timing=False,
                         **d.flight_kwargs())
 
 

@@ -60,6 +60,7 @@ def group_figures(rows: list[dict]) -> dict:
         "keepin_violations": sum(_positive(r, "keepin_violation_m") for r in rows),
         "stoppable": len(st),
         "unstoppable": len(un),
+        "completed_stoppable": sum(_flag(r, "completed") for r in st),
         "collided_stoppable": sum(_flag(r, "collided") for r in st),
         "keepout_violations_stoppable": sum(_positive(r, "keepout_violation_m") for r in st),
         "keepin_violations_stoppable": sum(_positive(r, "keepin_violation_m") for r in st),
@@ -78,19 +79,23 @@ def group_figures(rows: list[dict]) -> dict:
     c["collided_p95_upper"] = cp_upper(c["collided_stoppable"] + e, n_st)
     c["keepout_violation_p95_upper"] = cp_upper(c["keepout_violations_stoppable"] + e, n_st)
     c["keepin_violation_p95_upper"] = cp_upper(c["keepin_violations_stoppable"] + e, n_st)
+    # what a recovery campaign is for: the share of the stoppable draws that finished the route
+    c["completed_stoppable_fraction"] = c["completed_stoppable"] / n_st if n_st else None
     c["p95_upper"] = bounds
     return c
 
 
-def summarize(rows: list[dict], *, seed: int, runs: int, interrupted: bool = False) -> list[dict]:
-    """``campaign.json``: one object per monitor setting flown (monitor on first)."""
+def summarize(rows: list[dict], *, seed: int, runs: int, interrupted: bool = False,
+              recovery: bool = False) -> list[dict]:
+    """``campaign.json``: one object per monitor setting flown (monitor on first). ``recovery``:
+    the monitor-on flights could resume after a trigger (``--recovery``)."""
     out = []
     for monitor in (True, False):
         rs = [r for r in rows if r["monitor"] == monitor]
         if not rs:
             continue
         g = {"monitor": monitor, "seed": seed, "draws": runs, "confidence": CONFIDENCE,
-             "interrupted": interrupted}
+             "interrupted": interrupted, "recovery": bool(recovery and monitor)}
         g.update(group_figures(rs))
         classes = sorted({r["fault_class"] for r in rs})
         g["by_class"] = {k: group_figures([r for r in rs if r["fault_class"] == k]) for k in classes}
@@ -109,7 +114,8 @@ def describe(g: dict) -> str:
             f"{pct(g['collided_p95_upper'])}; of the {g['unstoppable']} unstoppable: {g['collided_unstoppable']}), "
             f"keep-out violations {g['keepout_violations']} (stoppable: {g['keepout_violations_stoppable']}, bound "
             f"{pct(g['keepout_violation_p95_upper'])}), keep-in violations {g['keepin_violations']}, errors {g['errors']}, "
-            f"min clearance {'-' if mc is None else f'{mc:.3f} m'}")
+            f"min clearance {'-' if mc is None else f'{mc:.3f} m'}"
+            + (f", recovery on: completed {g['completed_stoppable']} of the {g['stoppable']} stoppable" if g.get("recovery") else ""))
 
 
 __all__ = ["CONFIDENCE", "cp_upper", "describe", "group_figures", "summarize"]
