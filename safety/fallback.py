@@ -40,6 +40,19 @@ thrusters' wrench is subtracted from the demand first. The command is clipped to
 ``[0, f_max]``, non-healthy thrusters are set to 0, and a malformed or non-finite state (or
 any internal error) gives the zero command.
 
+Coupled turns (no straight brake and no clean turn helps, or the force-priority brake stalled;
+never with a thruster assumed stuck on): with torque of both signs about all three axes, one turn
+about any axis, re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS``, braking
+force asked for at the low weight. With it about two principal axes only (e.g. 3, 8, 9, 11 off),
+an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
+about the first axis, then one about the second re-aimed at the velocity when the first ends,
+each capped at ``FALLBACK_PAIR_MAX_RATE_RADPS``; about the third axis only the rate is damped
+and neither its error nor its rate holds the turn up, and no braking force is asked for (the
+few pushes there are mostly across the velocity and turned it with the body). A coupled turn
+that does not converge in ``COUPLED_TURN_TIME_FACTOR`` times its model time (plus
+``COUPLED_TURN_EXTRA_STEPS``) gives way to the brake; one during which a thruster is named off
+starts the fallback anew (the turn may have needed it).
+
 Runaway guard: when the speed rose on each of the last ``GUARD_STEPS`` steps while braking or
 turning (or above 1.5 x the hold's approach cap), or braking stalled (``GUARD_STALL_STEPS`` brake
 steps with less than ``GUARD_STALL_DECEL_MPS2`` of deceleration), the thrusters left out only on
