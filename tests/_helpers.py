@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import signal
 from pathlib import Path
 
 import numpy as np
@@ -70,3 +71,12 @@ def hold_off(ctrl, j: int) -> None:
     ctrl.inferred_failed[j] = True
     ctrl.health[j] = False
     ctrl._refresh_bounds()
+
+
+def sigint_as_terminal() -> None:
+    """``preexec_fn`` of a child that a test interrupts with SIGINT: SIGINT back at its default.
+    A shell runs a background job (``.ci/run &``, ``nohup ... &``) with SIGINT ignored, its
+    children inherit that, and Python then never turns SIGINT into ``KeyboardInterrupt``: the
+    child flies on and the test fails. A terminal's Ctrl-C, which the tests mean, reaches a
+    process that has the default."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)

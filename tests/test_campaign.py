@@ -12,7 +12,7 @@ import time
 from pathlib import Path
 
 import pytest
-from _helpers import write_yaml
+from _helpers import sigint_as_terminal, write_yaml
 from scipy.stats import binom
 
 from sim import campaign
@@ -364,7 +364,7 @@ def test_workers_capped_at_the_flights(files, tmp_path, capsys):
 def _start(args, cwd):
     env = dict(os.environ, PYTHONPATH=str(ROOT))
     return subprocess.Popen([sys.executable, "-m", "sim.cli", *args], cwd=cwd, env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stderr=subprocess.PIPE, text=True, start_new_session=True, preexec_fn=sigint_as_terminal)
 
 
 def _wait_rows(path: Path, n: int, proc, timeout=90.0):

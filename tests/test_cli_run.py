@@ -62,6 +62,7 @@ import numpy as np  # noqa: E402
 import pytest  # noqa: E402
 
 import sim.flight as flight  # noqa: E402
+from _helpers import sigint_as_terminal  # noqa: E402
 
 OUT_ERROR = re.compile(r"^error: \(command line\): --out: .+$")
 
@@ -250,7 +251,8 @@ def _interrupt_at(tmp_path, delay):
     out = tmp_path / f"out-{delay}"
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     p = subprocess.Popen([sys.executable, "-m", "sim.cli", "run", str(MISSION), "--out", str(out)],
-                         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                         cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                         preexec_fn=sigint_as_terminal)
     time.sleep(delay)
     p.send_signal(signal.SIGINT)
     stdout, stderr = p.communicate(timeout=60)

@@ -17,7 +17,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from _helpers import hold_off
+from _helpers import hold_off, sigint_as_terminal
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel
 from qpmpc.errors import InvalidArgumentError, QpmpcError
@@ -278,7 +278,7 @@ def test_sigint_inside_osqp_is_an_interrupt_never_a_failed_step(tmp_path):
     script = tmp_path / "child.py"
     script.write_text(_SIGINT_CHILD.format(tests=os.path.dirname(__file__)))
     p = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                         cwd=os.path.dirname(os.path.dirname(__file__)))
+                         cwd=os.path.dirname(os.path.dirname(__file__)), preexec_fn=sigint_as_terminal)
     try:
         assert p.stdout.readline().strip() == "solving"
         time.sleep(1.0)                           # well inside the endless solve
