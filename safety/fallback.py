@@ -228,8 +228,7 @@ class StopAndHold:
         self._turn_steps = 0
         self._turn_limit = 0
         self._pair_next: tuple | None = None  # the second leg (axis, angle, alpha) of an axis-pair turn
-        self._pair_leg2 = False  # the current turn is the second leg of one
-        self._pair_free: int | None = None  # its third axis (no torque of both signs about it)
+        self._pair_free: int | None = None  # an axis-pair turn's third axis (set while one is flown)
 
     # ---- control ----------------------------------------------------------------------------------
     def step(self, x) -> np.ndarray:
@@ -360,8 +359,7 @@ class StopAndHold:
         elif self._want_coupled:
             self._want_coupled = False
             self._start(x, q, speed, coupled=True, pair=True)
-        if self.phase == "turn" and self._coupled and self._pair_next is None and not self._pair_leg2 \
-                and speed >= COUPLED_REAIM_SPEED_MPS:
+        if self.phase == "turn" and self._coupled and self._pair_free is None and speed >= COUPLED_REAIM_SPEED_MPS:
             # re-aimed every step: the turn's own force moves the velocity it turns against
             # (not when slow: the target would chase the small velocity's every change)
             self.q_ref = self._coupled_target(q, v / speed)
@@ -470,7 +468,7 @@ class StopAndHold:
         self.q_ref = q.copy()
         self._turn_alpha = 0.0
         self._coupled = False
-        self._pair_next, self._pair_leg2, self._pair_free = None, False, None
+        self._pair_next, self._pair_free = None, None
         if speed < HOLD_SPEED_MPS:
             self._latch_hold(x[0:3])
             return
@@ -497,14 +495,13 @@ class StopAndHold:
                 self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * bc.turn_time / self.dt) + COUPLED_TURN_EXTRA_STEPS
                 self.coupled_turns += 1
                 return
-            if bc.strategy == "axis_pair_turn" and pair:
+            if bc.strategy == "axis_pair_turn":
                 # torque of both signs about two principal axes only: turn about the first, then
                 # about the second (re-aimed at the velocity then), then brake along the direction
                 self._coupled_dir = np.array(bc.body_direction, dtype=float)
                 self.q_ref = quat_mul(q, quat_exp(bc.turn_angle * bc.turn_axis))
                 self._turn_alpha = float(bc.turn_alpha)
                 self._pair_next = (np.array(bc.turn_axis2, dtype=float), float(bc.turn_angle2), float(bc.turn_alpha2))
-                self._pair_leg2 = False
                 self._pair_free = 3 - int(np.argmax(np.abs(bc.turn_axis))) - int(np.argmax(np.abs(bc.turn_axis2)))
                 self.phase = "turn"
                 self._coupled = True
@@ -562,7 +559,6 @@ class StopAndHold:
                 angle = math.atan2(b, a)
         self.q_ref = quat_mul(q, quat_exp(angle * u))
         self._turn_alpha = alpha
-        self._pair_leg2 = True
         self._turn_steps = 0
         self._turn_limit = self._leg_limit(angle, 0.0, alpha)
 
