@@ -497,7 +497,7 @@ class StopAndHold:
                 self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * bc.turn_time / self.dt) + COUPLED_TURN_EXTRA_STEPS
                 self.coupled_turns += 1
                 return
-            if bc.strategy == "axis_pair_turn" and pair:
+            if bc.strategy == "axis_pair_turn" and pair and self._pair_despin_dv(x) < speed:
                 # torque of both signs about two principal axes only: turn about the first, then
                 # about the second (re-aimed at the velocity then), then brake along the direction
                 self._coupled_dir = np.array(bc.body_direction, dtype=float)
@@ -541,6 +541,21 @@ class StopAndHold:
         else:
             axis = _any_normal(D)  # opposite: any axis normal to D
         return quat_mul(q, quat_exp(ang * axis))
+
+    def _pair_despin_dv(self, x: np.ndarray) -> float:
+        """[m/s] What stopping the body rate costs in speed in an axis-pair turn: every couple
+        about its two axes pushes too, ``|J w| / arm`` N s with ``arm`` the shortest moment arm
+        of the healthy thrusters (an upper estimate: both legs' rates are stopped by couples
+        whose forces do not cancel). A turn that costs more than the speed it is to take off
+        is not started (campaign seed 2027, row 1528: despinning 1.1 rad/s took the speed from
+        0.02 to 0.19 m/s)."""
+        v = self.vehicle
+        arms = [float(np.linalg.norm(np.cross(t.position, t.direction)))
+                for t, ok in zip(v.thrusters, self.healthy) if ok]
+        arms = [a for a in arms if a > 1e-6]
+        if not arms:
+            return math.inf
+        return float(np.linalg.norm(self.J @ x[10:13])) / min(arms) / float(v.mass)
 
     def _leg_limit(self, angle: float, w: float, alpha: float) -> int:
         """Steps after which a coupled turn (leg) that has not converged is given up."""

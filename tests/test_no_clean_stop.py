@@ -223,3 +223,21 @@ def test_with_two_torque_axes_the_fallback_brakes_first_and_turns_only_after_a_s
     k_rest = int(np.argmax(speed < 0.01))
     assert speed[k_rest] < 0.01 and k_rest * DT < 5.0
     assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 0.5
+
+
+def test_no_axis_pair_turn_when_its_despin_costs_more_speed_than_the_vehicle_has(vehicle):
+    """Campaign seed 2027, row 1528 (0, 1, 8, 10 off; the fallback then believing 0, 1, 4, 6, 7,
+    10, 11 dead): a pair turn started at 0.024 m/s with the body spinning at 1.1 rad/s, and
+    stopping that spin with coupled couples took the speed to 0.19 m/s (4.0 m out of the tube).
+    ``|J w| / arm / m`` is 0.18 m/s there: no pair turn. Without the spin the turn starts."""
+    from safety.reach import capability
+
+    h = _mask(3, 8, 9, 11)
+    assert capability(vehicle, h, None).torque_axes == (1, 2)
+    q = quat_exp(np.array([0.3, -0.5, 0.4]))
+    for w, turns in (([0.0, 0.0, 0.0], True), ([0.3, 0.9, -0.5], False)):
+        fb = StopAndHold(vehicle, DT, h)
+        x = _state([0.0, 0.0, 0.0], [0.006, -0.012, 0.015], q, w)
+        fb._start(x, q, float(np.linalg.norm(x[7:10])), coupled=True, pair=True)
+        assert (fb.phase == "turn" and fb._pair_free is not None) is turns, (w, fb.phase)
+        assert bool(fb._pair_despin_dv(x) < np.linalg.norm(x[7:10])) is turns
