@@ -241,3 +241,38 @@ def test_no_axis_pair_turn_when_its_despin_costs_more_speed_than_the_vehicle_has
         fb._start(x, q, float(np.linalg.norm(x[7:10])), coupled=True, pair=True)
         assert (fb.phase == "turn" and fb._pair_free is not None) is turns, (w, fb.phase)
         assert bool(fb._pair_despin_dv(x) < np.linalg.norm(x[7:10])) is turns
+
+
+@pytest.mark.xfail(strict=True, reason="known weakness (session 7): with 4, 7, 8, 9 off and named, the fallback does not "
+                   "stop this state; see the test's doc")
+def test_row_236s_hand_over_with_the_right_health_stops(vehicle):
+    """Campaign seed 2027, row 236 (4, 7, 8, 9 stuck off at 18.5 s, 0.27 m/s): the monitor latches
+    at 21.1-21.2 s with the controller believing 4 and 7 off, and its isolator names the rest three
+    steps later. In the census flights (c89def5, de9992b) it named 8 off and 11 *on* (wrong), and
+    that fallback stopped the vehicle. Flown with the flyby attitude change of the branch
+    ``flyby-att`` (f87d120), the latch came 0.1 s later, the isolator named 8 and 9 off (right), and
+    the fallback did not stop: 6.1 m out of the tube and 0.24 m into a keep-out. Replayed here on
+    the RK4 model from that hand-over state (MuJoCo, t = 21.2 s), with the right health named at
+    +0.3 s, main's fallback travels 20.7 m and still moves at 0.63 m/s after 60 s, spinning at
+    2.7 rad/s (the same from the census flight's own hand-over at 21.1 s). It must stop: strict
+    xfail until it does."""
+    failed, believed = (4, 7, 8, 9), (4, 7)
+    q = np.array([0.106975891, -0.106252238, 0.695943512, 0.702089202])
+    x0 = _state([-0.321176908, -3.60291585, 2.27827604], [-0.0428097762, 0.0358243217, -0.264225409],
+                q / np.linalg.norm(q), [-0.000217873549, -0.0157245173, -0.00513652601])
+    fb = StopAndHold(vehicle, DT, _mask(*believed))
+    fb.set_health(_mask(*believed), None, relax_mask=~_mask(*believed))
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / 10)
+    x, xs = x0.copy(), [x0.copy()]
+    for k in range(int(round(60.0 / DT))):
+        if k == 3:
+            fb.set_health(_mask(*failed), None, relax_mask=~_mask(*failed))
+        u = fb.step(x)
+        u[list(failed)] = 0.0
+        for _ in range(10):
+            x = plant.step(x, u)
+        xs.append(x.copy())
+    X = np.array(xs)
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert speed[-1] < 0.01 and fb.phase == "hold"
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 2.0
