@@ -77,7 +77,7 @@ from qpmpc.rotation import quat_error, quat_exp, quat_mul, quat_to_rot
 from qpmpc.vehicle import Vehicle
 
 from . import margins
-from .reach import _any_normal, braking, capability, health_masks, max_deceleration, turn_time
+from .reach import _any_normal, braking, capability, health_masks, max_deceleration, shortest_arm, turn_time
 
 HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
 TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
@@ -546,13 +546,10 @@ class StopAndHold:
         whose forces do not cancel). A turn that costs more than the speed it is to take off
         is not started (campaign seed 2027, row 1528: despinning 1.1 rad/s took the speed from
         0.02 to 0.19 m/s)."""
-        v = self.vehicle
-        arms = [float(np.linalg.norm(np.cross(t.position, t.direction)))
-                for t, ok in zip(v.thrusters, self.healthy) if ok]
-        arms = [a for a in arms if a > 1e-6]
-        if not arms:
+        arm = shortest_arm(self.vehicle, self.healthy)
+        if arm is None:
             return math.inf
-        return float(np.linalg.norm(self.J @ x[10:13])) / min(arms) / float(v.mass)
+        return float(np.linalg.norm(self.J @ x[10:13])) / arm / float(self.vehicle.mass)
 
     def _leg_limit(self, angle: float, w: float, alpha: float) -> int:
         """Steps after which a coupled turn (leg) that has not converged is given up."""

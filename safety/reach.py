@@ -535,6 +535,14 @@ class Braking:
         return np.stack([r, r + self.direction * length])
 
 
+def shortest_arm(vehicle: Vehicle, healthy) -> float | None:
+    """[m] The shortest moment arm ``|p x d|`` among the thrusters ``healthy`` marks (arms of
+    1e-6 m or less, pure forces, left out); ``None`` when there is none."""
+    arms = [float(np.linalg.norm(np.cross(t.position, t.direction))) for t, ok in zip(vehicle.thrusters, healthy) if ok]
+    arms = [a for a in arms if a > 1e-6]
+    return min(arms) if arms else None
+
+
 def turn_time(angle, w, alpha, rate_max: float = margins.FALLBACK_MAX_RATE_RADPS):
     """Time [s] of a rest-to-rest turn by ``angle`` [rad] at angular acceleration ``alpha``
     [rad/s^2] with the rate capped at ``rate_max``, after first stopping a rate ``w`` [rad/s]:

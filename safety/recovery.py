@@ -63,7 +63,7 @@ from qpmpc.vehicle import G0
 
 from . import margins as mg
 from .monitor import Event, Monitor, propellant_reserve_kg
-from .reach import _DIRS, can_stop, capability, stop_models, thrust_cost
+from .reach import _DIRS, can_stop, capability, shortest_arm, stop_models, thrust_cost
 
 STATES = ("nominal", "hold", "identify", "certify", "resume")
 
@@ -116,10 +116,9 @@ def route_impulse(vehicle, points, r, v_max: float, w_max: float, healthy, stuck
         return {"impulse_Ns": math.inf, "time_s": math.inf, "legs": legs, "length_m": length}
     m = float(vehicle.mass)
     translation = legs * 2.0 * m * v_max * cost.per_impulse
-    arms = [float(np.linalg.norm(np.cross(t.position, t.direction))) for t, ok in zip(vehicle.thrusters, cap.healthy) if ok]
-    arms = [x for x in arms if x > 1e-6]
+    arm = shortest_arm(vehicle, cap.healthy)
     J_max = float(np.max(np.linalg.eigvalsh(np.asarray(vehicle.inertia))))
-    attitude = legs * 2.0 * J_max * w_max / min(arms) if arms else math.inf
+    attitude = legs * 2.0 * J_max * w_max / arm if arm is not None else math.inf
     a_best = cap.best[1] * mg.REACH_DECEL_FACTOR
     lingers = sum(float(getattr(p, "t_l", 0.0) or 0.0) for p in points[k + 1:])
     time_s = length / v_max + legs * 2.0 * v_max / a_best + lingers

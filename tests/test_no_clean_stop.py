@@ -175,6 +175,26 @@ def test_two_torque_axes_give_an_axis_pair_stop_that_points_the_push_against_v(v
         assert b.decel > 0 and b.distance > b.speed * b.turn_time
 
 
+def _hand_over(vehicle, x0, believed, failed, named_at: int, seconds: float = 60.0):
+    """A campaign hand-over replayed on the RK4 model: the fallback starts believing ``believed``
+    off (relaxable, as the monitor passes the controller's belief), is told ``failed`` at step
+    ``named_at`` (the isolator naming them) and flies ``seconds``; ``failed`` give nothing.
+    Returns the fallback and the states ``(steps + 1, 13)``."""
+    fb = StopAndHold(vehicle, DT, _mask(*believed))
+    fb.set_health(_mask(*believed), None, relax_mask=~_mask(*believed))
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / 10)
+    x, xs = x0.copy(), [x0.copy()]
+    for k in range(int(round(seconds / DT))):
+        if k == named_at:
+            fb.set_health(_mask(*failed), None, relax_mask=~_mask(*failed))
+        u = fb.step(x)
+        u[list(failed)] = 0.0
+        for _ in range(10):
+            x = plant.step(x, u)
+        xs.append(x.copy())
+    return fb, np.array(xs)
+
+
 def test_a_stalled_brake_with_two_torque_axes_turns_about_them_instead_of_taking_the_estimate_back(vehicle):
     """Row 802's hand-over state (MuJoCo replay at t = 45.5 s): 3, 8, 9, 11 off, 0.26 m/s, the
     controller believing 3, 8, 11 (passed as relaxable), 9 named 2.2 s later. The force-priority
@@ -187,19 +207,7 @@ def test_a_stalled_brake_with_two_torque_axes_turns_about_them_instead_of_taking
     q = np.array([0.25108376, -0.275587946, 0.657201832, 0.655052656])
     x0 = _state([-3.09645982, -2.51108335, -2.34720737], [-0.251361196, 0.0740796074, -0.065126964],
                 q / np.linalg.norm(q), [-0.0588931888, -0.0213228972, 0.0368785058])
-    fb = StopAndHold(vehicle, DT, _mask(*believed))
-    fb.set_health(_mask(*believed), None, relax_mask=~_mask(*believed))
-    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / 10)
-    x, xs = x0.copy(), [x0.copy()]
-    for k in range(int(round(60.0 / DT))):
-        if k == 22:
-            fb.set_health(_mask(*failed), None, relax_mask=~_mask(*failed))
-        u = fb.step(x)
-        u[list(failed)] = 0.0
-        for _ in range(10):
-            x = plant.step(x, u)
-        xs.append(x.copy())
-    X = np.array(xs)
+    fb, X = _hand_over(vehicle, x0, believed, failed, named_at=22)
     speed = np.linalg.norm(X[:, 7:10], axis=1)
     assert fb.guard_trips == 0 and fb.dead_trips == 0 and fb.coupled_turns >= 1
     assert fb.phase == "hold"
@@ -260,19 +268,7 @@ def test_row_236s_hand_over_with_the_right_health_stops(vehicle):
     q = np.array([0.106975891, -0.106252238, 0.695943512, 0.702089202])
     x0 = _state([-0.321176908, -3.60291585, 2.27827604], [-0.0428097762, 0.0358243217, -0.264225409],
                 q / np.linalg.norm(q), [-0.000217873549, -0.0157245173, -0.00513652601])
-    fb = StopAndHold(vehicle, DT, _mask(*believed))
-    fb.set_health(_mask(*believed), None, relax_mask=~_mask(*believed))
-    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / 10)
-    x, xs = x0.copy(), [x0.copy()]
-    for k in range(int(round(60.0 / DT))):
-        if k == 3:
-            fb.set_health(_mask(*failed), None, relax_mask=~_mask(*failed))
-        u = fb.step(x)
-        u[list(failed)] = 0.0
-        for _ in range(10):
-            x = plant.step(x, u)
-        xs.append(x.copy())
-    X = np.array(xs)
+    fb, X = _hand_over(vehicle, x0, believed, failed, named_at=3)
     speed = np.linalg.norm(X[:, 7:10], axis=1)
     assert speed[-1] < 0.01 and fb.phase == "hold"
     assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 2.0
