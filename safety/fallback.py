@@ -229,6 +229,7 @@ class StopAndHold:
         self._turn_limit = 0
         self._pair_next: tuple | None = None  # the second leg (axis, angle, alpha) of an axis-pair turn
         self._pair_free: int | None = None  # an axis-pair turn's third axis (set while one is flown)
+        self._leg_axis: np.ndarray | None = None  # the second leg's body axis (set while it is flown)
 
     # ---- control ----------------------------------------------------------------------------------
     def step(self, x) -> np.ndarray:
@@ -363,6 +364,14 @@ class StopAndHold:
             # re-aimed every step: the turn's own force moves the velocity it turns against
             # (not when slow: the target would chase the small velocity's every change)
             self.q_ref = self._coupled_target(q, v / speed)
+        elif self.phase == "turn" and self._pair_free is not None and self._pair_next is None and self._leg_axis is not None:
+            # an axis-pair turn's second leg is re-aimed every step: the couples that spin it up
+            # push the body, and the velocity they move is the one the push must meet (campaign
+            # seed 2027, row 236: aimed once at 0.02 m/s along body y, the x leg's spin-up with
+            # thruster 11 pushed along -z and the leg ended 70 degrees off the velocity)
+            aimed = self._aim_about(self._leg_axis, q, v, speed)
+            if aimed is not None:
+                self.q_ref = quat_mul(q, quat_exp(aimed * self._leg_axis))
         if self.phase == "turn":
             err = quat_error(q, self.q_ref)
             self._turn_steps += 1
@@ -468,7 +477,7 @@ class StopAndHold:
         self.q_ref = q.copy()
         self._turn_alpha = 0.0
         self._coupled = False
-        self._pair_next, self._pair_free = None, None
+        self._pair_next, self._pair_free, self._leg_axis = None, None, None
         if speed < HOLD_SPEED_MPS:
             self._latch_hold(x[0:3])
             return
@@ -562,17 +571,26 @@ class StopAndHold:
         moved the velocity), ``argmax_t (Rot(u, t) D) . d_B`` in closed form."""
         u, angle, alpha = self._pair_next
         self._pair_next = None
-        if speed >= HOLD_SPEED_MPS:
-            d = -(quat_to_rot(q).T @ (v / speed))
-            D = self._coupled_dir
-            a = float(D @ d) - float(u @ D) * float(u @ d)
-            b = float(np.cross(u, D) @ d)
-            if math.hypot(a, b) > 1e-9:
-                angle = math.atan2(b, a)
+        self._leg_axis = u
+        aimed = self._aim_about(u, q, v, speed)
+        if aimed is not None:
+            angle = aimed
         self.q_ref = quat_mul(q, quat_exp(angle * u))
         self._turn_alpha = alpha
         self._turn_steps = 0
         self._turn_limit = self._leg_limit(angle, 0.0, alpha)
+
+    def _aim_about(self, u: np.ndarray, q: np.ndarray, v: np.ndarray, speed: float) -> float | None:
+        """The angle [rad] about body axis ``u`` that brings the push direction closest to
+        ``-v``, ``argmax_t (Rot(u, t) D) . d_B`` in closed form; ``None`` when slow or when no
+        angle is better than another."""
+        if speed < HOLD_SPEED_MPS:
+            return None
+        d = -(quat_to_rot(q).T @ (v / speed))
+        D = self._coupled_dir
+        a = float(D @ d) - float(u @ D) * float(u @ d)
+        b = float(np.cross(u, D) @ d)
+        return math.atan2(b, a) if math.hypot(a, b) > 1e-9 else None
 
     def _latch_hold(self, r: np.ndarray) -> None:
         self.phase = "hold"

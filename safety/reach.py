@@ -38,7 +38,7 @@ import threading
 from collections import OrderedDict
 
 import numpy as np
-from scipy.optimize import linprog
+from scipy.optimize import linprog, nnls
 
 from qpmpc.rotation import quat_to_rot
 from qpmpc.vehicle import Vehicle
@@ -653,7 +653,10 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
     if best is None and coupled_turns and pair_turns and cap.coupled_alpha == 0 and len(cap.torque_axes) == 2 \
             and cap.best[1] > 0:
         w0 = w if rate_limit is None else max(w, float(rate_limit))
-        pair = axis_pair_turn(cap, d_B, w0, decel_factor, speed, lat)
+        h, _ = health_masks(vehicle, healthy, stuck_on)
+        pair = axis_pair_turn(cap, d_B, w0, decel_factor, speed, lat,
+                              byproduct=torque_byproduct(vehicle, h), inertia=np.diag(np.asarray(vehicle.inertia)),
+                              mass=float(vehicle.mass))
         if pair is not None:
             return pair._replace_speed(speed, vhat)
     if best is None:
@@ -668,6 +671,8 @@ class _PairPlan:
     D: np.ndarray
     legs: tuple  # ((axis, angle, alpha), (axis, angle, alpha))
     lat: float
+    dv: np.ndarray = field(default_factory=lambda: np.zeros(3))  # the turns' pushes (start body frame)
+    miss: float = 0.0  # [rad] angle between the push and the velocity after the turns
 
     def _replace_speed(self, speed: float, vhat: np.ndarray) -> Braking:
         (e1, a1, al1), (e2, a2, al2) = self.legs
@@ -686,7 +691,43 @@ def axis_alpha(cap: Capability, i: int) -> float:
     return float(min(cap.torque_support[i], cap.torque_support[i + 3]) / cap.j_max)
 
 
-def axis_pair_turn(cap: Capability, d_B, w: float, decel_factor: float, speed: float, lat: float):
+def torque_byproduct(vehicle: Vehicle, healthy) -> np.ndarray:
+    """``(6, 3)`` The body force [N] that comes with each newton-metre of torque about ``+x, +y,
+    +z, -x, -y, -z`` when the ``healthy`` thrusters give it with the least force (a small torque,
+    fitted as the fallback allocates a turn: torque first, then the least force, then the least
+    thrust; non-negative least squares). Zero for an axis with clean torque of that sign; for a
+    coupled one (thruster 10 or 11 alone for torque about x with 4, 7, 8, 9 off) the push its
+    turns cannot avoid. Rows without any torque of that sign are NaN. Cached per health."""
+    h, _ = health_masks(vehicle, healthy, None)
+    return _torque_byproduct(_VehicleKey(vehicle), tuple(bool(b) for b in h))
+
+
+_BYPRODUCT_TORQUE_NM = 0.01  # [N m] the small torque whose cheapest force torque_byproduct fits
+
+
+@lru_cache(maxsize=256)
+def _torque_byproduct(key: "_VehicleKey", healthy: tuple) -> np.ndarray:
+    M = np.asarray(key.vehicle.allocation, dtype=float)
+    cols = np.flatnonzero(np.array(healthy))
+    out = np.full((6, 3), np.nan)
+    if cols.size:
+        # torque rows 100 x the force rows (per 0.12 N m and per N, as the fallback allocates),
+        # and a small pull toward low thrust
+        D = np.array([1.0] * 3 + [100.0 / 0.12] * 3)
+        A = np.vstack([D[:, None] * M[:, cols], 1e-2 * np.eye(cols.size)])
+        for k, e in enumerate(_AXES):
+            tau = _BYPRODUCT_TORQUE_NM * e
+            b = np.concatenate([D * np.r_[np.zeros(3), tau], np.zeros(cols.size)])
+            u, _ = nnls(A, b)
+            got = M[3:, cols] @ u
+            if float(got @ e) > 0.9 * _BYPRODUCT_TORQUE_NM:
+                out[k] = (M[:3, cols] @ u) / _BYPRODUCT_TORQUE_NM
+    out.setflags(write=False)
+    return out
+
+
+def axis_pair_turn(cap: Capability, d_B, w: float, decel_factor: float, speed: float, lat: float, *,
+                   byproduct: np.ndarray | None = None, inertia=None, mass: float | None = None):
     """The stop by two turns about the two principal body axes with torque of both signs
     (``cap.torque_axes``, exactly two; coupled thrusters allowed), then braking along a table
     direction ``D`` with zero-torque deceleration. Two perpendicular axes ``e`` (first) and ``u``
@@ -695,14 +736,56 @@ def axis_pair_turn(cap: Capability, d_B, w: float, decel_factor: float, speed: f
     sweeps about ``u``), ``t1`` is then the angle about ``e`` between the projections. Every
     table direction, both orders and both roots are tried; the shortest stop (latency, both
     rest-to-rest turns at :func:`axis_alpha` and ``FALLBACK_PAIR_MAX_RATE_RADPS``, coasting at the
-    current speed, the first also
-    stopping the rate ``w``, then ``speed^2 / (2 decel)``) is returned as a ``_PairPlan`` (see
-    :func:`braking`), or ``None`` when no direction can be brought onto ``d_B``. As for the
-    ``"coupled_turn"``, the translation the coupled forces give during the turns is not in the
-    model: the monitor keeps judging the flight."""
+    current speed, the first also stopping the rate ``w``, then ``speed^2 / (2 decel)``) is
+    returned as a ``_PairPlan`` (see :func:`braking`), or ``None`` when no direction can be
+    brought onto ``d_B``.
+
+    Without ``byproduct`` the translation the coupled forces give during the turns is not in
+    the model. With ``byproduct`` (:func:`torque_byproduct`), ``inertia`` (principal, ``(3,)``)
+    and ``mass`` it is: each leg's spin-up and spin-down (``J_i`` times its peak rate,
+    ``min(rate cap, sqrt(alpha |t|))``, of torque impulse) push the body by ``byproduct`` per
+    N m s, at the attitude the leg starts and ends at (:func:`pair_turn_pushes`). The plans are
+    then ranked from the speed after the turns (coasting at the mean of the two speeds while
+    turning), and the aim is moved to where the velocity will be when the turns end: the plan
+    for ``-v_after`` replaces the one for ``d_B`` while that brings the push closer to the
+    velocity it will meet (``PAIR_AIM_ITERATIONS`` at most). Campaign seed 2027, row 236 (4, 7,
+    8, 9 off): thrusters 10 and 11 turn about x and both push along body -z; a plan that ignored
+    it turned about x first with -z along the velocity (0.26 -> 0.35 m/s), and one that aimed at
+    the velocity before the turn left the push across the velocity after it (0.03 m/s along body
+    y that nothing without torque pushes against)."""
     if len(cap.torque_axes) != 2:
         return None
     d_B = np.asarray(d_B, dtype=float)
+    if byproduct is None:
+        return _pair_search(cap, d_B, w, decel_factor, speed, lat, None)
+    model = (np.nan_to_num(np.asarray(byproduct, dtype=float), nan=0.0), np.asarray(inertia, dtype=float), float(mass))
+    v0 = -d_B * speed
+    plan = _pair_search(cap, d_B, w, decel_factor, speed, lat, model, v0)
+    if plan is None:
+        return None
+    for _ in range(PAIR_AIM_ITERATIONS):
+        if plan.miss < 1e-3:
+            break
+        va = v0 + plan.dv
+        n = _norm(va)
+        if not n > 1e-9:
+            break
+        cand = _pair_search(cap, -va / n, w, decel_factor, speed, lat, model, v0)
+        if cand is None or cand.miss >= plan.miss:
+            break
+        plan = cand
+    return plan
+
+
+PAIR_AIM_ITERATIONS = 6  #: re-aims of an axis-pair plan at the velocity its turns leave (see axis_pair_turn)
+
+
+def _pair_search(cap: Capability, d_B: np.ndarray, w: float, decel_factor: float, speed: float, lat: float, model,
+                 v0: np.ndarray | None = None):
+    """The best axis-pair plan bringing a table direction onto ``d_B`` (:func:`axis_pair_turn`);
+    with ``model`` ``(byproduct, inertia, mass)`` ranked from the speed after the turns starting
+    from body velocity ``v0``, and ``miss`` the angle [rad] between the push and the velocity
+    after the turns (0 without a model)."""
     ok = cap.accel > 0
     if not ok.any():
         return None
@@ -732,12 +815,53 @@ def axis_pair_turn(cap: Capability, d_B, w: float, decel_factor: float, speed: f
             t1 = np.arctan2(np.cross(p, s_) @ e, p @ s_)
             rmax = margins.FALLBACK_PAIR_MAX_RATE_RADPS
             tt = turn_time(np.abs(t1), w, al_e, rmax) + turn_time(np.abs(t2), 0.0, al_u, rmax)
-            total = np.where(feasible, lat + speed * tt + speed * speed / (2 * acc), np.inf)
+            if model is None:
+                dv = np.zeros((len(Ds), 3))
+                total = np.where(feasible, lat + speed * tt + speed * speed / (2 * acc), np.inf)
+                miss = np.zeros(len(Ds))
+            else:
+                dv = pair_turn_pushes(first, t1, al_e, second, t2, al_u, *model)
+                va = v0[None, :] + dv
+                s_a = np.linalg.norm(va, axis=1)
+                total = np.where(feasible, lat + 0.5 * (speed + s_a) * tt + s_a * s_a / (2 * acc), np.inf)
+                # the push ends on d_B (start frame): its angle to the velocity it meets
+                miss = np.arccos(np.clip(-(va @ d_B) / np.maximum(s_a, 1e-12), -1.0, 1.0))
             k = int(np.argmin(total))
             if math.isfinite(total[k]) and (best is None or total[k] < best[0]):
                 best = (float(total[k]), _PairPlan(float(acc[k]), float(tt[k]), Ds[k].copy(),
-                                                   ((e, float(t1[k]), al_e), (u, float(t2[k]), al_u)), float(lat)))
+                                                   ((e, float(t1[k]), al_e), (u, float(t2[k]), al_u)), float(lat),
+                                                   dv[k].copy(), float(miss[k])))
     return None if best is None else best[1]
+
+
+def pair_turn_pushes(i1: int, t1, al1: float, i2: int, t2, al2: float, byproduct: np.ndarray, inertia: np.ndarray,
+                     mass: float) -> np.ndarray:
+    """``(K, 3)`` Velocity changes [m/s], in the body frame the turns start in, that axis-pair
+    turns by ``t1`` (``(K,)``) about body axis ``i1`` then ``t2`` about ``i2`` give when each
+    leg's spin-up and spin-down push ``byproduct`` (:func:`torque_byproduct`, NaN rows as zero)
+    per N m s of torque impulse, ``inertia[i]`` times the leg's peak rate
+    ``min(FALLBACK_PAIR_MAX_RATE_RADPS, sqrt(alpha |t|))``: the spin-up at the attitude the leg
+    starts at, the spin-down at the one it ends at."""
+    rmax = margins.FALLBACK_PAIR_MAX_RATE_RADPS
+    g = np.nan_to_num(np.asarray(byproduct, dtype=float), nan=0.0)
+    t1, t2 = np.atleast_1d(np.asarray(t1, dtype=float)), np.atleast_1d(np.asarray(t2, dtype=float))
+    e1, e2 = np.eye(3)[i1], np.eye(3)[i2]
+
+    def push(i, t, al):
+        h = inertia[i] * np.minimum(rmax, np.sqrt(al * np.abs(t))) / mass  # [m/s per N]
+        up = np.where((t >= 0)[:, None], g[i], g[i + 3])
+        down = np.where((t >= 0)[:, None], g[i + 3], g[i])
+        return up * h[:, None], down * h[:, None]
+
+    u1, d1 = push(i1, t1, al1)
+    u2, d2 = push(i2, t2, al2)
+    return u1 + _rotate_rows(e1, t1, d1 + u2 + _rotate_rows(e2, t2, d2))
+
+
+def _rotate_rows(e: np.ndarray, t: np.ndarray, V: np.ndarray) -> np.ndarray:
+    """Rows of ``V`` rotated about the unit axis ``e`` by the angles ``t`` (Rodrigues, per row)."""
+    c, s = np.cos(t)[:, None], np.sin(t)[:, None]
+    return V * c + np.cross(e, V) * s + np.outer(V @ e, e) * (1 - c)
 
 
 def _wrap(a):
