@@ -19,8 +19,9 @@ from .qp import QPData, SparseBuilder
 from .rotation import quat_error
 
 
-#: with thrusters failed, the attitude weight between the points is this fraction of the full one
-#: (issue 12: there the attitude is a preference; the points keep theirs)
+#: linger mode, with thrusters failed: the attitude weight on the stages where the reference moves
+#: is this fraction of the full one (issue 12: there the attitude is a preference; the points keep
+#: theirs). Flyby has its own, ``FlybySettings.att_between``.
 ATT_BETWEEN = 0.25
 
 

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .constraints import ProgressBounds
-from .costs import ATT_BETWEEN, Contouring
+from .costs import Contouring
 from .errors import InvalidArgumentError
 from .mission import Mission
 from .mpc import SequentialMPC
@@ -65,6 +65,18 @@ class FlybySettings(MPCSettings):
         end_zone: stages within this of the path's end hold the velocity at rest [m].
         osqp_rho: OSQP's initial rho; flyby keeps OSQP's default 0.1 (larger values lengthen its
             worst solves: max 140 iterations at 0.1, 290-400 at 0.3-0.7 on the reference route).
+        att_between: with thrusters believed failed off, the attitude weight mid-leg is this
+            fraction of the full one (ramping back to full at each point): between the points
+            the attitude is a preference, and the planner turns the vehicle where its remaining
+            thrusters need it. In (0, 1].
+        turned_references: with thrusters believed failed off, also turn the attitude reference
+            between the points (qpmpc/turning.py) to where the remaining thrusters push along
+            the leg with zero torque, and pass points whose corner needs a large turn slowly.
+            Off by default: on the RK4 model of missions/gateway.yaml (monitor off, every single
+            stuck-off thruster, 8 pairs and 0, 2, 7, 9) the planner turning by itself at
+            ``att_between`` 0.1 completed 14 of 21 flights against 10 of 21 with the turned
+            references at 0.25, and with thruster 0 off in 176.4 s and 49.5 N s against 192.4 s
+            and 65.8 N s (docs/architecture.md, "Between inspection points").
     """
 
     dt: float | None = 0.3
@@ -81,11 +93,19 @@ class FlybySettings(MPCSettings):
     a_accel: float | None = None
     end_zone: float = 0.02
     osqp_rho: float = 0.1
+    att_between: float = 0.1
+    turned_references: bool = False
 
     def __post_init__(self):
         _check_settings(self, _FLYBY_RANGES)
         if self.a_accel is not None:
             _check_settings_value(self, "a_accel")
+        from ._checks import argument_number
+
+        argument_number(f"{type(self).__name__}.att_between", self.att_between, low=0.0, low_open=True, high=1.0)
+        if not isinstance(self.turned_references, (bool, np.bool_)):
+            raise InvalidArgumentError(f"{type(self).__name__}.turned_references",
+                                       f"expected True or False, got {self.turned_references!r}")
 
 
 _FLYBY_RANGES = {**_SETTINGS_RANGES, "q_contour": (0.0, False, False), "q_lag": (0.0, False, False),
@@ -132,25 +152,33 @@ class FlybyMPC(SequentialMPC):
         return BlendedPath(**cls._path_kw(mission, settings, v_max, w_max))
 
     def _rebuild_path(self) -> None:
-        """The path the plans follow: the plain blended path, or with failed (off) thrusters the one
-        whose attitude between the points is turned where the remaining thrusters need it to
-        push the way the leg asks, with the attitude weight lowered there (qpmpc/turning.py);
-        the points keep their attitude. Same geometry either way. (A stuck-on or scaled thruster
-        is planned through the model; the body-fixed stuck wrench is best kept where the plan
-        cancels it, so the attitude is not freed for it.)"""
+        """The path the plans follow: the plain blended path, or with failed (off) thrusters the
+        same geometry with the attitude weight lowered between the points to
+        ``settings.att_between`` (a preference there; full at the points, which keep their
+        attitude), and with ``settings.turned_references`` also the attitude reference turned
+        between them where the remaining thrusters need it to push the way the leg asks
+        (qpmpc/turning.py). (A stuck-on or scaled thruster is planned through the model; the
+        body-fixed stuck wrench is best kept where the plan cancels it, so the attitude is not
+        freed for it.)"""
         kw = self._path_kw(self.mission, self.settings, self.v_max, self.w_max)
         if np.any(~self.health):
-            from .turning import Capability, TurnedPath, choose_turns, slow_points
+            from .turning import TurnedPath
 
-            if self._nominal_capability is None:
-                self._nominal_capability = Capability(self.dyn.model.allocation, np.zeros(self.nu), self.f_max,
-                                                      CAPABILITY_DIRECTIONS)
-            cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS, CAPABILITY_CONE)
             base = BlendedPath(**kw)
-            nom = self._nominal_capability
-            slow = slow_points(base, cap, nom)
-            self.bpath = TurnedPath(choose_turns(base, cap, nom, exact=cap.exact, slow=slow), slow, **kw)
-            self.cost.att_between = ATT_BETWEEN
+            if self.settings.turned_references:
+                from .turning import Capability, choose_turns, slow_points
+
+                if self._nominal_capability is None:
+                    self._nominal_capability = Capability(self.dyn.model.allocation, np.zeros(self.nu), self.f_max,
+                                                          CAPABILITY_DIRECTIONS)
+                cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS,
+                                 CAPABILITY_CONE)
+                nom = self._nominal_capability
+                slow = slow_points(base, cap, nom)
+                self.bpath = TurnedPath(choose_turns(base, cap, nom, exact=cap.exact, slow=slow), slow, **kw)
+            else:  # no turns: the weight ramp alone (the planner turns by itself)
+                self.bpath = TurnedPath(np.zeros((len(base.points) - 1, 9, 3)), None, **kw)
+            self.cost.att_between = self.settings.att_between
         else:
             self.bpath = BlendedPath(**kw)
             self.cost.att_between = 1.0

@@ -35,7 +35,8 @@ def _failed0(n):
 
 
 def test_with_thruster_0_failed_the_first_leg_is_pushable_only_turned(mission):
-    ctrl = FlybyMPC(mission, 10.0, FlybySettings(horizon=12))
+    """The turned references (``FlybySettings.turned_references``, off by default)."""
+    ctrl = FlybyMPC(mission, 10.0, FlybySettings(horizon=12, turned_references=True))
     M = np.asarray(ctrl.dyn.model.allocation)
     lo, hi = np.zeros(ctrl.nu), ctrl.f_max * _failed0(ctrl.nu)
     d = mission.positions[1] - mission.positions[0]
@@ -44,7 +45,8 @@ def test_with_thruster_0_failed_the_first_leg_is_pushable_only_turned(mission):
     assert type(ctrl.bpath) is not TurnedPath and ctrl.cost.att_between == 1.0
     ctrl.set_health(_failed0(ctrl.nu))
     p = ctrl.bpath
-    assert isinstance(p, TurnedPath) and ctrl.cost.att_between == ATT_BETWEEN
+    assert isinstance(p, TurnedPath) and ctrl.cost.att_between == ctrl.settings.att_between
+    assert np.linalg.norm(p.turns[0], axis=1).max() > 0.05  # the first leg is turned
     # on the leg's first half the turned reference lets the remaining thrusters push along it
     # (speeding up), on its second half along the next corner's change of direction
     s_a = p.s_points[0] + 0.3 * (p.s_points[1] - p.s_points[0])
@@ -70,7 +72,36 @@ def test_with_thruster_0_failed_the_first_leg_is_pushable_only_turned(mission):
     assert type(ctrl.bpath) is not TurnedPath and ctrl.cost.att_between == 1.0
 
 
+def test_by_default_the_flyby_lowers_the_attitude_weight_between_points_and_turns_no_reference(mission):
+    ctrl = FlybyMPC(mission, 10.0, FlybySettings(horizon=12))
+    assert ctrl.settings.att_between == 0.1 and not ctrl.settings.turned_references
+    ctrl.set_health(_failed0(ctrl.nu))
+    p = ctrl.bpath
+    assert isinstance(p, TurnedPath) and ctrl.cost.att_between == 0.1
+    assert not np.any(p.turns) and not np.any(p.slow)
+    s = np.linspace(0.0, p.length, 400)
+    base = FlybyMPC(mission, 10.0, FlybySettings(horizon=12)).bpath
+    np.testing.assert_allclose(p.attitude(s), base.attitude(s), atol=1e-12)  # the reference is the plain one
+    np.testing.assert_allclose(p.position(s), base.position(s))
+    s_mid = 0.5 * (p.s_points[0] + p.s_points[1])
+    w = p.between_weight(np.array([p.s_points[1] - 0.01, s_mid]))
+    assert w[0] == 0.0 and w[1] == 1.0  # full weight at the point, lowered mid-leg
+    ctrl.set_health(np.ones(ctrl.nu, dtype=bool))
+    assert type(ctrl.bpath) is not TurnedPath and ctrl.cost.att_between == 1.0
+
+
+@pytest.mark.parametrize("field, value", [("att_between", 0.0), ("att_between", 1.5), ("att_between", float("nan")),
+                                          ("turned_references", "yes")])
+def test_flyby_attitude_settings_are_checked(field, value):
+    from qpmpc.errors import InvalidArgumentError
+
+    with pytest.raises(InvalidArgumentError, match=field):
+        FlybySettings(**{field: value})
+
+
 def test_flyby_with_a_failed_thruster_keeps_the_points_attitude(mission):
+    """Default settings: at rest at the first point no zero-torque push along the leg remains,
+    and the planner turns the vehicle by itself at the lowered weight."""
     ctrl = FlybyMPC(mission, 10.0, FlybySettings(horizon=12))
     ctrl.set_health(_failed0(ctrl.nu))
     m = RigidBodyModel.from_vehicle(mission.vehicle)
