@@ -179,8 +179,12 @@ class _Progress:
             sys.stderr.write("\n")
 
 
-def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
-    """Fly ``mission`` closed-loop in the MuJoCo plant and measure it."""
+def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = None) -> FlightResult:
+    """Fly ``mission`` closed-loop in the MuJoCo plant and measure it.
+
+    ``warnings``: the mission's warnings (:func:`mission_warnings` of the mission as flown, i.e.
+    with ``cfg.mode``) when the caller already has them; ``None``: computed here (0.3 to 0.65 s
+    on the Gateway mission, once per flight)."""
     if cfg.mode:
         mission = mission.with_mode(cfg.mode)
     veh = mission.vehicle
@@ -394,7 +398,7 @@ def fly(mission: Mission, cfg: FlightConfig) -> FlightResult:
         floor = metrics.route_floor_impulse(mission, t_end)
         summary["impulse_floor_Ns"] = floor
         summary["impulse_over_floor"] = float(plant.impulse_Ns / floor)
-    summary["mission_warnings"] = mission_warnings(mission)
+    summary["mission_warnings"] = list(warnings) if warnings is not None else mission_warnings(mission)
     if mission.targets:  # camera coverage of each body the mission inspects (issue 15)
         from .autonomy.coverage import flight_coverage
 
@@ -725,7 +729,9 @@ def run_main(args) -> int:
     if problems:
         print("\n".join(problems), file=sys.stderr)
         return 2
-    for w in mission_warnings(mission):
+    # once, for the mission as flown (a linger file flown --mode flyby has no linger warnings)
+    warnings = mission_warnings(mission.with_mode(args.mode) if args.mode else mission)
+    for w in warnings:
         print(f"warning: {args.mission}: {w}", file=sys.stderr)
     cfg = FlightConfig(mode=args.mode, fail=fail, fail_at=fail_at, fail_kind=args.fail_kind, fail_scale=fail_scale,
                        monitor=not args.no_monitor, recovery=not getattr(args, "no_recovery", False),
@@ -735,7 +741,7 @@ def run_main(args) -> int:
                        wall_clock_deadline=args.wall_clock_deadline,
                        **dispersion.draw_kwargs(getattr(args, "draw", None)))  # InputError -> exit 2
     try:
-        result = fly(mission, cfg)
+        result = fly(mission, cfg, warnings=warnings)
     except PlantDiverged as exc:
         print(f"error: simulation: {exc}; the flight is not physical, no results written", file=sys.stderr)
         return 1

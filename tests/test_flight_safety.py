@@ -101,3 +101,33 @@ inspection_points:
     assert s["schedule_delays_s"][0] == pytest.approx(s["schedule_delay_s"])
     assert any("inspection_points[0].t_l" in w and "delayed" in w for w in s["mission_warnings"])
     assert "warning: " in err and "inspection_points[0].t_l" in err
+
+
+def test_the_warnings_printed_and_written_are_those_of_the_mission_as_flown(tmp_path, capsys, monkeypatch):
+    """`qpmpc run --mode flyby` of a linger file: the linger delay is no warning (flyby ignores
+    the times), on stderr as in summary.json; and the warnings are computed once per run (they
+    cost 0.3 to 0.65 s on the Gateway mission, and were computed twice, once per output)."""
+    import sim.flight as flight
+    from sim.cli import main
+
+    calls = []
+    real = flight.mission_warnings
+    monkeypatch.setattr(flight, "mission_warnings", lambda m: calls.append(m.mode) or real(m))
+    (tmp_path / "station.yaml").write_text(STATION)
+    (tmp_path / "mission.yaml").write_text("""name: late
+station: station.yaml
+vehicle: default
+mode: linger
+inspection_points:
+  - {t: 0.0, t_l: 20.0, r: [3.0, 0.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
+  - {t: 12.0, t_l: 0.0, r: [3.0, 1.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
+""")
+    for mode, warned in (("flyby", False), ("linger", True)):
+        out = tmp_path / f"out-{mode}"
+        calls.clear()
+        assert main(["run", str(tmp_path / "mission.yaml"), "--mode", mode, "--max-time", "1", "--out", str(out)]) == 0
+        err = capsys.readouterr().err
+        s = __import__("json").loads((out / "summary.json").read_text())
+        assert [str(c.value) for c in calls] == [mode]
+        assert ("inspection_points[0].t_l" in err) is warned
+        assert any("inspection_points[0].t_l" in w for w in s["mission_warnings"]) is warned
