@@ -45,9 +45,11 @@ never with a thruster assumed stuck on): with torque of both signs about all thr
 about any axis, re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS``, braking
 force asked for at the low weight. With it about two principal axes only (e.g. 3, 8, 9, 11 off),
 an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
-about the first axis, then one about the second re-aimed at the velocity when the first ends,
-each capped at ``FALLBACK_PAIR_MAX_RATE_RADPS``; about the third axis only the rate is damped
-and neither its error nor its rate holds the turn up, and no braking force is asked for (the
+about the first axis, then one about the second, re-aimed at the velocity every step (its own
+spin-up moves it), each capped at ``FALLBACK_PAIR_MAX_RATE_RADPS`` and planned with the pushes
+the coupled legs make (:func:`safety.reach.pair_turn_pushes`); about the third axis only the
+rate is damped and neither its error nor its rate holds the turn up, and no braking force is
+asked for (the
 few pushes there are mostly across the velocity and turned it with the body). A coupled turn
 that does not converge in ``COUPLED_TURN_TIME_FACTOR`` times its model time (plus
 ``COUPLED_TURN_EXTRA_STEPS``) gives way to the brake; one during which a thruster is named off
