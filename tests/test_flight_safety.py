@@ -122,12 +122,11 @@ inspection_points:
   - {t: 0.0, t_l: 20.0, r: [3.0, 0.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
   - {t: 12.0, t_l: 0.0, r: [3.0, 1.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
 """)
-    for mode, warned in (("flyby", False), ("linger", True)):
-        out = tmp_path / f"out-{mode}"
-        calls.clear()
-        assert main(["run", str(tmp_path / "mission.yaml"), "--mode", mode, "--max-time", "1", "--out", str(out)]) == 0
-        err = capsys.readouterr().err
-        s = __import__("json").loads((out / "summary.json").read_text())
-        assert [str(c.value) for c in calls] == [mode]
-        assert ("inspection_points[0].t_l" in err) is warned
-        assert any("inspection_points[0].t_l" in w for w in s["mission_warnings"]) is warned
+    # (flown in its own mode, the file warns: the test above)
+    out = tmp_path / "out"
+    assert main(["run", str(tmp_path / "mission.yaml"), "--mode", "flyby", "--max-time", "1", "--out", str(out)]) == 0
+    err = capsys.readouterr().err
+    s = __import__("json").loads((out / "summary.json").read_text())
+    assert [str(c.value) for c in calls] == ["flyby"]
+    assert "inspection_points[0].t_l" not in err
+    assert not any("inspection_points[0].t_l" in w for w in s["mission_warnings"])
