@@ -79,6 +79,7 @@ from qpmpc.rotation import quat_error, quat_exp, quat_mul, quat_to_rot
 from qpmpc.vehicle import Vehicle
 
 from . import margins
+from .reach import _F_SCALE, _PRIORITY, _REG, _TAU_SCALE  # the allocation weights (shared with torque_byproduct)
 from .reach import _any_normal, braking, capability, health_masks, max_deceleration, shortest_arm, turn_time
 
 HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
@@ -112,10 +113,6 @@ COUPLED_REAIM_SPEED_MPS = 0.1  #: [m/s] above this a coupled turn's target follo
 COUPLED_SPEED_GROWTH = 1.25
 COUPLED_SPEED_SLACK_MPS = 0.02
 MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled force-priority brake)
-_PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
-_REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
-_F_SCALE = 1.0  # [N] normalizer of force rows
-_TAU_SCALE = 0.12  # [N m] normalizer of torque rows
 
 
 def _has_coupled_turn(cap) -> bool:
@@ -231,7 +228,7 @@ class StopAndHold:
         self._turn_limit = 0
         self._pair_next: tuple | None = None  # the second leg (axis, angle, alpha) of an axis-pair turn
         self._pair_free: int | None = None  # an axis-pair turn's third axis (set while one is flown)
-        self._leg_axis: np.ndarray | None = None  # the second leg's body axis (set while it is flown)
+        self._leg_axis: np.ndarray | None = None  # the second leg's body axis (set from its start on)
 
     # ---- control ----------------------------------------------------------------------------------
     def step(self, x) -> np.ndarray:
@@ -366,7 +363,7 @@ class StopAndHold:
             # re-aimed every step: the turn's own force moves the velocity it turns against
             # (not when slow: the target would chase the small velocity's every change)
             self.q_ref = self._coupled_target(q, v / speed)
-        elif self.phase == "turn" and self._pair_free is not None and self._pair_next is None and self._leg_axis is not None:
+        elif self.phase == "turn" and self._pair_free is not None and self._leg_axis is not None:
             # an axis-pair turn's second leg is re-aimed every step: the couples that spin it up
             # push the body, and the velocity they move is the one the push must meet (campaign
             # seed 2027, row 236: aimed once at 0.02 m/s along body y, the x leg's spin-up with

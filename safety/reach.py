@@ -653,9 +653,8 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
     if best is None and coupled_turns and pair_turns and cap.coupled_alpha == 0 and len(cap.torque_axes) == 2 \
             and cap.best[1] > 0:
         w0 = w if rate_limit is None else max(w, float(rate_limit))
-        h, _ = health_masks(vehicle, healthy, stuck_on)
         pair = axis_pair_turn(cap, d_B, w0, decel_factor, speed, lat,
-                              byproduct=torque_byproduct(vehicle, h), inertia=np.diag(np.asarray(vehicle.inertia)),
+                              byproduct=torque_byproduct(vehicle, healthy), inertia=np.diag(np.asarray(vehicle.inertia)),
                               mass=float(vehicle.mass))
         if pair is not None:
             return pair._replace_speed(speed, vhat)
@@ -703,6 +702,12 @@ def torque_byproduct(vehicle: Vehicle, healthy) -> np.ndarray:
 
 
 _BYPRODUCT_TORQUE_NM = 0.01  # [N m] the small torque whose cheapest force torque_byproduct fits
+# The fallback's allocation weights (safety.fallback imports them, so that torque_byproduct fits a
+# torque exactly as StopAndHold.allocate gives a turn's):
+_PRIORITY = 100.0  # weight ratio of the prioritised wrench part in the allocation
+_REG = 1e-4  # regularization weight toward low thrust (relative to unit-weight wrench rows)
+_F_SCALE = 1.0  # [N] normalizer of force rows
+_TAU_SCALE = 0.12  # [N m] normalizer of torque rows
 
 
 @lru_cache(maxsize=256)
@@ -711,10 +716,9 @@ def _torque_byproduct(key: "_VehicleKey", healthy: tuple) -> np.ndarray:
     cols = np.flatnonzero(np.array(healthy))
     out = np.full((6, 3), np.nan)
     if cols.size:
-        # torque rows 100 x the force rows (per 0.12 N m and per N, as the fallback allocates),
-        # and a small pull toward low thrust
-        D = np.array([1.0] * 3 + [100.0 / 0.12] * 3)
-        A = np.vstack([D[:, None] * M[:, cols], 1e-2 * np.eye(cols.size)])
+        # torque first, as the fallback allocates a turn, and a small pull toward low thrust
+        D = np.array([1.0 / _F_SCALE] * 3 + [_PRIORITY / _TAU_SCALE] * 3)
+        A = np.vstack([D[:, None] * M[:, cols], math.sqrt(_REG) * np.eye(cols.size)])
         for k, e in enumerate(_AXES):
             tau = _BYPRODUCT_TORQUE_NM * e
             b = np.concatenate([D * np.r_[np.zeros(3), tau], np.zeros(cols.size)])
@@ -808,8 +812,7 @@ def _pair_search(cap: Capability, d_B: np.ndarray, w: float, decel_factor: float
         delta = np.arccos(np.clip(c / np.where(Rn > 1e-12, Rn, 1.0), -1.0, 1.0))
         for sgn in (1.0, -1.0):
             t2 = _wrap(base + sgn * delta)
-            cos2, sin2 = np.cos(t2)[:, None], np.sin(t2)[:, None]
-            D2 = Ds * cos2 + np.cross(u, Ds) * sin2 + np.outer(Ds @ u, u) * (1 - cos2)
+            D2 = _rotate_rows(u, t2, Ds)
             p = D2 - np.outer(D2 @ e, e)
             s_ = d_B - e * c
             t1 = np.arctan2(np.cross(p, s_) @ e, p @ s_)

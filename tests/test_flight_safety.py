@@ -79,11 +79,8 @@ def test_without_a_fault_the_same_mission_completes(tmp_path):
     assert s["schedule_delay_s"] == pytest.approx(sum(s["schedule_delays_s"]))
 
 
-def test_a_linger_longer_than_the_next_arrival_is_reported_as_a_schedule_delay(tmp_path, capsys):
-    """Point 0 lingers 20 s but point 1 is due at 12 s: the schedule slips (>= 8 s), said in
-    summary.json (schedule_delay_s, per leg schedule_delays_s, mission_warnings) and on stderr."""
-    from sim.cli import main
-
+def _late_linger(tmp_path):
+    """``tmp_path/mission.yaml``, linger: point 0 lingers 20 s, point 1 is due at 12 s."""
     (tmp_path / "station.yaml").write_text(STATION)
     (tmp_path / "mission.yaml").write_text("""name: late
 station: station.yaml
@@ -93,8 +90,17 @@ inspection_points:
   - {t: 0.0, t_l: 20.0, r: [3.0, 0.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
   - {t: 12.0, t_l: 0.0, r: [3.0, 1.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
 """)
+    return tmp_path / "mission.yaml"
+
+
+def test_a_linger_longer_than_the_next_arrival_is_reported_as_a_schedule_delay(tmp_path, capsys):
+    """Point 0 lingers 20 s but point 1 is due at 12 s: the schedule slips (>= 8 s), said in
+    summary.json (schedule_delay_s, per leg schedule_delays_s, mission_warnings) and on stderr."""
+    from sim.cli import main
+
+    mission = _late_linger(tmp_path)
     out = tmp_path / "out"
-    assert main(["run", str(tmp_path / "mission.yaml"), "--max-time", "1", "--out", str(out)]) == 0
+    assert main(["run", str(mission), "--max-time", "1", "--out", str(out)]) == 0
     err = capsys.readouterr().err
     s = __import__("json").loads((out / "summary.json").read_text())
     assert s["schedule_delay_s"] >= 8.0 and len(s["schedule_delays_s"]) == 1
@@ -113,18 +119,10 @@ def test_the_warnings_printed_and_written_are_those_of_the_mission_as_flown(tmp_
     calls = []
     real = flight.mission_warnings
     monkeypatch.setattr(flight, "mission_warnings", lambda m: calls.append(m.mode) or real(m))
-    (tmp_path / "station.yaml").write_text(STATION)
-    (tmp_path / "mission.yaml").write_text("""name: late
-station: station.yaml
-vehicle: default
-mode: linger
-inspection_points:
-  - {t: 0.0, t_l: 20.0, r: [3.0, 0.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
-  - {t: 12.0, t_l: 0.0, r: [3.0, 1.0, 0.0], q: [0, 0, 0, 1], r_in: 1.0}
-""")
+    mission = _late_linger(tmp_path)
     # (flown in its own mode, the file warns: the test above)
     out = tmp_path / "out"
-    assert main(["run", str(tmp_path / "mission.yaml"), "--mode", "flyby", "--max-time", "1", "--out", str(out)]) == 0
+    assert main(["run", str(mission), "--mode", "flyby", "--max-time", "1", "--out", str(out)]) == 0
     err = capsys.readouterr().err
     s = __import__("json").loads((out / "summary.json").read_text())
     assert [str(c.value) for c in calls] == ["flyby"]
