@@ -779,6 +779,14 @@ class LingerMPC(SequentialMPC):
         self._sched_index = new_idx if len(new_pts) >= 2 else idx
         self._leg_cache = (None, None)
 
+    @property
+    def arrivals(self) -> tuple[float, ...]:
+        """Each mission point's scheduled arrival [s], indexed like ``mission.points``: the file's
+        schedule (with its delays) at first, after a :meth:`resume` the re-timed one for the points
+        still to come (a point already reached keeps its arrival). ``schedule.arrivals`` is the
+        current schedule's own, which after a resume starts where the vehicle resumed."""
+        return tuple(float(a) for a in self._arrivals)
+
     def _cost(self) -> Cost:
         return LingerTracking(self.settings, self._reference_states,
                               lambda tk: ~self.schedule.holding(tk, self._legs(tk)))

@@ -461,13 +461,15 @@ def _untimed(v):
 
 
 def _holds(mission, controller, times, states):
-    """Largest distance from each point over its scheduled hold window."""
-    sch = controller.schedule
+    """Largest distance from each point over its scheduled hold window (from its latest scheduled
+    arrival: a resume re-times the points still to come, and its schedule no longer has the
+    points already passed, so the mission-indexed ``controller.arrivals`` is used)."""
+    arrivals = controller.arrivals
     out = []
     for i, pt in enumerate(mission.points):
         if pt.t_l <= 0:
             continue
-        t0 = sch.arrivals[i]
+        t0 = arrivals[i]
         t1 = t0 + pt.t_l
         m = (times >= t0) & (times <= t1)
         dev = float(np.max(np.linalg.norm(states[m, 0:3] - pt.r, axis=1))) if np.any(m) else None

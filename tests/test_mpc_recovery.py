@@ -310,3 +310,32 @@ def test_linger_resume_during_a_linger_finishes_it(three_points):
     sch = ctrl.schedule
     assert sch.legs[0].t_dep == pytest.approx(t_hold + 4.0 + 2.0)   # the 2 s left of the linger
     assert sch.arrivals[-1] >= sch0.arrivals[-1] + 4.0 - 1e-9
+
+
+def test_linger_arrivals_stay_indexed_by_mission_point_after_a_resume(three_points):
+    """A resume on the second leg re-times a schedule of two points (where the vehicle resumed,
+    and point 2): ``schedule.arrivals[1]`` is then point 2's, and ``schedule.arrivals[2]`` does not
+    exist. ``qpmpc run``'s summary read the hold windows from it by mission index, so a linger
+    flight that resumed after point 1 crashed after flying (IndexError) or gave a later point's
+    window. ``LingerMPC.arrivals`` keeps the mission's indexing."""
+    from sim.flight import _holds
+
+    ctrl = LingerMPC(three_points, 10.0, MPCSettings(horizon=10))
+    a0 = ctrl.arrivals
+    assert a0 == tuple(ctrl.schedule.arrivals) and len(a0) == 3
+    x = start_state(three_points)
+    x[0:3] = [3.0, 1.2, 0.4]                 # a third of the way along leg 1 (point 1 -> point 2)
+    t_hold = a0[1] + 3.0 + 4.0               # leg 1 departs at a0[1] + 3 s (the linger)
+    ctrl.step(x, t_hold)
+    ctrl.resume(x, t_hold + 5.0)
+    assert len(ctrl.schedule.arrivals) == 2  # (the resume point, point 2)
+    a = ctrl.arrivals
+    assert len(a) == 3
+    assert a[0] == a0[0] and a[1] == a0[1]   # points already reached keep their arrival
+    assert a[2] == ctrl.schedule.arrivals[1] and a[2] >= a0[2] + 5.0 - 1e-9
+    times = np.arange(0.0, a[2] + 3.0, DT)
+    states = np.tile(x, (len(times), 1))
+    holds = _holds(three_points, ctrl, times, states)
+    assert [h["point"] for h in holds] == [1, 2]
+    assert holds[0]["t_start_s"] == pytest.approx(a0[1]) and holds[1]["t_start_s"] == pytest.approx(a[2])
+    assert holds[1]["t_end_s"] == pytest.approx(a[2] + 2.0)
