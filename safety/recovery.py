@@ -267,6 +267,8 @@ class RecoverySupervisor:
         self._est_key = None
         self._t_est = math.nan
         self._despinning = False
+        #: where the hold was sent before certifying (RECOVERY_REPOSITION_M); None: not sent
+        self._reposition_to: np.ndarray | None = None
 
     def _estimate(self) -> dict:
         est = getattr(self.controller, "estimator", None)
@@ -349,6 +351,8 @@ class RecoverySupervisor:
                                 {"estimate": dict(key)})
             return u
         if waited >= mg.RECOVERY_IDENTIFY_MIN_S and t - self._t_est >= mg.RECOVERY_STABLE_S:
+            if self._reposition(t, x):
+                return u  # the fallback's hold (its new point takes effect from the next step)
             self.state = "certify"
             self._label = "certify"
             cert = self.certify(t, x)
@@ -360,6 +364,38 @@ class RecoverySupervisor:
             else:
                 self._hold_for_good(t, cert.reason, dict(cert.figures, faults=dict(cert.faults)))
         return u
+
+    def route_point(self, r) -> np.ndarray | None:
+        """The point of the route's polyline (the inspection points in order) nearest ``r``; None
+        for a route of fewer than two points. Plain geometry (not the controller's rows)."""
+        P = np.array([np.asarray(p.r, dtype=float) for p in self.mission.points])
+        if len(P) < 2:
+            return None
+        a, ab = P[:-1], np.diff(P, axis=0)
+        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
+        tau = np.clip(np.einsum("ij,ij->i", np.asarray(r, dtype=float)[None] - a, ab) / L2, 0.0, 1.0)
+        c = a + tau[:, None] * ab
+        return c[int(np.argmin(np.linalg.norm(c - np.asarray(r, dtype=float)[None], axis=1)))]
+
+    def _reposition(self, t: float, x: np.ndarray) -> bool:
+        """Before certifying: True while the fallback's hold is still moving the vehicle to the
+        route (``RECOVERY_REPOSITION_M``); it is sent once, to the route point nearest where it
+        was held, if that point is clear of every body. False: certify now."""
+        p = self._reposition_to
+        if p is None:
+            p = self.route_point(x[0:3])
+            if p is None or float(np.linalg.norm(x[0:3] - p)) <= mg.RECOVERY_REPOSITION_M:
+                return False
+            if self.monitor.world.clearance(p, self.vehicle.radius).distance < mg.RECOVERY_EXCITE_CLEARANCE_M:
+                return False
+            self._reposition_to = p
+            fb = self.monitor.fallback
+            self._event(t, "recovery_reposition", "identify", {"from": [float(v) for v in x[0:3]],
+                                                               "to": [float(v) for v in p],
+                                                               "distance_m": float(np.linalg.norm(x[0:3] - p))})
+            fb.r_hold = p.copy()
+        speed = float(np.linalg.norm(x[7:10]))
+        return not (float(np.linalg.norm(x[0:3] - p)) <= mg.RECOVERY_REPOSITION_M and speed < mg.RECOVERY_REST_SPEED_MPS)
 
     def _identified_masks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(usable, stuck_on, stuck force)`` under the current estimate (the monitor's
