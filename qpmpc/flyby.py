@@ -77,6 +77,13 @@ class FlybySettings(MPCSettings):
             ``att_between`` 0.1 completed 14 of 21 flights against 10 of 21 with the turned
             references at 0.25, and with thruster 0 off in 176.4 s and 49.5 N s against 192.4 s
             and 65.8 N s (docs/architecture.md, "Between inspection points").
+        departure_turns: on :meth:`FlybyMPC.resume` with thrusters believed failed off, when the
+            remaining thrusters cannot push along the path where the vehicle resumes at the
+            reference attitude there, turn the reference by the smallest body rotation after
+            which they can (:func:`qpmpc.turning.departure_turn`), in full over the first half
+            of the rest of the leg and ramped out by three quarters of it. At rest the planner
+            cannot find that turn by itself (no thrust, so no coupling from attitude to
+            translation in its linearization): without it such a resume never leaves.
     """
 
     dt: float | None = 0.3
@@ -95,6 +102,7 @@ class FlybySettings(MPCSettings):
     osqp_rho: float = 0.1
     att_between: float = 0.1
     turned_references: bool = False
+    departure_turns: bool = True
 
     def __post_init__(self):
         _check_settings(self, _FLYBY_RANGES)
@@ -103,9 +111,10 @@ class FlybySettings(MPCSettings):
         from ._checks import argument_number
 
         argument_number(f"{type(self).__name__}.att_between", self.att_between, low=0.0, low_open=True, high=1.0)
-        if not isinstance(self.turned_references, (bool, np.bool_)):
-            raise InvalidArgumentError(f"{type(self).__name__}.turned_references",
-                                       f"expected True or False, got {self.turned_references!r}")
+        for name in ("turned_references", "departure_turns"):
+            if not isinstance(getattr(self, name), (bool, np.bool_)):
+                raise InvalidArgumentError(f"{type(self).__name__}.{name}",
+                                           f"expected True or False, got {getattr(self, name)!r}")
 
 
 _FLYBY_RANGES = {**_SETTINGS_RANGES, "q_contour": (0.0, False, False), "q_lag": (0.0, False, False),
@@ -136,6 +145,8 @@ class FlybyMPC(SequentialMPC):
         self._s_anchor = 0.0
         self._s_resume: float | None = None
         self._nominal_capability = None
+        #: the departure turn of the last resume (TurnedPath.departure), kept across path rebuilds
+        self._departure = None
         self._path_dirty = False
         self._path_built_at: float | None = None
         super().__init__(mission, control_rate_hz, settings, **kw)
@@ -166,23 +177,56 @@ class FlybyMPC(SequentialMPC):
 
             base = BlendedPath(**kw)
             if self.settings.turned_references:
-                from .turning import Capability, choose_turns, slow_points
+                from .turning import choose_turns, slow_points
 
-                if self._nominal_capability is None:
-                    self._nominal_capability = Capability(self.dyn.model.allocation, np.zeros(self.nu), self.f_max,
-                                                          CAPABILITY_DIRECTIONS)
-                cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS,
-                                 CAPABILITY_CONE)
-                nom = self._nominal_capability
+                cap, nom = self._capabilities()
                 slow = slow_points(base, cap, nom)
                 self.bpath = TurnedPath(choose_turns(base, cap, nom, exact=cap.exact, slow=slow), slow, **kw)
             else:  # no turns: the weight ramp alone (the planner turns by itself)
                 self.bpath = TurnedPath(np.zeros((len(base.points) - 1, 9, 3)), None, **kw)
+            self.bpath.departure = self._departure
             self.cost.att_between = self.settings.att_between
         else:
             self.bpath = BlendedPath(**kw)
             self.cost.att_between = 1.0
         self.cost.bpath = self.bpath
+
+    def _capabilities(self):
+        """The zero-torque force capability of the thrusters the plans use, and the nominal
+        vehicle's (cached), on the ``CAPABILITY_DIRECTIONS`` grid (qpmpc/turning.py)."""
+        from .turning import Capability
+
+        if self._nominal_capability is None:
+            self._nominal_capability = Capability(self.dyn.model.allocation, np.zeros(self.nu), self.f_max,
+                                                  CAPABILITY_DIRECTIONS)
+        cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS, CAPABILITY_CONE)
+        return cap, self._nominal_capability
+
+    def _departure_turn(self, s0: float):
+        """``TurnedPath.departure`` for a resume at progress ``s0`` (``FlybySettings.departure_turns``),
+        or None when none is needed (or none exists: then the planner is left to itself)."""
+        from .rotation import quat_to_rot
+        from .turning import TurnedPath, departure_turn
+
+        bp = self.bpath
+        if not isinstance(bp, TurnedPath):  # every thruster believed healthy: nothing to turn for
+            return None
+        sp = bp.s_points
+        ahead = sp[sp > s0 + 1e-9]
+        s_next = float(ahead[0]) if ahead.size else self.path_length
+        rest = s_next - s0
+        if rest < 1e-3:
+            return None
+        p = bp.position(np.array([s0, min(s0 + 0.05, s_next)]))
+        d = p[1] - p[0]
+        if float(np.linalg.norm(d)) < 1e-9:
+            return None
+        R = quat_to_rot(bp.attitude(np.array([s0]))[0])
+        cap, nom = self._capabilities()
+        delta = departure_turn(R.T @ (d / np.linalg.norm(d)), cap, nom, exact=cap.exact)
+        if delta is None or not np.any(delta):
+            return None
+        return (float(s0), float(s0 + 0.5 * rest), float(s0 + 0.75 * rest), np.asarray(delta, dtype=float))
 
     # ---- the QP's parts ---------------------------------------------------------------------
     def _constraints(self):
@@ -204,7 +248,8 @@ class FlybyMPC(SequentialMPC):
         """Progress after a hold: the nearest point of the path to the vehicle, searched from
         ``RESUME_BACK_M`` behind the last progress up to the next inspection point not yet passed
         (the vehicle may have drifted or braked past where the progress stood; it never skips a
-        point it has not passed and never goes back to the start)."""
+        point it has not passed and never goes back to the start). With thrusters believed failed
+        off, the reference may turn first (``FlybySettings.departure_turns``)."""
         s_prev = self._s_anchor
         sp = self.bpath.s_points
         ahead = sp[sp > s_prev + 1e-9]
@@ -214,6 +259,13 @@ class FlybyMPC(SequentialMPC):
         d = np.linalg.norm(self.bpath.position(s) - x[0:3], axis=1)
         self._s_resume = float(s[int(np.argmin(d))])
         self._s_anchor = self._s_resume
+        # leaving from rest: a turn first where the path cannot be pushed along (departure_turns)
+        self._departure = None
+        if hasattr(self.bpath, "departure"):
+            self.bpath.departure = None
+            if self.settings.departure_turns:
+                self._departure = self._departure_turn(self._s_resume)
+                self.bpath.departure = self._departure
 
     def _limits_changed(self):
         """The progress-speed profile with the new limits (same geometry: the blends do not depend on them)."""

@@ -205,6 +205,46 @@ def turn_needed(b: np.ndarray, cap: Capability, nominal: Capability, *, need: fl
     return float(np.pi)
 
 
+def departure_turn(b: np.ndarray, cap: Capability, nominal: Capability, *, exact=None, need: float = 0.3,
+                   n_axes: int = 60, angles_deg=tuple(range(10, 181, 10))) -> np.ndarray | None:
+    """The smallest body rotation vector after which the vehicle can push along body direction
+    ``b`` with zero torque and at least ``need`` of the nominal vehicle's force there, preferring
+    (at the smallest angle that allows it) a rotation after which ``-b`` is pushable too; zero if
+    ``b`` is pushable already, None if no rotation up to 180 degrees makes it so.
+
+    For a start from rest (:meth:`FlybyMPC.resume <qpmpc.flyby.FlybyMPC>`): at rest with no
+    thrust the linearized dynamics show no coupling from attitude to translation, so a planner
+    whose reference attitude leaves the leg's direction unpushable never turns and never leaves
+    (the four-off and two-off recoveries of the campaigns crept at 4 mm/s until the time limit).
+    ``exact = (allocation, u_low, u_high)`` confirms candidates with the exact LP (the grid lookup
+    is approximate)."""
+    b = np.asarray(b, dtype=float) / np.linalg.norm(b)
+    want_p = need * float(nominal(b)[0])
+    want_m = need * float(nominal(-b)[0])
+
+    def pushable(dirs, want):
+        ok = cap(dirs) >= want
+        if exact is not None and np.any(ok):
+            idx = np.flatnonzero(ok)
+            ok = np.zeros(len(dirs), dtype=bool)
+            ok[idx] = force_capability(*exact, dirs[idx], cap.cone) >= want
+        return ok
+
+    if pushable(b[None], want_p)[0]:
+        return np.zeros(3)
+    axes = sphere_directions(n_axes)
+    for a in angles_deg:
+        cands = np.deg2rad(a) * axes
+        bd = np.einsum("cji,j->ci", _rotvec_to_rot(cands), b)  # b in the body frame after each turn
+        plus = pushable(bd, want_p)
+        if not plus.any():
+            continue
+        both = plus.copy()
+        both[plus] = pushable(-bd[plus], want_m)
+        return cands[int(np.argmax(both))] if both.any() else cands[int(np.argmax(plus))]
+    return None
+
+
 def slow_points(bpath: BlendedPath, cap: Capability, nominal: Capability, max_turn: float = np.deg2rad(40.0)) -> np.ndarray:
     """``(n_points,)`` bool: points where what the vehicle must do there -- the corner's change of
     direction ``d_i - d_(i-1)`` (interior points) or the final stop ``-d_last`` (the last point)
@@ -249,6 +289,10 @@ class TurnedPath(BlendedPath):
         #: point whose leg cannot be pushed along, the progress would wait for a turn that only
         #: the progress brings: the planner would never leave)
         self.reached = -1
+        #: a turn to leave from rest (set by :meth:`FlybyMPC.resume <qpmpc.flyby.FlybyMPC>`):
+        #: ``(s0, s_hold, s_end, delta)``, the body rotation ``delta`` applied on top of the
+        #: reference in full up to progress ``s_hold`` and ramped out by ``s_end``; None: none
+        self.departure = None
         ang = np.linalg.norm(self.turns, axis=2).max(axis=1)
         span = np.diff(self.s_points)
         self._ramp = np.clip(ang / ramp_rate * ramp_speed, 0.2, np.maximum(span / 3.0 - self.hold, 0.2))
@@ -314,12 +358,28 @@ class TurnedPath(BlendedPath):
         turned = np.linalg.norm(self.turns[self.segment(s)], axis=2).max(axis=1) > 0
         return np.where(turned, w, 0.0)
 
+    def _departure_weight(self, s):
+        """The departure turn's weight at ``s`` (1 up to ``s_hold``, smoothstep to 0 at ``s_end``)
+        and its derivative in ``s``; zeros without a departure turn."""
+        s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        if self.departure is None:
+            return np.zeros(len(s)), np.zeros(len(s))
+        _, s_hold, s_end, _ = self.departure
+        r = max(s_end - s_hold, 1e-9)
+        x = np.clip((s_end - s) / r, 0.0, 1.0)
+        dx = np.where((x > 0) & (x < 1), -1.0 / r, 0.0)
+        return x * x * (3.0 - 2.0 * x), 6.0 * x * (1.0 - x) * dx
+
     def attitude(self, s) -> np.ndarray:
         s = self._after_reached(s)
         base = super().attitude(s)
         w, _ = self._weight(s)
         delta, _ = self._delta(s)
-        return quat_mul(base, quat_exp(w[:, None] * delta))
+        q = quat_mul(base, quat_exp(w[:, None] * delta))
+        if self.departure is not None:
+            wd, _ = self._departure_weight(s)
+            q = quat_mul(q, quat_exp(wd[:, None] * np.asarray(self.departure[3], dtype=float)[None]))
+        return q
 
     def attitude_rate(self, s, v) -> np.ndarray:
         s = self._after_reached(s)
@@ -330,4 +390,10 @@ class TurnedPath(BlendedPath):
         # (small-angle rate of the offset; the turns here are tens of degrees)
         Rb = quat_to_rot(quat_exp(w[:, None] * delta))
         vv = np.asarray(v, dtype=float)
-        return np.einsum("nji,nj->ni", Rb, base) + (delta * dw[:, None] + w[:, None] * dd) * vv[:, None]
+        rate = np.einsum("nji,nj->ni", Rb, base) + (delta * dw[:, None] + w[:, None] * dd) * vv[:, None]
+        if self.departure is not None:  # the same composition once more, for the departure turn
+            wd, dwd = self._departure_weight(s)
+            dep = np.asarray(self.departure[3], dtype=float)[None]
+            Rd = quat_to_rot(quat_exp(wd[:, None] * dep))
+            rate = np.einsum("nji,nj->ni", Rd, rate) + dep * (dwd * vv)[:, None]
+        return rate

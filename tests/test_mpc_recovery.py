@@ -3,6 +3,8 @@ stepped, the identification passthroughs, set_limits() and resume() after a hold
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 from _helpers import ball_mission, hold_off
@@ -339,3 +341,57 @@ def test_linger_arrivals_stay_indexed_by_mission_point_after_a_resume(three_poin
     assert [h["point"] for h in holds] == [1, 2]
     assert holds[0]["t_start_s"] == pytest.approx(a0[1]) and holds[1]["t_start_s"] == pytest.approx(a[2])
     assert holds[1]["t_end_s"] == pytest.approx(a[2] + 2.0)
+
+
+def test_a_flyby_resumed_at_rest_turns_first_where_the_leg_cannot_be_pushed_along(three_points):
+    """Thrusters 4 and 5 (the only +y pushers) off, resumed at rest on the first leg (+y) at the
+    points' attitude: at rest with no thrust the QP shows no coupling from attitude to
+    translation, so without the departure turn the plan never turns and the vehicle never
+    leaves (campaign seed 2026, row 26: 4 mm/s for 500 s). With it the reference turns first."""
+    from qpmpc.flyby import FlybySettings
+
+    fly = dataclasses.replace(three_points, mode=Mode.FLYBY)
+    ys = {}
+    for dep in (True, False):
+        ctrl = FlybyMPC(fly, 10.0, FlybySettings(departure_turns=dep))
+        plant = _plant(fly)
+        x = start_state(fly)
+        x[0:3] = [3.0, 0.1, 0.0]
+        hold_off(ctrl, 4)
+        hold_off(ctrl, 5)
+        ctrl.step(x, 0.0)
+        ctrl.resume(x, 1.0)
+        assert (ctrl._departure is not None) == dep
+        for k in range(200):                  # 20 s
+            out = ctrl.step(x, 1.0 + DT * k)
+            u = out.u.copy()
+            u[[4, 5]] = 0.0
+            x = plant.step(x, u)
+        ys[dep] = float(x[1])
+    assert ys[False] < 0.12                   # still where it resumed
+    assert ys[True] > 0.5                     # on its way along the leg
+
+
+def test_the_departure_turn_makes_the_direction_pushable():
+    """The smallest turn after which +y is pushable with 4 and 5 off is large (nothing pushes
+    along +y, nor along any direction with a +y component), and the exact LP confirms it;
+    a direction already pushable needs none."""
+    from qpmpc.builders import reference_vehicle
+    from qpmpc.rotation import quat_exp, quat_to_rot
+    from qpmpc.turning import Capability, departure_turn, force_capability
+
+    veh = reference_vehicle()
+    M = np.asarray(veh.allocation, dtype=float)
+    hi = np.asarray(veh.f_max, dtype=float).copy()
+    nom = Capability(M, np.zeros(12), hi, 200)
+    hi[[4, 5]] = 0.0
+    cap = Capability(M, np.zeros(12), hi, 200)
+    exact = (M, np.zeros(12), hi)
+    b = np.array([0.0, 1.0, 0.0])
+    assert force_capability(*exact, b[None])[0] == 0.0
+    delta = departure_turn(b, cap, nom, exact=exact)
+    assert delta is not None and np.linalg.norm(delta) >= np.deg2rad(80)
+    b_after = quat_to_rot(quat_exp(delta[None]))[0].T @ b
+    assert b_after[1] <= 1e-9                 # no +y component left
+    assert force_capability(*exact, b_after[None])[0] >= 0.3 * float(nom(b)[0])
+    np.testing.assert_array_equal(departure_turn(np.array([0.0, -1.0, 0.0]), cap, nom, exact=exact), np.zeros(3))
