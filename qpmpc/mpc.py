@@ -93,6 +93,12 @@ MAX_RESIDUAL_PERIODS = 3.0
 #: the planning model is rebuilt when an identified factor (thrust scale, mass, inertia) or a
 #: stuck-on force moves by more than this fraction from the value it was built with
 FAULT_MODEL_TOL = 0.02
+#: a probe pulse (MPCSettings.probe_after_fault): this fraction of the thruster's force, for
+#: PROBE_STEPS control steps, then PROBE_QUIET_STEPS without one (the residual of one thruster at
+#: a time); the supervisor's excitation at rest uses the same size (0.25 N of 0.5 N, 2 steps)
+PROBE_FRACTION = 0.5
+PROBE_STEPS = 2
+PROBE_QUIET_STEPS = 3
 
 
 @dataclass(frozen=True)
@@ -175,6 +181,9 @@ class SequentialMPC:
         self._qp0 = (self.qp.P.values.copy(), self.qp.A.values.copy(), self.qp.q.copy(), self.qp.l.copy(), self.qp.u.copy())
         self._new_backend()
         self._u_prev = np.zeros(self.nu)
+        #: the command the input-rate cost pairs with: the last one sent, less a probe pulse
+        self._u_rate_prev = np.zeros(self.nu)
+        self._probe_reset()
         self._x_prev: np.ndarray | None = None
         self._t_prev: float | None = None  # time of _x_prev (the identification's pairing)
         self._t_last: float | None = None  # latest time given to step / observe / resume
@@ -291,9 +300,10 @@ class SequentialMPC:
         self._t_last = t
         if _state_problem(x):
             self._x_prev, self._t_prev, self._u_prev = None, t, u
+            self._u_rate_prev = u
             return
         gap = self._pairing(t)
-        self._u_prev = u
+        self._u_prev = self._u_rate_prev = u
         if gap is not None:
             self._identify(x, gap, None)
         self._x_prev, self._t_prev = x.copy(), t
@@ -364,6 +374,8 @@ class SequentialMPC:
         self._new_backend()
         self.traj.clear()
         self._u_prev = np.zeros(self.nu)
+        self._u_rate_prev = np.zeros(self.nu)
+        self._probe_reset()
         self._x_prev = None
         self._t_prev = self._t_last = self._t_stepped = None
         self.qp_failures = 0
@@ -394,7 +406,7 @@ class SequentialMPC:
         t = self._check_time(t)
         x = _check_state_shape(x)
         if u_sent is not None:
-            self._u_prev = self._check_command(u_sent, "u_sent")
+            self._u_prev = self._u_rate_prev = self._check_command(u_sent, "u_sent")
         self._t_last = self._t_stepped = t
         problem = _state_problem(x)
         if problem:
@@ -406,9 +418,77 @@ class SequentialMPC:
             if isinstance(info, ControlOutput):  # a failed solve: the shifted previous plan
                 return info
         u0 = self._command(self.traj.ubar[0, :self.nu])
-        self._u_prev = u0
+        u_send = self._probe(u0)
+        self._u_prev, self._u_rate_prev = u_send, u0
         self._x_prev, self._t_prev = x.copy(), t
-        return ControlOutput(u0.copy(), self.traj.plan(t, self.dt), info)
+        return ControlOutput(u_send.copy(), self.traj.plan(t, self.dt), info)
+
+    # ---- probing thrusters the identification cannot judge (MPCSettings.probe_after_fault) -----
+    def _probe_reset(self) -> None:
+        self._probe_known: frozenset = frozenset()  # the believed-failed set the queue was made for
+        self._probe_queue: list[int] = []
+        self._probe_done: set[int] = set()
+        self._probe_pulse: np.ndarray | None = None
+        self._probe_left = 0
+        self._probe_quiet = 0
+        #: probe pulses fired (each: PROBE_STEPS steps of one thruster, wrench-cancelled)
+        self.probes = 0
+
+    def _probe(self, u: np.ndarray) -> np.ndarray:
+        """``u`` plus a probe pulse where one is due (see ``MPCSettings.probe_after_fault``)."""
+        if not self.settings.probe_after_fault or self.estimator is None:
+            return u
+        known = frozenset(self.believed_failed)
+        if known - self._probe_known:  # a new fault: every thruster not judged since gets a probe
+            self._probe_known = known
+            need = self.needs_excitation()
+            self._probe_queue = [int(j) for j in np.flatnonzero(need & self.health & (self.stuck_on_force <= 0))
+                                 if int(j) not in self._probe_done]
+        if self._probe_left > 0:
+            out = u + self._probe_pulse
+            if np.all(out <= self.f_max * self.health + 1e-12):
+                self._probe_left -= 1
+                if self._probe_left == 0:
+                    self._probe_quiet = PROBE_QUIET_STEPS
+                return out
+            self._probe_left, self._probe_quiet = 0, PROBE_QUIET_STEPS  # no room: the rest of it is dropped
+            return u
+        if self._probe_quiet > 0:
+            self._probe_quiet -= 1
+            return u
+        while self._probe_queue:
+            j = self._probe_queue.pop(0)
+            self._probe_done.add(j)
+            if not self.health[j]:
+                continue
+            p = self._probe_pulse_for(j)
+            if p is None or np.any(u + p > self.f_max * self.health + 1e-12):
+                continue
+            self._probe_pulse, self._probe_left = p, PROBE_STEPS - 1
+            self.probes += 1
+            if self._probe_left == 0:
+                self._probe_quiet = PROBE_QUIET_STEPS
+            return u + p
+        return u
+
+    def _probe_pulse_for(self, j: int) -> np.ndarray | None:
+        """Thruster ``j`` at ``PROBE_FRACTION`` of its force with the least thrust of the other
+        usable ones that cancels its wrench exactly (an LP); None if none cancels it."""
+        from scipy.optimize import linprog
+
+        M = np.asarray(self.dyn.model.allocation, dtype=float)
+        cols = np.flatnonzero(self.health & (self.stuck_on_force <= 0) & (np.arange(self.nu) != j))
+        if len(cols) == 0:
+            return None
+        f = PROBE_FRACTION * float(self.f_max[j])
+        res = linprog(np.ones(len(cols)), A_eq=M[:, cols], b_eq=-M[:, j] * f,
+                      bounds=[(0.0, PROBE_FRACTION * float(fm)) for fm in self.f_max[cols]], method="highs")
+        if res.status != 0:
+            return None
+        p = np.zeros(self.nu)
+        p[j] = f
+        p[cols] = np.maximum(res.x, 0.0)
+        return p
 
     def _check_time(self, t) -> float:
         t = argument_number("t", t)
@@ -566,7 +646,7 @@ class SequentialMPC:
             E = state_error(np.concatenate([x[None], xf_all[:N], xb[1:]]), np.concatenate([xb, ref]))
         tl1 = time.perf_counter()
         ctx = StepContext(t, tk, x, xb, ub, xb[1:, 0:3], Ak, Bk, E, tr.sbar,
-                          self._s_measured(x) if self.n_s else None, self.health, self._u_prev,
+                          self._s_measured(x) if self.n_s else None, self.health, self._u_rate_prev,
                           self._u_lo, self._u_hi)
         for c in self.constraints:
             c.update(ctx)
@@ -626,10 +706,11 @@ class SequentialMPC:
         self._t_prev = t
         if tr.xbar is None:  # nothing to fall back on yet: no thrust
             self._u_prev = np.zeros(self.nu)
+            self._u_rate_prev = self._u_prev
             return ControlOutput(np.zeros(self.nu), Plan(t, self.dt, np.full((self.N + 1, 13), np.nan),
                                                          np.zeros((self.N, self.nu)), offsets=self._knot_times.copy()), info)
         u0 = self._command(np.nan_to_num(tr.ubar[0, :self.nu], nan=0.0))
-        self._u_prev = u0
+        self._u_prev = self._u_rate_prev = u0
         return ControlOutput(u0.copy(), tr.plan(t, self.dt), info)
 
     def _blind_step(self, t: float, t_start: float, res: SolveResult) -> ControlOutput:

@@ -76,6 +76,14 @@ class MPCSettings:
             (median) and the binding keep-out case from p90 ~1600 to ~360 (OSQP's default is 0.1).
         estimate_health: infer failed (stuck-off) thrusters from one-step residuals and stop
             planning with them (qpmpc/health.py); the controller is never told of a fault.
+        probe_after_fault: once the identification holds a thruster failed, briefly fire each
+            thruster it cannot judge yet (never commanded since: ``needs_excitation``) with the
+            others cancelling its wrench (no net force or torque on a healthy vehicle), one at a
+            time, so that a second thruster that failed at the same time shows in the residual
+            before the controller or the monitor has to rely on it. Without it, campaign seed 77
+            (linger, 3 and 5 off at 16.4 s) cruised 40 s along body +x with thruster 3 (-x)
+            never fired; the monitor judged the stop with it, the fallback braked on it and hit
+            HALO.
     """
 
     horizon: int = 20
@@ -106,6 +114,7 @@ class MPCSettings:
     osqp_rho: float = 0.5
     solver_settings: dict = field(default_factory=dict)
     estimate_health: bool = True
+    probe_after_fault: bool = True
 
     def __post_init__(self):
         _check_settings(self, _SETTINGS_RANGES)
@@ -147,5 +156,6 @@ def _check_settings(st, ranges: dict) -> None:
         raise InvalidArgumentError(f"{name}.time_limit", "PIQP takes no time limit (0 = none); its guard is max_iter")
     if not isinstance(st.solver_settings, dict):
         raise InvalidArgumentError(f"{name}.solver_settings", f"expected a dict, got {st.solver_settings!r}")
-    if not isinstance(st.estimate_health, (bool, np.bool_)):
-        raise InvalidArgumentError(f"{name}.estimate_health", f"expected True or False, got {st.estimate_health!r}")
+    for flag in ("estimate_health", "probe_after_fault"):
+        if not isinstance(getattr(st, flag), (bool, np.bool_)):
+            raise InvalidArgumentError(f"{name}.{flag}", f"expected True or False, got {getattr(st, flag)!r}")

@@ -29,8 +29,8 @@ def three_points(ref_vehicle):
                         name="three")
 
 
-def _fly(mission, vehicle, *, told: bool, off=(), steps=200, seed=7):
-    c = LingerMPC(mission, 10.0, MPCSettings(), nav_noise=NOISE if told else None)
+def _fly(mission, vehicle, *, told: bool, off=(), steps=200, seed=7, probe=True):
+    c = LingerMPC(mission, 10.0, MPCSettings(probe_after_fault=probe), nav_noise=NOISE if told else None)
     plant = RefPlant(vehicle, off=off)
     rng = np.random.default_rng(seed)
     sig = np.repeat(NOISE, 3)
@@ -48,8 +48,11 @@ def test_told_the_noise_no_healthy_thruster_is_declared_failed(three_points, ref
     told, x = _fly(three_points, ref_vehicle, told=True)
     assert told.believed_failed == () and told.fault_estimate == {}
     assert np.linalg.norm(x[0:3] - three_points.points[-1].r) < 0.02
-    not_told, _ = _fly(three_points, ref_vehicle, told=False)
-    assert len(not_told.believed_failed) >= 1  # what the floors fix (7 of 12 with this seed)
+    # what the floors fix (7 of 12 with this seed): the identification alone, without the
+    # probes (they fire thrusters it cannot judge after a first fault, which here takes back
+    # the noise's false declarations: nothing is left declared at the end with them)
+    not_told, _ = _fly(three_points, ref_vehicle, told=False, probe=False)
+    assert len(not_told.believed_failed) >= 1
 
 
 def test_told_the_noise_a_stuck_off_thruster_is_still_named(three_points, ref_vehicle):
