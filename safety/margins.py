@@ -202,12 +202,6 @@ RECOVERY_EXCITE_CLEARANCE_M = 0.5
 #: narrowest radius plus TUBE_TOLERANCE_M less this allowance for the lateral deviation it flies
 #: with (0.1 m measured at most on the reference flyby, doubled).
 RECOVERY_LATERAL_ALLOWANCE_M = 0.2
-#: [m] before certifying, a vehicle held farther than this from the route's polyline is first
-#: moved by the fallback's hold to the nearest point of it (if that point is at least
-#: RECOVERY_EXCITE_CLEARANCE_M from every body): a resume from beside a sharp corner, past the
-#: ends of both legs' keep-in rows, had its first plans use keep-in slack and was latched again
-#: at once, three times (campaign seed 2026, row 26, 4 and 5 off, 0.59 m from WP5).
-RECOVERY_REPOSITION_M = 0.1
 #: [m/s] below this degraded speed limit the route is not worth flying: stay held.
 RECOVERY_MIN_SPEED_MPS = 0.02
 #: [rad] a resumed flight's rate limit is what can be stopped within this turn.

@@ -63,7 +63,7 @@ from qpmpc.vehicle import G0
 
 from . import margins as mg
 from .monitor import Event, Monitor, propellant_reserve_kg
-from .reach import _DIRS, can_stop, capability, shortest_arm, stop_models, thrust_cost
+from .reach import _DIRS, _REG, can_stop, capability, shortest_arm, stop_models, thrust_cost
 
 STATES = ("nominal", "hold", "identify", "certify", "resume")
 
@@ -267,8 +267,6 @@ class RecoverySupervisor:
         self._est_key = None
         self._t_est = math.nan
         self._despinning = False
-        #: where the hold was sent before certifying (RECOVERY_REPOSITION_M); None: not sent
-        self._reposition_to: np.ndarray | None = None
 
     def _estimate(self) -> dict:
         est = getattr(self.controller, "estimator", None)
@@ -351,8 +349,6 @@ class RecoverySupervisor:
                                 {"estimate": dict(key)})
             return u
         if waited >= mg.RECOVERY_IDENTIFY_MIN_S and t - self._t_est >= mg.RECOVERY_STABLE_S:
-            if self._reposition(t, x):
-                return u  # the fallback's hold (its new point takes effect from the next step)
             self.state = "certify"
             self._label = "certify"
             cert = self.certify(t, x)
@@ -364,38 +360,6 @@ class RecoverySupervisor:
             else:
                 self._hold_for_good(t, cert.reason, dict(cert.figures, faults=dict(cert.faults)))
         return u
-
-    def route_point(self, r) -> np.ndarray | None:
-        """The point of the route's polyline (the inspection points in order) nearest ``r``; None
-        for a route of fewer than two points. Plain geometry (not the controller's rows)."""
-        P = np.array([np.asarray(p.r, dtype=float) for p in self.mission.points])
-        if len(P) < 2:
-            return None
-        a, ab = P[:-1], np.diff(P, axis=0)
-        L2 = np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-300)
-        tau = np.clip(np.einsum("ij,ij->i", np.asarray(r, dtype=float)[None] - a, ab) / L2, 0.0, 1.0)
-        c = a + tau[:, None] * ab
-        return c[int(np.argmin(np.linalg.norm(c - np.asarray(r, dtype=float)[None], axis=1)))]
-
-    def _reposition(self, t: float, x: np.ndarray) -> bool:
-        """Before certifying: True while the fallback's hold is still moving the vehicle to the
-        route (``RECOVERY_REPOSITION_M``); it is sent once, to the route point nearest where it
-        was held, if that point is clear of every body. False: certify now."""
-        p = self._reposition_to
-        if p is None:
-            p = self.route_point(x[0:3])
-            if p is None or float(np.linalg.norm(x[0:3] - p)) <= mg.RECOVERY_REPOSITION_M:
-                return False
-            if self.monitor.world.clearance(p, self.vehicle.radius).distance < mg.RECOVERY_EXCITE_CLEARANCE_M:
-                return False
-            self._reposition_to = p
-            fb = self.monitor.fallback
-            self._event(t, "recovery_reposition", "identify", {"from": [float(v) for v in x[0:3]],
-                                                               "to": [float(v) for v in p],
-                                                               "distance_m": float(np.linalg.norm(x[0:3] - p))})
-            fb.r_hold = p.copy()
-        speed = float(np.linalg.norm(x[7:10]))
-        return not (float(np.linalg.norm(x[0:3] - p)) <= mg.RECOVERY_REPOSITION_M and speed < mg.RECOVERY_REST_SPEED_MPS)
 
     def _identified_masks(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(usable, stuck_on, stuck force)`` under the current estimate (the monitor's
@@ -456,7 +420,12 @@ class RecoverySupervisor:
         tau = -J @ w / mg.RECOVERY_DESPIN_TIME_S + np.cross(w, J @ w)
         demand = np.r_[F_B, tau] - M[:, stuck] @ force[stuck]
         D = np.r_[np.full(3, mg.RECOVERY_DESPIN_FORCE_WEIGHT), np.full(3, 1.0 / 0.12)]
-        sol = lsq_linear(D[:, None] * M[:, cols], D * demand, bounds=(0.0, veh.f_max[cols]))
+        # with the fallback's small pull toward low thrust: without it the least-squares answer is
+        # not unique wherever two thrusters' wrenches cancel, and it fired such pairs for nothing
+        # (linger campaign seed 77, row 42, 3 and 5 off: 4 + 6 and 9 + 11 at 0.2 N each, 0.9 N
+        # of thrust for a minute while despinning)
+        A = np.vstack([D[:, None] * M[:, cols], math.sqrt(_REG) * np.eye(cols.size)])
+        sol = lsq_linear(A, np.r_[D * demand, np.zeros(cols.size)], bounds=(0.0, veh.f_max[cols]))
         if not sol.success:
             return None
         u = np.zeros(veh.n_thrusters)

@@ -297,7 +297,6 @@ class Controller:
 
     def resume(self, x, t):
         self.resumed = float(t)
-        self.resumed_x = np.array(x, dtype=float)
 
 
 def _mission(v_max=0.3, w_max=0.15):
@@ -412,30 +411,3 @@ def test_certification_counts_the_vehicles_own_burn_rate(station):
     assert f["route_model_Ns"] < left_Ns < f["route_measured_Ns"]  # the model alone would have certified it
     assert not bad.ok and bad.reason.startswith("propellant")
 
-
-def test_a_vehicle_held_beside_the_route_is_moved_onto_it_before_certifying(vehicle, station):
-    """Held 0.3 m beside the corner at (4, 0, 0) (past the first leg's end, beside the second
-    leg): the hold is sent to the nearest point of the route, and the flight resumes from
-    there. (A resume from beside a sharp corner of the reference route, past the ends of both
-    legs' keep-in rows, was latched again by its first plan three times: campaign seed 2026,
-    row 26.)"""
-    ctrl = Controller({})
-    x0 = _state(r=(4.3, 0.3, 0.0))
-    sup, mon, labels = _supervised(vehicle, station, ctrl, x0=x0, seconds=60.0)
-    assert labels[-1] == "resume" and ctrl.resumed is not None
-    ev = [e for e in mon.events if e.reason == "recovery_reposition"]
-    assert len(ev) == 1
-    np.testing.assert_allclose(ev[0].figures["to"], [4.0, 0.3, 0.0], atol=1e-9)
-    x_resume = ctrl.resumed_x
-    assert np.linalg.norm(x_resume[0:3] - [4.0, 0.3, 0.0]) <= margins.RECOVERY_REPOSITION_M
-    assert np.linalg.norm(x_resume[7:10]) < margins.RECOVERY_REST_SPEED_MPS
-    # the move is an event before the certificate, and the certificate was judged on the route
-    reasons = [e.reason for e in mon.events if e.state is not None]
-    assert reasons.index("recovery_reposition") < reasons.index("recovery_certified")
-
-
-def test_a_vehicle_held_on_the_route_is_certified_where_it_is(vehicle, station):
-    ctrl = Controller({})
-    sup, mon, labels = _supervised(vehicle, station, ctrl, x0=_state(r=(2.0, 0.05, 0.0)))
-    assert labels[-1] == "resume"
-    assert not [e for e in mon.events if e.reason == "recovery_reposition"]
