@@ -217,13 +217,10 @@ class FlybyMPC(SequentialMPC):
         rest = s_next - s0
         if rest < 1e-3:
             return None
-        p = bp.position(np.array([s0, min(s0 + 0.05, s_next)]))
-        d = p[1] - p[0]
-        if float(np.linalg.norm(d)) < 1e-9:
-            return None
+        d = bp.tangent(np.array([s0]))[0]
         R = quat_to_rot(bp.attitude(np.array([s0]))[0])
         cap, nom = self._capabilities()
-        delta = departure_turn(R.T @ (d / np.linalg.norm(d)), cap, nom, exact=cap.exact)
+        delta = departure_turn(R.T @ d, cap, nom, exact=cap.exact)
         if delta is None or not np.any(delta):
             return None
         return (float(s0), float(s0 + 0.5 * rest), float(s0 + 0.75 * rest), np.asarray(delta, dtype=float))
@@ -260,12 +257,9 @@ class FlybyMPC(SequentialMPC):
         self._s_resume = float(s[int(np.argmin(d))])
         self._s_anchor = self._s_resume
         # leaving from rest: a turn first where the path cannot be pushed along (departure_turns)
-        self._departure = None
-        if hasattr(self.bpath, "departure"):
-            self.bpath.departure = None
-            if self.settings.departure_turns:
-                self._departure = self._departure_turn(self._s_resume)
-                self.bpath.departure = self._departure
+        self._departure = self._departure_turn(self._s_resume) if self.settings.departure_turns else None
+        if hasattr(self.bpath, "departure"):  # a TurnedPath (thrusters believed failed off)
+            self.bpath.departure = self._departure
 
     def _limits_changed(self):
         """The progress-speed profile with the new limits (same geometry: the blends do not depend on them)."""

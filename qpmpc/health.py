@@ -36,6 +36,30 @@ from .dynamics import Dynamics
 from .identify import ACCEL_FLOOR, ANG_ACCEL_FLOOR, Estimate, FaultIdentifier
 
 
+
+def cancelled_pulse(allocation, usable, j: int, force: float, cancel_max) -> np.ndarray | None:
+    """``(n,)`` an excitation pulse: thruster ``j`` at ``force`` [N] plus the least thrust of the
+    ``usable`` others (at most ``cancel_max`` each, ``(n,)``) that cancels its wrench exactly (an
+    LP), so a healthy vehicle feels no net force or torque and a dead ``j`` leaves the others'
+    wrench in the residual; None when nothing cancels it. The controller's probes
+    (``MPCSettings.probe_after_fault``) and the recovery supervisor's pulses at rest use it."""
+    from scipy.optimize import linprog
+
+    M = np.asarray(allocation, dtype=float)
+    n = M.shape[1]
+    cols = np.flatnonzero(np.asarray(usable, dtype=bool) & (np.arange(n) != j))
+    if len(cols) == 0:
+        return None
+    cap = np.asarray(cancel_max, dtype=float)
+    res = linprog(np.ones(len(cols)), A_eq=M[:, cols], b_eq=-M[:, j] * float(force),
+                  bounds=[(0.0, float(c)) for c in cap[cols]], method="highs")
+    if res.status != 0:
+        return None
+    p = np.zeros(n)
+    p[j] = float(force)
+    p[cols] = np.maximum(res.x, 0.0)
+    return p
+
 def nav_noise_sigmas(nav_noise) -> np.ndarray:
     """The stated navigation noise ``(4,)``: white-noise sigmas of position [m], velocity [m/s],
     attitude [rad] and rate [rad/s]; zeros for ``None`` or an empty sequence. The controller and

@@ -456,12 +456,15 @@ class SequentialMPC:
         if self._probe_quiet > 0:
             self._probe_quiet -= 1
             return u
+        from .health import cancelled_pulse
+
         while self._probe_queue:
             j = self._probe_queue.pop(0)
             self._probe_done.add(j)
             if not self.health[j]:
                 continue
-            p = self._probe_pulse_for(j)
+            p = cancelled_pulse(self.dyn.model.allocation, self.health & (self.stuck_on_force <= 0), j,
+                                PROBE_FRACTION * float(self.f_max[j]), PROBE_FRACTION * self.f_max)
             if p is None or np.any(u + p > self.f_max * self.health + 1e-12):
                 continue
             self._probe_pulse, self._probe_left = p, PROBE_STEPS - 1
@@ -471,24 +474,6 @@ class SequentialMPC:
             return u + p
         return u
 
-    def _probe_pulse_for(self, j: int) -> np.ndarray | None:
-        """Thruster ``j`` at ``PROBE_FRACTION`` of its force with the least thrust of the other
-        usable ones that cancels its wrench exactly (an LP); None if none cancels it."""
-        from scipy.optimize import linprog
-
-        M = np.asarray(self.dyn.model.allocation, dtype=float)
-        cols = np.flatnonzero(self.health & (self.stuck_on_force <= 0) & (np.arange(self.nu) != j))
-        if len(cols) == 0:
-            return None
-        f = PROBE_FRACTION * float(self.f_max[j])
-        res = linprog(np.ones(len(cols)), A_eq=M[:, cols], b_eq=-M[:, j] * f,
-                      bounds=[(0.0, PROBE_FRACTION * float(fm)) for fm in self.f_max[cols]], method="highs")
-        if res.status != 0:
-            return None
-        p = np.zeros(self.nu)
-        p[j] = f
-        p[cols] = np.maximum(res.x, 0.0)
-        return p
 
     def _check_time(self, t) -> float:
         t = argument_number("t", t)

@@ -197,12 +197,19 @@ def turn_needed(b: np.ndarray, cap: Capability, nominal: Capability, *, need: fl
     want = need * float(nominal(b)[0])
     if float(cap(b)[0]) >= want:
         return 0.0
-    axes = sphere_directions(n_axes)
-    for a in angles_deg:
-        Rc = _rotvec_to_rot(np.deg2rad(a) * axes)
-        if np.any(cap(np.einsum("cji,j->ci", Rc, b)) >= want):
+    for a, _, bd in _turns(b, angles_deg, n_axes):
+        if np.any(cap(bd) >= want):
             return float(np.deg2rad(a))
     return float(np.pi)
+
+
+def _turns(b: np.ndarray, angles_deg, n_axes: int):
+    """For each angle [deg] in turn: the angle, the candidate body rotation vectors of that angle
+    about ``n_axes`` spread axes, and body direction ``b`` in the body frame after each."""
+    axes = sphere_directions(n_axes)
+    for a in angles_deg:
+        cands = np.deg2rad(a) * axes
+        yield a, cands, np.einsum("cji,j->ci", _rotvec_to_rot(cands), b)
 
 
 def departure_turn(b: np.ndarray, cap: Capability, nominal: Capability, *, exact=None, need: float = 0.3,
@@ -232,10 +239,7 @@ def departure_turn(b: np.ndarray, cap: Capability, nominal: Capability, *, exact
 
     if pushable(b[None], want_p)[0]:
         return np.zeros(3)
-    axes = sphere_directions(n_axes)
-    for a in angles_deg:
-        cands = np.deg2rad(a) * axes
-        bd = np.einsum("cji,j->ci", _rotvec_to_rot(cands), b)  # b in the body frame after each turn
+    for _, cands, bd in _turns(b, angles_deg, n_axes):
         plus = pushable(bd, want_p)
         if not plus.any():
             continue
@@ -386,14 +390,19 @@ class TurnedPath(BlendedPath):
         w, dw = self._weight(s)
         delta, dd = self._delta(s)
         base = super().attitude_rate(s, v)
-        # q = q_a (x) q_b, q_b = Exp(w delta): body rate R_b^T w_a + w_b, with w_b ~ d(w delta)/dt
-        # (small-angle rate of the offset; the turns here are tens of degrees)
-        Rb = quat_to_rot(quat_exp(w[:, None] * delta))
         vv = np.asarray(v, dtype=float)
-        rate = np.einsum("nji,nj->ni", Rb, base) + (delta * dw[:, None] + w[:, None] * dd) * vv[:, None]
-        if self.departure is not None:  # the same composition once more, for the departure turn
+        rate = _offset_rate(base, w, dw, delta, dd, vv)
+        if self.departure is not None:  # the departure turn on top, the same way
             wd, dwd = self._departure_weight(s)
-            dep = np.asarray(self.departure[3], dtype=float)[None]
-            Rd = quat_to_rot(quat_exp(wd[:, None] * dep))
-            rate = np.einsum("nji,nj->ni", Rd, rate) + dep * (dwd * vv)[:, None]
+            dep = np.broadcast_to(np.asarray(self.departure[3], dtype=float), delta.shape)
+            rate = _offset_rate(rate, wd, dwd, dep, np.zeros_like(dep), vv)
         return rate
+
+
+def _offset_rate(base, w, dw, delta, ddelta, v):
+    """Body rate of ``q_a (x) Exp(w delta)`` given ``q_a``'s body rate ``base``, with ``w``,
+    ``delta`` functions of progress (``dw``, ``ddelta`` their derivatives) moving at speed ``v``:
+    ``R_b^T base + d(w delta)/dt`` (the small-angle rate of the offset; the turns here are tens of
+    degrees)."""
+    Rb = quat_to_rot(quat_exp(w[:, None] * delta))
+    return np.einsum("nji,nj->ni", Rb, base) + (delta * dw[:, None] + w[:, None] * ddelta) * v[:, None]

@@ -57,8 +57,9 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linprog, lsq_linear
+from scipy.optimize import lsq_linear
 
+from qpmpc.health import cancelled_pulse
 from qpmpc.vehicle import G0
 
 from . import margins as mg
@@ -436,27 +437,11 @@ class RecoverySupervisor:
         """``RECOVERY_PULSE_N`` on thruster ``j`` plus the thrust of the others (believed
         healthy, at most half their force) that cancels its wrench exactly with the least thrust
         (an LP); None when it cannot be cancelled."""
-        M = np.asarray(self.vehicle.allocation, dtype=float)
-        n = M.shape[1]
-        est = self._estimate()
         usable = self.monitor.healthy_mask.copy()
-        for i, e in est.items():
+        for i, e in self._estimate().items():
             if getattr(e, "kind", None) in ("off", "on"):
                 usable[int(i)] = False
-        usable[j] = False
-        cols = np.flatnonzero(usable)
-        if len(cols) == 0:
-            return None
-        w = M[:, j] * mg.RECOVERY_PULSE_N
-        # the least thrust that cancels the pulse's wrench exactly (an LP; none: not cancellable)
-        res = linprog(np.ones(len(cols)), A_eq=M[:, cols], b_eq=-w, bounds=[(0.0, 0.5 * f) for f in self.vehicle.f_max[cols]],
-                      method="highs")
-        if res.status != 0:
-            return None
-        p = np.zeros(n)
-        p[j] = mg.RECOVERY_PULSE_N
-        p[cols] = res.x
-        return p
+        return cancelled_pulse(self.vehicle.allocation, usable, j, mg.RECOVERY_PULSE_N, 0.5 * self.vehicle.f_max)
 
     # ---- certification ------------------------------------------------------------------------
     def certify(self, t: float, x) -> Certificate:

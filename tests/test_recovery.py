@@ -410,4 +410,3 @@ def test_certification_counts_the_vehicles_own_burn_rate(station):
     left_Ns = (f["propellant_left_est_kg"] - f["reserve_kg"]) * veh.isp * G0
     assert f["route_model_Ns"] < left_Ns < f["route_measured_Ns"]  # the model alone would have certified it
     assert not bad.ok and bad.reason.startswith("propellant")
-
