@@ -414,3 +414,34 @@ def test_a_campaign_row_of_a_flight_that_raised_is_read_and_kept_apart(tmp_path)
     problems = []
     assert read_campaign_csv(path, problems) == []
     assert [p.format() for p in problems] == [f"error: {path}: collided (row 2): must be True or False"]
+
+
+def test_a_gzipped_campaign_is_read_as_the_plain_one(tmp_path, capsys):
+    # large campaigns are kept as evidence gzipped (docs/evidence/campaign1030/campaign.csv.gz)
+    import gzip
+    import shutil
+
+    rows = [campaign_row(i, m) for i in range(6) for m in (True, False)]
+    rows[3].update(collided=True, min_clearance_m=-0.01)  # flight 1, monitor off
+    rows[4].update(collided=True, min_clearance_m=-0.02)  # flight 2, monitor on: G1 not met
+    plain = write_campaign(tmp_path / "plain", rows)
+    packed = tmp_path / "packed"
+    shutil.copytree(plain, packed)
+    with open(plain / "campaign.csv", "rb") as f, gzip.open(packed / "campaign.csv.gz", "wb") as g:
+        shutil.copyfileobj(f, g)
+    (packed / "campaign.csv").unlink()
+    a, b = _report(tmp_path, plain, out="ra"), _report(tmp_path, packed, out="rb")
+    for x, y in zip(a.campaigns[0].groups, b.campaigns[0].groups):
+        assert (x.monitor, x.fault_class) == (y.monitor, y.fault_class)
+        assert {k: (r.k, r.n) for k, r in x.rates.items()} == {k: (r.k, r.n) for k, r in y.rates.items()}
+        assert not y.mismatches
+    assert _claims(b)["G1"].verdict == "not met" and _claims(a)["G1"].measured == _claims(b)["G1"].measured
+    # the gzip alone, without campaign.json, is still a campaign folder
+    (packed / "campaign.json").unlink()
+    assert _claims(_report(tmp_path, packed, out="rc"))["G1"].verdict == "not met"
+    # a truncated gzip is an input error naming the file, not a traceback
+    data = (packed / "campaign.csv.gz").read_bytes()
+    (packed / "campaign.csv.gz").write_bytes(data[: len(data) // 2])
+    assert cli(["report", str(packed), "--out", str(tmp_path / "rd")]) == 2
+    err = capsys.readouterr().err
+    assert "campaign.csv.gz" in err and "gzip" in err and "Traceback" not in err

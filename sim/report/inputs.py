@@ -13,10 +13,12 @@ is ``None`` here, and the claims treat it as "not evidenced", never as met.
 from __future__ import annotations
 
 import csv
+import gzip
 import json
 import math
 import os
 import xml.etree.ElementTree as ET
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -101,7 +103,7 @@ class Inputs:
         return os.path.relpath(Path(p).resolve(), self.base).replace(os.sep, "/")
 
 
-MARKERS = ("summary.json", "table.json", "campaign.json", "campaign.csv", "bench.json", "solvers.json")
+MARKERS = ("summary.json", "table.json", "campaign.json", "campaign.csv", "campaign.csv.gz", "bench.json", "solvers.json")
 
 
 def _kind(d: Path) -> str | None:
@@ -109,7 +111,7 @@ def _kind(d: Path) -> str | None:
         return "run"
     if (d / "table.json").is_file():
         return "table"
-    if (d / "campaign.json").is_file() or (d / "campaign.csv").is_file():
+    if (d / "campaign.json").is_file() or _campaign_csv(d) is not None:
         return "campaign"
     if (d / "bench.json").is_file() or (d / "solvers.json").is_file():
         return "bench"
@@ -155,10 +157,28 @@ def _cell(v: str):
 CAMPAIGN_COLUMNS = ("monitor", "collided", "keepout_violation_m", "min_clearance_m")
 
 
+def _campaign_csv(d: Path) -> Path | None:
+    """A campaign folder's rows: ``campaign.csv`` as ``qpmpc campaign`` writes it, else its gzip
+    ``campaign.csv.gz`` (how a large campaign is kept as evidence); ``None`` when neither exists."""
+    for name in ("campaign.csv", "campaign.csv.gz"):
+        if (d / name).is_file():
+            return d / name
+    return None
+
+
 def read_campaign_csv(path: Path, problems: list) -> list:
+    """The typed rows of a ``campaign.csv`` (or of its gzip, a name ending in ``.gz``); bad
+    content is a :class:`Problem` naming the file, the row and the field, and gives ``[]``."""
     try:
-        with open(path, newline="", encoding="utf-8") as f:
-            rows = list(csv.DictReader(f))
+        if path.name.endswith(".gz"):
+            with gzip.open(path, "rt", newline="", encoding="utf-8") as f:
+                rows = list(csv.DictReader(f))
+        else:
+            with open(path, newline="", encoding="utf-8") as f:
+                rows = list(csv.DictReader(f))
+    except (gzip.BadGzipFile, EOFError, zlib.error) as exc:
+        problems.append(Problem(str(path), "(file)", f"not a complete gzip file: {exc}"))
+        return []
     except OSError as exc:
         problems.append(Problem(str(path), "(file)", f"cannot be read: {exc.strerror or exc}"))
         return []
@@ -336,10 +356,11 @@ def _add_table(inp: Inputs, q: Path, used: set, problems: list):
 def _add_campaign(inp: Inputs, q: Path, used: set, problems: list):
     rows, summary = [], []
     csv_ev = json_ev = None
-    if (q / "campaign.csv").is_file():
-        rows = read_campaign_csv(q / "campaign.csv", problems)
-        csv_ev = inp.rel(q / "campaign.csv")
-        inp.files_read.append(q / "campaign.csv")
+    rows_file = _campaign_csv(q)
+    if rows_file is not None:
+        rows = read_campaign_csv(rows_file, problems)
+        csv_ev = inp.rel(rows_file)
+        inp.files_read.append(rows_file)
     if (q / "campaign.json").is_file():
         doc = _json(q / "campaign.json", problems, (list, dict))
         if isinstance(doc, dict):
