@@ -42,8 +42,9 @@ any internal error) gives the zero command.
 
 Coupled turns (no straight brake and no clean turn helps, or the force-priority brake stalled;
 never with a thruster assumed stuck on): with torque of both signs about all three axes, one turn
-about any axis, re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS``, braking
-force asked for at the low weight. With it about two principal axes only (e.g. 3, 8, 9, 11 off),
+about any axis, re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS`` and asking
+for braking force at the low weight there (below it, the force its couples give is mostly across
+the slow velocity and turns it with the body). With it about two principal axes only (e.g. 3, 8, 9, 11 off),
 an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
 about the first axis, then one about the second, re-aimed at the velocity every step (its own
 spin-up moves it), each capped at ``FALLBACK_PAIR_MAX_RATE_RADPS`` and planned with the pushes
@@ -52,7 +53,9 @@ rate is damped and neither its error nor its rate holds the turn up, and no brak
 asked for (the
 few pushes there are mostly across the velocity and turned it with the body). A coupled turn
 that does not converge in ``COUPLED_TURN_TIME_FACTOR`` times its model time (plus
-``COUPLED_TURN_EXTRA_STEPS``) gives way to the brake; one during which a thruster is named off
+``COUPLED_TURN_EXTRA_STEPS``) gives way to the brake, and one during which the speed falls under
+``HOLD_SPEED_MPS`` ends there (its purpose, a push against the velocity, is met) and the hold is
+latched; one during which a thruster is named off
 starts the fallback anew (the turn may have needed it).
 
 Runaway guard: when the speed rose on each of the last ``GUARD_STEPS`` steps while braking or
@@ -108,7 +111,8 @@ DEAD_DELIVERED = 0.3  #: of the commanded velocity change, what a working brake 
 #: force-priority brake
 COUPLED_TURN_TIME_FACTOR = 2.0
 COUPLED_TURN_EXTRA_STEPS = 50
-COUPLED_REAIM_SPEED_MPS = 0.1  #: [m/s] above this a coupled turn's target follows the velocity
+#: [m/s] above this a coupled turn's target follows the velocity and the turn asks for braking force
+COUPLED_REAIM_SPEED_MPS = 0.1
 #: a coupled turn ends when the speed exceeds this factor of its speed at the start plus the slack
 COUPLED_SPEED_GROWTH = 1.25
 COUPLED_SPEED_SLACK_MPS = 0.02
@@ -220,6 +224,7 @@ class StopAndHold:
         self._coupled = False  # the current turn is one of them
         self.coupled_timeouts = 0  #: coupled turns given up (not converged in time)
         self.coupled_aborts = 0  #: coupled turns ended because their force kept raising the speed
+        self.coupled_rests = 0  #: coupled turns ended because the vehicle came to rest during them
         self._want_coupled = False
         self._forced_at_stall = -1
         self._coupled_dir = np.zeros(3)
@@ -389,6 +394,19 @@ class StopAndHold:
                 self.phase = "brake"  # a coupled turn that does not converge: brake as before
                 self._pair_next, self._pair_free = None, None
                 self.coupled_timeouts += 1
+        if self.phase == "turn" and self._coupled and speed < HOLD_SPEED_MPS:
+            # A coupled turn (or axis-pair turn) is flown to point a push against the velocity;
+            # the force it asks for on the way has brought the vehicle to rest, so its purpose is
+            # met. Turning on spends couples whose pushes set the vehicle moving again: on the RK4
+            # model with 6 and 8 off (benchmarks/fallback_stops.py), a turn went on at 0.35 rad/s
+            # after the speed had reached 0.005 m/s, its deceleration pushed the vehicle to
+            # 0.04 m/s, and it then cycled between turns and re-aims at 0.07 to 0.1 m/s for a
+            # minute (the campaign census's "triggered, not held" rows end this way). End it here
+            # and latch the hold below, which damps the rate.
+            self.phase = "brake"
+            self._coupled = False
+            self._pair_next, self._pair_free = None, None
+            self.coupled_rests += 1
         if self.phase == "brake" and speed < HOLD_SPEED_MPS:
             self._latch_hold(r)
 
@@ -403,9 +421,15 @@ class StopAndHold:
             tau = -self.kw * (self.J @ w)
         if self.phase == "turn":
             F_turn = np.zeros(3)
-            if self._coupled and speed > 0 and self._pair_free is None:
+            if self._coupled and speed >= COUPLED_REAIM_SPEED_MPS and self._pair_free is None:
                 # a coupled turn's torque comes with force: ask for braking force at the low
-                # weight, so what force there is goes against the velocity where it can
+                # weight, so what force there is goes against the velocity where it can. Not
+                # when slow: the force the allocation finds is then mostly across the velocity
+                # and turns it with the body (0.4 N across 0.08 m/s turns the velocity at
+                # 0.5 rad/s, the turn's own rate), so the push direction never catches -v: on
+                # the RK4 model with 6 and 8 off the turn circled for a minute at 0.07 to
+                # 0.1 m/s (benchmarks/fallback_stops.py, 13 of 20 states stopped; 20 of 20
+                # without that force below this speed, the same speed the turn stops re-aiming at)
                 F_turn = R.T @ (-m * min(cap.best[1], speed / self.dt) * (v / speed))
             # (not in an axis-pair turn: its few push directions are mostly across the velocity
             # while it turns, and that force turned the velocity with the body: campaign seed

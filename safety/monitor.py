@@ -629,7 +629,17 @@ class Monitor:
         for i, (kind, _) in self.known.items():  # identified off: an estimate the guard may take back
             relax[i] = relax[i] or (kind == "off" and self._base_healthy[i])
         healthy = self.healthy_mask
-        for i in self._guard_restored:  # the runaway guard took these back: they stay in use
+        for i in self._guard_restored:
+            # The runaway guard took these back: they stay in use against the estimates that had
+            # left them out (the controller's belief, the health accepted at a resume), but not
+            # against the isolator naming one off again. A guard trip clears the off suspicions,
+            # so such a suspicion is new evidence, from the fallback's own commands to it. The
+            # guard is fooled by failures nobody has named yet: in the linger census (seed 2028,
+            # row 22, 1, 3, 5 and 10 off) the speed rose under the fallback because 1, 3 and 10
+            # were dead too; the guard put 5 back, and the hold kept commanding 5 and 1 after the
+            # isolator had named them off again, coasting 37 s at 0.05 m/s, 0.26 m into a keep-out.
+            if self.suspected.get(i) == "off":
+                continue
             healthy[i] = healthy[i] or (relax[i] and not self.stuck_on_mask[i])
         if any(kind == "on" for kind in self.suspected.values()):
             # The monitor's own isolation names a thruster stuck on: what the controller believes

@@ -249,3 +249,63 @@ def test_a_brake_that_pushes_but_cannot_decelerate_sets_nothing_aside(vehicle):
     fb.set_health(_mask(*left_out), None, relax_mask=~_mask(*left_out))
     _fly(vehicle, fb, np.r_[0, 0, 0, 0, 0, 0, 1, 0.2, 0.2, 0.0, 0, 0, 0], 30.0)
     assert fb.dead_trips == 0 and not fb.dead.any() and fb.guard_trips == 1
+
+
+def _random_states(seed, n, speed, rate_sigma):
+    """benchmarks/fallback_stops.py's seeded states: random attitude and velocity direction, small rates."""
+    rng = np.random.default_rng(seed)
+    for _ in range(n):
+        q = rng.normal(size=4)
+        q /= np.linalg.norm(q)
+        v = rng.normal(size=3)
+        v *= speed / np.linalg.norm(v)
+        yield np.r_[np.zeros(3), q, v, rng.normal(size=3) * rate_sigma]
+
+
+def _fly_fallback(vehicle, failed, x0, seconds):
+    """The fallback from ``x0`` with ``failed`` off and known, RK4 plant; (x, fallback, steps of a
+    coupled turn flown from under the hold speed, time the hold was first latched)."""
+    fb = StopAndHold(vehicle, DT, _mask(*failed))
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x, turning_at_rest, hold_at = np.array(x0, float), 0, None
+    for k in range(int(round(seconds / DT))):
+        slow = np.linalg.norm(x[7:10]) < 0.01
+        u = fb.step(x)
+        if fb.phase == "turn" and fb._coupled and slow:
+            turning_at_rest += 1
+        if hold_at is None and fb.phase == "hold":
+            hold_at = (k + 1) * DT
+        u[list(failed)] = 0.0
+        for _ in range(SUB):
+            x = plant.step(x, u)
+    return x, fb, turning_at_rest, hold_at
+
+
+def test_a_coupled_turn_ends_when_the_vehicle_has_come_to_rest(vehicle):
+    # 0, 1, 8, 10 off (campaign seed 2027 row 1528's set): torque about all three axes, clean
+    # about z only, so the fallback turns with coupled thrusters. From the second of
+    # benchmarks/fallback_stops.py's seed-11 states the turn's braking force brings the vehicle
+    # to rest before the turn is done; turning on, its couples set the vehicle moving again.
+    x0 = list(_random_states(11, 20, 0.25, 0.02))[1]
+    x, fb, turning_at_rest, hold_at = _fly_fallback(vehicle, (0, 1, 8, 10), x0, 60.0)
+    assert fb.coupled_turns >= 1
+    assert turning_at_rest == 0
+    assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
+    assert hold_at is not None and fb.coupled_rests >= 1
+    assert np.linalg.norm(x[0:3] - x0[0:3]) < 1.5
+
+
+def test_a_slow_coupled_turn_asks_for_no_braking_force(vehicle):
+    # 6 and 8 off, the sixth seed-11 state: asked for braking force below 0.1 m/s, the coupled
+    # turn got 0.4 N mostly across the velocity, which turned the velocity with the body at the
+    # turn's own 0.5 rad/s; the push direction stayed 110 to 120 degrees from -v and the vehicle
+    # circled at 0.07 to 0.1 m/s for the whole minute. Turning with torque alone below that
+    # speed, it stops.
+    x0 = list(_random_states(11, 20, 0.25, 0.02))[5]
+    x, fb, _, hold_at = _fly_fallback(vehicle, (6, 8), x0, 60.0)
+    assert fb.coupled_turns >= 1
+    # at rest in the hold; it may keep a slow spin: with 6 off, torque about -z comes only with
+    # thruster 5's push, and the hold does not buy a despin with translation
+    assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
+    assert hold_at is not None and hold_at < 45.0  # 33.6 s measured
+    assert np.linalg.norm(x[0:3] - x0[0:3]) < 1.5

@@ -542,3 +542,40 @@ def test_keep_in_leg_is_the_nearest_segment():
     k = KeepIn([([0.0, 0, 0], 1.0), ([4.0, 0, 0], 1.0), ([4.0, 4.0, 0], 1.0)])
     assert k.leg([1.0, 0.3, 0]) == 0 and k.leg([4.2, 3.0, 0]) == 1 and k.leg([4.0, 0.0, 0]) == 1
     assert KeepIn([([0.0, 0, 0], 1.0)]).leg([1.0, 0, 0]) == -1
+
+
+def test_a_thruster_the_guard_put_back_goes_out_again_when_the_isolator_names_it_off(vehicle, station):
+    """The runaway guard puts suspected-off thrusters back when the speed rises under the
+    fallback; failures nobody has named yet fool it (linger census seed 2028, row 22: 1, 3, 5,
+    10 off, the guard put 5 back, and the hold kept commanding 5 after the isolator had named it
+    off again, 0.26 m into a keep-out). The isolator's suspicion after the trip is new evidence:
+    the fallback drops the thruster again."""
+    mon, k, v = _fly_with_fault(vehicle, station, (4,))
+    assert v is not None and v.reason == "residual" and mon.suspected == {4: "off"}
+    assert not mon.fallback.healthy[4]
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    # moving along -y: stopping needs +y (thrusters 4 and 5)
+    x = _state([-4.0, -2.0, 0.0], v=(0.0, -0.03, 0.0))
+    mon.fallback.reset()
+    u_prev, put_back, dropped = None, None, None
+    for j in range(120):
+        mon.check((k + 1 + j) * DT, x, None, None, u_prev)
+        if j == 5:
+            # the guard trips (as it does when the speed rises under the fallback, see
+            # StopAndHold._guard): 4 is back in use and the fallback brakes anew
+            mon.fallback.guard_trips += 1
+            mon.fallback.set_health(np.ones(12, bool))
+            mon.fallback.reset()
+        u = mon.command(x)
+        if j == 5:
+            put_back = bool(mon.fallback.healthy[4]) and 4 not in mon.suspected
+        if put_back and dropped is None and mon.suspected.get(4) == "off" and not mon.fallback.healthy[4]:
+            dropped = j
+        ua = u.copy()
+        ua[4] = 0.0  # 4 is dead
+        for _ in range(SUB):
+            x = plant.step(x, ua)
+        u_prev = u
+    assert put_back
+    assert dropped is not None, "the isolator named 4 off again but the fallback kept using it"
+    assert not mon.fallback.healthy[4] and mon.suspected.get(4) == "off"
