@@ -12,6 +12,9 @@ Phases (from :meth:`StopAndHold.reset` on):
           FALLBACK_MAX_RATE_RADPS``, ``alpha`` the plan's angular acceleration), with
           :math:`\tau = J (\omega_d - \omega) / (2 \Delta t) + \omega \times J \omega`, zero
           force, torque prioritised; done within ``TURN_DONE_RAD`` and ``TURN_DONE_RATE_RADPS``.
+          A turn whose error fell by less than ``TURN_STALL_RAD`` over ``GUARD_STALL_STEPS``
+          steps (its torque is not there) is planned anew with the health known then, at most
+          ``MAX_TURN_STALLS`` times, then the brake takes over (``turn_stalls``).
 ``brake`` force :math:`F = -m \min(a, |v|/\Delta t)\, \hat v` with ``a`` the larger of the LP
           deceleration along the current body direction and the best one (saturating; the
           ``|v|/dt`` cap makes the last step dead-beat instead of chattering).
@@ -117,6 +120,11 @@ COUPLED_REAIM_SPEED_MPS = 0.1
 COUPLED_SPEED_GROWTH = 1.25
 COUPLED_SPEED_SLACK_MPS = 0.02
 MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled force-priority brake)
+#: a turn about clean axes whose attitude error fell by less than this [rad] over GUARD_STALL_STEPS
+#: steps (while still more than 2 TURN_DONE_RAD from its target) makes no progress: it is planned
+#: anew with the health known now, at most MAX_TURN_STALLS times per reset, then the brake takes over
+TURN_STALL_RAD = 0.1
+MAX_TURN_STALLS = 2
 
 
 def _has_coupled_turn(cap) -> bool:
@@ -167,6 +175,7 @@ class StopAndHold:
         self.guard_trips = 0  #: times the runaway guard put suspected-off thrusters back in use
         self.dead = np.zeros(vehicle.n_thrusters, dtype=bool)  #: set aside by a stalled brake (kept)
         self.dead_trips = 0  #: times a stalled brake set commanded thrusters aside
+        self.turn_stalls = 0  #: clean turns that made no progress and were planned anew (or braked)
         self._cmd_window: list[np.ndarray] = []
         self.phase, self._coupled = "idle", False  # (reset() below sets every reference)
         self.healthy = np.ones(vehicle.n_thrusters, dtype=bool)
@@ -225,6 +234,8 @@ class StopAndHold:
         self.coupled_timeouts = 0  #: coupled turns given up (not converged in time)
         self.coupled_aborts = 0  #: coupled turns ended because their force kept raising the speed
         self.coupled_rests = 0  #: coupled turns ended because the vehicle came to rest during them
+        self._stalls = 0  # clean turns without progress since this reset
+        self._turn_errs: list[float] = []  # the current clean turn's recent attitude errors [rad]
         self._want_coupled = False
         self._forced_at_stall = -1
         self._coupled_dir = np.zeros(3)
@@ -394,6 +405,19 @@ class StopAndHold:
                 self.phase = "brake"  # a coupled turn that does not converge: brake as before
                 self._pair_next, self._pair_free = None, None
                 self.coupled_timeouts += 1
+            elif not self._coupled and self._turn_stalled(float(np.linalg.norm(err_t))):
+                # A turn about clean axes that makes no progress: its torque is not there (the
+                # thrusters it was planned with were named off since, or are dead and nobody has
+                # named them). It had no time limit: in the census at c77636b rows 162 (0, 3, 6
+                # off), 1642, 1536 and 1946 sat in one such turn for 40 s at 0.2-0.27 m/s, rotating
+                # at 0.03 rad/s or less, and left the tube by 5 to 10 m. Plan anew with the health
+                # known now; after MAX_TURN_STALLS, brake (its stall test finds dead thrusters).
+                self.turn_stalls += 1
+                self._stalls += 1
+                if self._stalls <= MAX_TURN_STALLS:
+                    self._start(x, q, speed)
+                else:
+                    self.phase = "brake"
         if self.phase == "turn" and self._coupled and speed < HOLD_SPEED_MPS:
             # A coupled turn (or axis-pair turn) is flown to point a push against the velocity;
             # the force it asks for on the way has brought the vehicle to rest, so its purpose is
@@ -496,8 +520,20 @@ class StopAndHold:
             return tau
         return self.J @ ((w_des - w) / (2.0 * self.dt)) + np.cross(w, self.J @ w)
 
+    def _turn_stalled(self, err: float) -> bool:
+        """Record the current clean turn's attitude error [rad]; whether over the last
+        ``GUARD_STALL_STEPS`` steps it fell by less than ``TURN_STALL_RAD`` while still more than
+        ``2 TURN_DONE_RAD`` from the target."""
+        e = self._turn_errs
+        e.append(err)
+        if len(e) <= GUARD_STALL_STEPS:
+            return False
+        e0 = e.pop(0)
+        return err > 2.0 * TURN_DONE_RAD and e0 - err < TURN_STALL_RAD
+
     def _start(self, x: np.ndarray, q: np.ndarray, speed: float, coupled: bool = False, pair: bool = False) -> None:
         self.q_ref = q.copy()
+        self._turn_errs = []
         self._turn_alpha = 0.0
         self._coupled = False
         self._pair_next, self._pair_free, self._leg_axis = None, None, None

@@ -309,3 +309,27 @@ def test_a_slow_coupled_turn_asks_for_no_braking_force(vehicle):
     assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
     assert hold_at is not None and hold_at < 45.0  # 33.6 s measured
     assert np.linalg.norm(x[0:3] - x0[0:3]) < 1.5
+
+
+def test_a_clean_turn_that_makes_no_progress_is_planned_anew(vehicle):
+    # T2 failed and known: moving along +x, the fallback plans a turn about -z (a clean axis:
+    # T5 + T6). Before its first step acts, 5 and 6 are named off too (and are): nothing gives -z
+    # torque any more, and the turn, which had no time limit, waited for ever while the vehicle
+    # coasted on at 0.25 m/s (14.5 m in 60 s; census rows 162 and 1946 sat in such a turn for
+    # 40 s). A turn whose error does not fall is planned anew with the health known now.
+    fb = StopAndHold(vehicle, DT, _mask(2))
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x = np.r_[0, 0, 0, 0, 0, 0, 1, 0.25, 0, 0, 0, 0, 0].astype(float)
+    failed = [2]
+    for k in range(600):
+        u = fb.step(x)
+        if k == 0:
+            assert fb.phase == "turn" and not fb._coupled
+            failed = [2, 5, 6]
+            fb.set_health(_mask(*failed))
+        u[failed] = 0.0
+        for _ in range(SUB):
+            x = plant.step(x, u)
+    assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
+    assert np.linalg.norm(x[0:3]) < 2.0  # 1.25 m measured
+    assert fb.turn_stalls >= 1
