@@ -47,8 +47,8 @@ Coupled turns (no straight brake and no clean turn helps, or the force-priority 
 never with a thruster assumed stuck on): with torque of both signs about all three axes, one turn
 about any axis, re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS`` and asking
 for braking force at the low weight there (below it, the force its couples give is mostly across
-the slow velocity and turns it with the body). With it about two principal axes only (e.g. 3, 8, 9, 11 off),
-an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
+the slow velocity and turns it with the body). With it about two principal axes only (e.g. 3, 8,
+9, 11 off), an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
 about the first axis, then one about the second, re-aimed at the velocity every step (its own
 spin-up moves it), each capped at ``FALLBACK_PAIR_MAX_RATE_RADPS`` and planned with the pushes
 the coupled legs make (:func:`safety.reach.pair_turn_pushes`); about the third axis only the

@@ -326,3 +326,30 @@ def test_row_236s_hand_over_with_the_right_health_stops(vehicle):
     assert speed[k_rest] < 0.01 and k_rest * DT < 25.0  # 16.7 s measured
     assert np.max(speed[k_rest:]) < 0.01
     assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 4.5  # 3.99 m measured
+
+
+@pytest.mark.xfail(strict=True, reason="known (session 10): a brake stalled by a spin about the one axis the "
+                   "velocity lies along; needs a despin that models its own pushes")
+def test_row_272s_stalled_brake_comes_to_rest(vehicle):
+    """Campaign seed 2027, row 272 (1, 2, 3, 9 stuck off at 15.2 s): the force-priority brake spun
+    the body up to 1.06 rad/s about body x while taking the speed from 0.27 to 0.02 m/s, and then
+    stalled: the velocity lies along the spin axis, body -x has no thruster left (2 and 3 off),
+    the pair turn is refused (despinning 1 rad/s could cost up to 0.18 m/s) and the rate is only
+    damped at low priority. The census flight ended its 45 s window still in the brake at
+    0.02 m/s, 0.36 m from the station; flown to 150 s it touches it at 82.4 s (clearance
+    -0.30 m). Replayed here on the RK4 model from the MuJoCo state at 22.7 s with the right health:
+    after 60 s it still coasts at 0.02 m/s (1.2 m), the spin down to 0.33 rad/s."""
+    failed = (1, 2, 3, 9)
+    q = np.array([0.55482503, 0.627550273, 0.442816406, 0.319786604])
+    x0 = _state([-0.376803539, -3.54231505, 2.10156434], [-0.00748038248, 0.020376906, -0.0024136593],
+                q / np.linalg.norm(q), [1.06439241, 0.0988036558, 0.00404827789])
+    fb = StopAndHold(vehicle, DT, _mask(*failed))
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / 10)
+    x = x0.copy()
+    for _ in range(600):
+        u = fb.step(x)
+        u[list(failed)] = 0.0
+        for _ in range(10):
+            x = plant.step(x, u)
+    assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
+    assert np.linalg.norm(x[0:3] - x0[0:3]) < 1.0
