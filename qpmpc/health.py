@@ -36,7 +36,6 @@ from .dynamics import Dynamics
 from .identify import ACCEL_FLOOR, ANG_ACCEL_FLOOR, Estimate, FaultIdentifier
 
 
-
 def cancelled_pulse(allocation, usable, j: int, force: float, cancel_max) -> np.ndarray | None:
     """``(n,)`` an excitation pulse: thruster ``j`` at ``force`` [N] plus the least thrust of the
     ``usable`` others (at most ``cancel_max`` each, ``(n,)``) that cancels its wrench exactly (an
@@ -59,6 +58,7 @@ def cancelled_pulse(allocation, usable, j: int, force: float, cancel_max) -> np.
     p[j] = float(force)
     p[cols] = np.maximum(res.x, 0.0)
     return p
+
 
 def nav_noise_sigmas(nav_noise) -> np.ndarray:
     """The stated navigation noise ``(4,)``: white-noise sigmas of position [m], velocity [m/s],

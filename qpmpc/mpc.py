@@ -474,7 +474,6 @@ class SequentialMPC:
             return u + p
         return u
 
-
     def _check_time(self, t) -> float:
         t = argument_number("t", t)
         last = self._t_last if self._t_last is not None else self.traj.t_plan

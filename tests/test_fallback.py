@@ -25,8 +25,9 @@ def vehicle():
     return Vehicle("ref_inspector_10kg", 10.0, np.diag([0.1989, 0.1850, 0.2104]), 0.3, 40.0, thr, 0.3, 0.15)
 
 
-def _fly(vehicle, fb, x0, seconds, *, plant_failed=(), plant_stuck=()):
-    """Closed loop: fallback at DT, plant = RK4 of the same rigid body at DT/SUB with faults."""
+def _fly(vehicle, fb, x0, seconds, *, plant_failed=(), plant_stuck=(), observe=None):
+    """Closed loop: fallback at DT, plant = RK4 of the same rigid body at DT/SUB with faults.
+    ``observe(fb, x)``: called after each step of the fallback with the state it was given."""
     plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
     x = np.array(x0, float)
     xs, us = [x.copy()], []
@@ -35,6 +36,8 @@ def _fly(vehicle, fb, x0, seconds, *, plant_failed=(), plant_stuck=()):
         assert u.shape == (12,) and np.all(np.isfinite(u))
         assert np.all(u >= 0) and np.all(u <= vehicle.f_max)
         assert np.all(u[~fb.healthy] == 0)
+        if observe is not None:
+            observe(fb, x)
         ua = u.copy()
         ua[list(plant_failed)] = 0.0
         ua[list(plant_stuck)] = vehicle.f_max[list(plant_stuck)]
@@ -252,33 +255,33 @@ def test_a_brake_that_pushes_but_cannot_decelerate_sets_nothing_aside(vehicle):
 
 
 def _random_states(seed, n, speed, rate_sigma):
-    """benchmarks/fallback_stops.py's seeded states: random attitude and velocity direction, small rates."""
-    rng = np.random.default_rng(seed)
-    for _ in range(n):
-        q = rng.normal(size=4)
-        q /= np.linalg.norm(q)
-        v = rng.normal(size=3)
-        v *= speed / np.linalg.norm(v)
-        yield np.r_[np.zeros(3), q, v, rng.normal(size=3) * rate_sigma]
+    """benchmarks/fallback_stops.py's seeded states (random attitude and velocity direction,
+    small rates), from the benchmark itself."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "fallback_stops.py"
+    spec = importlib.util.spec_from_file_location("fallback_stops", path)
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    return list(bench.states(seed, n, speed, rate_sigma))
 
 
 def _fly_fallback(vehicle, failed, x0, seconds):
     """The fallback from ``x0`` with ``failed`` off and known, RK4 plant; (x, fallback, steps of a
     coupled turn flown from under the hold speed, time the hold was first latched)."""
     fb = StopAndHold(vehicle, DT, _mask(*failed))
-    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
-    x, turning_at_rest, hold_at = np.array(x0, float), 0, None
-    for k in range(int(round(seconds / DT))):
-        slow = np.linalg.norm(x[7:10]) < 0.01
-        u = fb.step(x)
-        if fb.phase == "turn" and fb._coupled and slow:
-            turning_at_rest += 1
-        if hold_at is None and fb.phase == "hold":
-            hold_at = (k + 1) * DT
-        u[list(failed)] = 0.0
-        for _ in range(SUB):
-            x = plant.step(x, u)
-    return x, fb, turning_at_rest, hold_at
+    seen = {"steps": 0, "turning_at_rest": 0, "hold_at": None}
+
+    def observe(fb, x):
+        seen["steps"] += 1
+        if fb.phase == "turn" and fb._coupled and np.linalg.norm(x[7:10]) < 0.01:
+            seen["turning_at_rest"] += 1
+        if seen["hold_at"] is None and fb.phase == "hold":
+            seen["hold_at"] = seen["steps"] * DT
+
+    X, _ = _fly(vehicle, fb, x0, seconds, plant_failed=failed, observe=observe)
+    return X[-1], fb, seen["turning_at_rest"], seen["hold_at"]
 
 
 def test_a_coupled_turn_ends_when_the_vehicle_has_come_to_rest(vehicle):
@@ -286,7 +289,7 @@ def test_a_coupled_turn_ends_when_the_vehicle_has_come_to_rest(vehicle):
     # about z only, so the fallback turns with coupled thrusters. From the second of
     # benchmarks/fallback_stops.py's seed-11 states the turn's braking force brings the vehicle
     # to rest before the turn is done; turning on, its couples set the vehicle moving again.
-    x0 = list(_random_states(11, 20, 0.25, 0.02))[1]
+    x0 = _random_states(11, 20, 0.25, 0.02)[1]
     x, fb, turning_at_rest, hold_at = _fly_fallback(vehicle, (0, 1, 8, 10), x0, 60.0)
     assert fb.coupled_turns >= 1
     assert turning_at_rest == 0
@@ -301,7 +304,7 @@ def test_a_slow_coupled_turn_asks_for_no_braking_force(vehicle):
     # turn's own 0.5 rad/s; the push direction stayed 110 to 120 degrees from -v and the vehicle
     # circled at 0.07 to 0.1 m/s for the whole minute. Turning with torque alone below that
     # speed, it stops.
-    x0 = list(_random_states(11, 20, 0.25, 0.02))[5]
+    x0 = _random_states(11, 20, 0.25, 0.02)[5]
     x, fb, _, hold_at = _fly_fallback(vehicle, (6, 8), x0, 60.0)
     assert fb.coupled_turns >= 1
     # at rest in the hold; it may keep a slow spin: with 6 off, torque about -z comes only with
