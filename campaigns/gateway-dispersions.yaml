@@ -8,6 +8,9 @@ sampling: latin-hypercube
 faults:
   onset_s: {dist: uniform, low: 5.0, high: 60.0}
   after_onset_s: 45.0
+  # a flight the monitor latched that is not held at rest 45 s after the onset flies on, up to
+  # 90 s more, until it is (the census window hid four collisions and keep-out entries)
+  settle_s: 90.0
   classes:
     - {name: stuck-off, kind: off, count: [1, 4], weight: 2}
     - {name: stuck-on, kind: on, count: [1, 2], weight: 1}

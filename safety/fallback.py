@@ -86,7 +86,7 @@ from qpmpc.vehicle import Vehicle
 
 from . import margins
 from .reach import _F_SCALE, _PRIORITY, _REG, _TAU_SCALE  # the allocation weights (shared with torque_byproduct)
-from .reach import _any_normal, braking, capability, health_masks, max_deceleration, shortest_arm, turn_time
+from .reach import _any_normal, braking, capability, health_masks, max_deceleration, shortest_arm, torque_byproduct, turn_time
 
 HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
 TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
@@ -114,6 +114,12 @@ DEAD_DELIVERED = 0.3  #: of the commanded velocity change, what a working brake 
 #: force-priority brake
 COUPLED_TURN_TIME_FACTOR = 2.0
 COUPLED_TURN_EXTRA_STEPS = 50
+#: of the best zero-torque deceleration, what a direction a coupled turn may point against the
+#: velocity has at least (the turn's own pushes choose among them: StopAndHold._coupled_push)
+COUPLED_PUSH_FRACTION = 0.5
+#: [rad/s] the rate caps a coupled turn chooses from (with its push direction): its pushes grow
+#: with its rate, so a slow vehicle turns slowly
+COUPLED_RATES_RADPS = (0.5, 0.35, 0.25, 0.15, 0.1, 0.06, 0.04)
 #: [m/s] above this a coupled turn's target follows the velocity and the turn asks for braking force
 COUPLED_REAIM_SPEED_MPS = 0.1
 #: a coupled turn ends when the speed exceeds this factor of its speed at the start plus the slack
@@ -125,6 +131,32 @@ MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled 
 #: anew with the health known now, at most MAX_TURN_STALLS times per reset, then the brake takes over
 TURN_STALL_RAD = 0.1
 MAX_TURN_STALLS = 2
+#: [m] a hold without torque-free force along every direction moves to a backed-away hold point
+#: until this close to it, and then damps the velocity only (see the hold in StopAndHold._step)
+BACKED_AWAY_DONE_M = 0.05
+#: a hold without torque-free force along every direction that exceeds this factor of the hold
+#: speed damps the velocity only from then on (see the hold in StopAndHold._step)
+HOLD_PUMP_FACTOR = 1.5
+#: a brake with nothing to push against the velocity, the body spinning faster than this [rad/s]
+#: about an axis within PRECESS_DONE_RAD of the velocity, tilts the spin with clean torque first
+PRECESS_MIN_RATE_RADPS = 0.2
+PRECESS_DONE_RAD = math.radians(35.0)
+
+
+def _byproduct_along(byp: np.ndarray, axis: np.ndarray) -> np.ndarray | None:
+    """The body force [N per N m] that comes with torque about the body ``axis``, from the
+    per-principal-axis table of :func:`safety.reach.torque_byproduct` (weighted by the axis'
+    components); ``None`` when some needed sign of torque is not there."""
+    out = np.zeros(3)
+    for i in range(3):
+        c = float(axis[i])
+        if abs(c) < 1e-9:
+            continue
+        row = byp[i if c > 0 else i + 3]
+        if not np.all(np.isfinite(row)):
+            return None
+        out += abs(c) * row
+    return out
 
 
 def _has_coupled_turn(cap) -> bool:
@@ -176,6 +208,8 @@ class StopAndHold:
         self.dead = np.zeros(vehicle.n_thrusters, dtype=bool)  #: set aside by a stalled brake (kept)
         self.dead_trips = 0  #: times a stalled brake set commanded thrusters aside
         self.turn_stalls = 0  #: clean turns that made no progress and were planned anew (or braked)
+        self.hold_pumps = 0  #: holds without torque-free force everywhere that sped up and then damped only
+        self.precessions = 0  #: brake steps that tilted a spin about the velocity (see _precess)
         self._cmd_window: list[np.ndarray] = []
         self.phase, self._coupled = "idle", False  # (reset() below sets every reference)
         self.healthy = np.ones(vehicle.n_thrusters, dtype=bool)
@@ -225,6 +259,10 @@ class StopAndHold:
         self.q_ref: np.ndarray | None = None
         self.r_hold: np.ndarray | None = None
         self.backed_away_m = 0.0
+        self._backing = False  # moving to a backed-away hold point (see the hold in _step)
+        self._back_dir = np.zeros(3)
+        self._back_steps = 0
+        self._damp_only = False  # this hold damps the velocity only (it pumped: see the hold in _step)
         self.steps = 0
         self.forced_steps = 0  #: steps whose force needed torque (a rotation was accepted)
         self._replans = 0
@@ -239,6 +277,7 @@ class StopAndHold:
         self._want_coupled = False
         self._forced_at_stall = -1
         self._coupled_dir = np.zeros(3)
+        self._coupled_rate = margins.FALLBACK_MAX_RATE_RADPS  # the current coupled turn's rate cap
         self._coupled_v0 = 0.0
         self._turn_steps = 0
         self._turn_limit = 0
@@ -462,15 +501,47 @@ class StopAndHold:
             return self.allocate(np.concatenate([F_turn, self._turn_torque(q, w)]), force_first=False)
         if self.phase == "brake":
             vhat = v / speed
+            tilt = self._precess(R, v, w, speed, cap)
+            if tilt is not None:
+                return tilt
             a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
             # ask at least the best the vehicle has; the zero-torque projection keeps what it can
             F_S = -m * min(max(a, cap.best[1]), speed / self.dt) * vhat
         else:  # hold
             e = r - self.r_hold
             v_des = -(self.kp / self.kd) * e
+            v_cap = margins.FALLBACK_APPROACH_SPEED_MPS
+            if not float(np.min(cap.accel)) > 0.0:
+                # No torque-free force along some body direction (any stuck-off thruster of the
+                # reference layout): the position PD can only be given along the directions
+                # that remain, and they turn with the body. Pushing toward the hold point along
+                # them can pump the speed up: in the linger census (seed 2028) row 2 (0, 2, 3
+                # off, turning at 0.058 rad/s) the hold took 0.008 m/s to 0.15 m/s and went into
+                # the station; 10 of 82 slow random holds on the RK4 model exceeded 0.02 m/s
+                # within two minutes, up to 0.21 m/s. So: approach at the hold speed only, back
+                # away from a close body along the way out only, and once the speed exceeds
+                # HOLD_PUMP_FACTOR times the hold speed, damp the velocity only for the rest of
+                # this hold (hold_pumps; the closest torque-free force to -v never adds kinetic
+                # energy). Where the PD works (with the forced, coupled pushes of the stage
+                # below) the position is still held: 0, 2, 7, 9 off to a few cm.
+                v_cap = HOLD_SPEED_MPS
+                out = self._back_dir
+                if not self._damp_only and speed > HOLD_PUMP_FACTOR * HOLD_SPEED_MPS:
+                    self._damp_only = True
+                    self.hold_pumps += 1
+                if self._backing and (float(e @ out) > -BACKED_AWAY_DONE_M or self._back_steps <= 0):
+                    self._backing = False  # backed away (or out of time: what it could do, it did)
+                if self._damp_only:
+                    v_des = np.zeros(3)
+                elif self._backing:
+                    self._back_steps -= 1
+                    # along the way out only, and not while moving back in
+                    v_des = out * (-float(e @ out)) * (self.kp / self.kd)
+                    if float(v @ out) < -0.2 * HOLD_SPEED_MPS:
+                        v_des = np.zeros(3)
             vn = float(np.linalg.norm(v_des))
-            if vn > margins.FALLBACK_APPROACH_SPEED_MPS:
-                v_des *= margins.FALLBACK_APPROACH_SPEED_MPS / vn
+            if vn > v_cap:
+                v_des *= v_cap / vn
             F_S = m * self.kd * (v_des - v)
         F_B = R.T @ F_S
         # Stage 1: the force closest to the demand that needs no torque (torque rows dominate).
@@ -496,6 +567,38 @@ class StopAndHold:
             u = u0  # the attitude part would add rotational energy: give the force alone
         return u
 
+    def _precess(self, R: np.ndarray, v: np.ndarray, w: np.ndarray, speed: float, cap) -> np.ndarray | None:
+        """The brake's command while the body spins about an axis near the velocity and nothing
+        pushes against it: clean torque that tilts the angular momentum away from the velocity
+        (``precessions``), or ``None`` when that is not the case.
+
+        Census (seed 2027) row 272, 1, 2, 3, 9 off: the brake left the body spinning at 1 rad/s
+        about x, the velocity (0.02 m/s) along x, and no thruster pushes along body -x. A spin
+        about the velocity keeps the velocity fixed in the body: the pushes there are turn with
+        the body and average to nothing; a turn or despin with coupled thrusters costs more
+        speed than there is. Clean torque across the spin tilts it (torque about z: 4 + 7, 5 +
+        6, no net force); as the body turns about its spin, the command follows the needed
+        direction where the clean axes allow. Once the spin is ``PRECESS_DONE_RAD`` away from
+        the velocity, the velocity turns in the body and the brake's pushes meet it."""
+        wn = float(np.linalg.norm(w))
+        if wn < PRECESS_MIN_RATE_RADPS or not cap.clean_torque_axes:
+            return None
+        L = R @ (self.J @ w)
+        Lhat = L / float(np.linalg.norm(L))
+        vhat = v / speed
+        c = float(Lhat @ vhat)
+        if abs(c) < math.cos(PRECESS_DONE_RAD):
+            return None
+        a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
+        if a > 0.25 * cap.best[1]:
+            return None  # something pushes against the velocity: brake
+        d = vhat - c * Lhat
+        n = float(np.linalg.norm(d))
+        d = d / n if n > 1e-9 else _any_normal(Lhat)
+        tau_B = R.T @ (-math.copysign(1.0, c) * d) * float(np.max(cap.clean_torque))
+        self.precessions += 1
+        return self.allocate(np.concatenate([np.zeros(3), tau_B]), force_first=True)
+
     def _turn_torque(self, q: np.ndarray, w: np.ndarray) -> np.ndarray:
         """Body torque of the turn: rate-capped deceleration profile toward ``q_ref`` (module notes)."""
         dth = quat_error(q, self.q_ref)
@@ -507,6 +610,8 @@ class StopAndHold:
         w_des = np.zeros(3)
         if ang > 1e-12:
             cap_rate = margins.FALLBACK_PAIR_MAX_RATE_RADPS if self._pair_free is not None else margins.FALLBACK_MAX_RATE_RADPS
+            if self._coupled and self._pair_free is None:
+                cap_rate = min(cap_rate, self._coupled_rate)
             rate = min(cap_rate, math.sqrt(2.0 * TURN_ALPHA_FRACTION * self._turn_alpha * ang),
                        ang / (3.0 * self.dt))
             w_des = -dth / ang * rate
@@ -550,7 +655,8 @@ class StopAndHold:
             bc = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0,
                          coupled_turns=True, pair_turns=pair)
             if bc.strategy == "coupled_turn":
-                self._coupled_dir = np.array(bc.body_direction, dtype=float)
+                self._coupled_dir, self._coupled_rate = self._coupled_push(x, q, speed, float(bc.turn_alpha),
+                                                                           np.array(bc.body_direction, float))
                 self.q_ref = self._coupled_target(q, x[7:10] / speed)
                 self._turn_alpha = float(bc.turn_alpha)
                 self.phase = "turn"
@@ -590,6 +696,49 @@ class StopAndHold:
             self.phase = "turn"
         else:
             self.phase = "brake"
+
+    def _coupled_push(self, x: np.ndarray, q: np.ndarray, speed: float, alpha: float, default: np.ndarray) -> np.ndarray:
+        """The body direction a coupled turn points against the velocity: of the table
+        directions with at least ``COUPLED_PUSH_FRACTION`` of the best zero-torque deceleration,
+        the one whose turn (the shortest rotation onto ``-v``) leaves the least speed, with the
+        pushes its spin-up and spin-down give (:func:`safety.reach.torque_byproduct`: the
+        least force that comes with each torque) at the attitudes they are given at, and then
+        the shortest stop (turn time at the current speed plus braking the speed left).
+
+        The best direction alone (the first version) ignored those pushes. Census row 1146
+        (3, 5, 8, 9 off) coasted at 0.026 m/s along body -z: the turn onto the best direction
+        was about x, whose torque only thrusters 10 and 11 give, both pushing along -z, along
+        the velocity; each turn took the speed to 0.08 m/s, each brake back to 0.026 m/s, for
+        ever. Turning about y instead (thrusters 0, 1 and 2, pushes across the velocity that
+        cancel) brings the +x pair against it for nothing."""
+        cap = capability(self.vehicle, self.healthy, self.stuck_on)
+        byp = torque_byproduct(self.vehicle, self.healthy)
+        m = self.vehicle.mass
+        v = x[7:10]
+        R = quat_to_rot(q)
+        d_B = -(R.T @ v) / speed
+        w = float(np.linalg.norm(x[10:13]))
+        best, choice = math.inf, (default, margins.FALLBACK_MAX_RATE_RADPS)
+        for D, a in zip(cap.directions, cap.accel):
+            if not a >= COUPLED_PUSH_FRACTION * cap.best[1]:
+                continue
+            ang = math.acos(min(max(float(D @ d_B), -1.0), 1.0))
+            axis = np.cross(D, d_B)
+            n = float(np.linalg.norm(axis))
+            axis = axis / n if n > 1e-9 else _any_normal(D)
+            up, down = _byproduct_along(byp, axis), _byproduct_along(byp, -axis)
+            if up is None or down is None:
+                continue
+            R_end = R @ quat_to_rot(quat_exp(ang * axis))
+            push = (R @ up + R_end @ down) * float(axis @ self.J @ axis) / m  # [m/s] per rad/s of peak rate
+            for cap_rate in COUPLED_RATES_RADPS:
+                peak = min(cap_rate, math.sqrt(TURN_ALPHA_FRACTION * alpha * ang))
+                s_after = float(np.linalg.norm(v + push * peak))
+                t = float(turn_time(ang, w, alpha, rate_max=cap_rate))
+                dist = 0.5 * (speed + s_after) * t + s_after * s_after / (2.0 * a)
+                if dist < best:
+                    best, choice = dist, (np.array(D, float), float(cap_rate))
+        return choice
 
     def _coupled_target(self, q: np.ndarray, vhat: np.ndarray) -> np.ndarray:
         """The attitude, nearest ``q``, at which the coupled turn's push direction (body) points
@@ -663,6 +812,11 @@ class StopAndHold:
                     break
                 p = p + self.world.normal(p, rho) * (self.standoff - c)
             self.backed_away_m = float(np.linalg.norm(p - start))
+        self._backing = self.backed_away_m > BACKED_AWAY_DONE_M
+        if self._backing:
+            self._back_dir = (p - start) / self.backed_away_m
+            # at the hold speed, the way out twice over plus a minute
+            self._back_steps = int(math.ceil((2.0 * self.backed_away_m / HOLD_SPEED_MPS + 60.0) / self.dt))
         self.r_hold = p
 
     # ---- allocation --------------------------------------------------------------------------------

@@ -18,7 +18,8 @@ top of a step (the controller is stepped at that same time). The ``state`` colum
 certified stays ``hold``. When no ``max_time`` was given, a resume extends the run's time limit
 to twice the certified rest-of-route time plus 60 s from the resume, if that is later.
 
-The run ends at mission completion, at ``max_time``, or once a latched hold that will not be
+The run ends at mission completion, at ``max_time`` (for a latched flight not yet held at rest
+then, up to ``settle`` seconds later: ``qpmpc run --settle S``, a campaign's ``faults.settle_s``), or once a latched hold that will not be
 resumed has kept the vehicle at rest for ``HOLD_END_S``. A flight that ends held is never
 "completed" (CONTRACT.md's completion rule); a flight held without recovery is never completed
 either: it runs on past the schedule's end until the fallback holds it at rest (bounded by
@@ -58,6 +59,7 @@ from .plant import FaultSpec, Plant, PlantDiverged
 
 HOLD_END_S = 20.0  #: a latched hold at rest this long ends the run [s]
 FAIL_KINDS = ("off", "on", "scale")
+SETTLE_MAX_S = 1.0e4  #: largest --settle accepted [s]
 FAIL_SCALE_MAX = 10.0  #: largest --fail-scale accepted (an over-performing thruster) [-]
 #: keys of the monitor's figures that hold wall-clock times (left out with timing=False)
 _WALL_CLOCK_KEYS = frozenset({"check_ms", "step_ms"})
@@ -77,6 +79,9 @@ class FlightConfig:
     recovery: bool = True
     seed: int = 0
     max_time: float | None = None
+    # a flight the monitor has latched that is not yet held at rest at max_time flies on, up to this
+    # much longer [s], until the hold has kept it at rest HOLD_END_S (0: it ends at max_time)
+    settle: float = 0.0
     rate_hz: float = 10.0
     horizon: int | None = None
     progress: bool = False
@@ -213,6 +218,7 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
     max_time = cfg.max_time if cfg.max_time is not None else default_max_time(mission, controller)
     dt = 1.0 / cfg.rate_hz
     n_steps = int(math.ceil(max_time / dt - 1e-9))
+    settle = float(cfg.settle) if cfg.settle and math.isfinite(cfg.settle) and cfg.settle > 0 else 0.0
     cols = ["t", "x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "wx", "wy", "wz"] + [f"f{i}" for i in range(n)] + \
            ["clearance", "lateral_dev", "state", "qp_status", "step_ms"]
     rows, times, states = [], [], []
@@ -230,7 +236,8 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
     triggers = []  # (t, reason) of every latch
     resumes = []  # t of every resume
     k = 0
-    while k <= n_steps:
+    while k <= n_steps or (settle > 0.0 and monitor is not None and monitor.latched
+                           and k <= int(math.ceil((max_time + settle) / dt - 1e-9))):
         k += 1
         t = plant.t
         x = plant.state()
@@ -651,6 +658,9 @@ def add_arguments(r) -> None:
                    "when the identified vehicle is certified, docs/recovery.md)")
     r.add_argument("--seed", type=int, default=0, help="seed (an integer >= 0)")
     r.add_argument("--max-time", type=float, default=None, help="simulated time limit [s]")
+    r.add_argument("--settle", type=float, default=0.0, metavar="S",
+                   help="a flight the monitor latched that is not held at rest at the time limit flies on, up to S "
+                   "seconds longer, until the hold has kept it at rest (default 0: it ends at the limit)")
     r.add_argument("--out", default=None,
                    help="output folder (default runs/<mission name>; when that holds an earlier run, the first "
                    "free runs/<mission name>-2, -3, ... is used and named). A named --out that already holds "
@@ -709,6 +719,9 @@ def run_main(args) -> int:
         problems.append(_cmd("--seed", f"must be an integer >= 0, got {args.seed}"))
     if args.max_time is not None and not (math.isfinite(args.max_time) and args.max_time > 0):
         problems.append(_cmd("--max-time", f"must be a finite time > 0 [s], got {args.max_time}"))
+    settle = float(getattr(args, "settle", 0.0) or 0.0)
+    if not (math.isfinite(settle) and 0.0 <= settle <= SETTLE_MAX_S):
+        problems.append(_cmd("--settle", f"must be a finite time within [0, {SETTLE_MAX_S:g}] s, got {settle}"))
     if args.rate is not None and not (math.isfinite(args.rate) and RATE_RANGE_HZ[0] <= args.rate <= RATE_RANGE_HZ[1]):
         problems.append(_cmd("--rate", f"must be within [{RATE_RANGE_HZ[0]:g}, {RATE_RANGE_HZ[1]:g}] Hz, got {args.rate}"))
     if args.horizon is not None and not 2 <= args.horizon <= 400:
@@ -737,7 +750,7 @@ def run_main(args) -> int:
         print(f"warning: {args.mission}: {w}", file=sys.stderr)
     cfg = FlightConfig(mode=args.mode, fail=fail, fail_at=fail_at, fail_kind=args.fail_kind, fail_scale=fail_scale,
                        monitor=not args.no_monitor, recovery=not getattr(args, "no_recovery", False),
-                       seed=args.seed, max_time=args.max_time,
+                       seed=args.seed, max_time=args.max_time, settle=settle,
                        rate_hz=args.rate or 10.0, horizon=args.horizon, progress=True,
                        tell_controller=bool(getattr(args, "tell_controller", False)), timing=not args.no_timing,
                        wall_clock_deadline=args.wall_clock_deadline,

@@ -125,6 +125,8 @@ def test_default_out_goes_to_a_fresh_folder_and_says_where(tmp_path, capsys, mon
     (["--fail", "1", "--fail-kind", "on", "--tell-controller"], "--tell-controller"),
     (["--tell-controller"], "--tell-controller"),
     (["--rate", "0.5"], "--rate"),
+    (["--settle", "-1"], "--settle"),
+    (["--settle", "nan"], "--settle"),
 ])
 def test_bad_run_options_exit_2_with_the_error_line(tmp_path, capsys, monkeypatch, argv, flag):
     _no_flight(monkeypatch)

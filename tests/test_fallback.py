@@ -286,10 +286,12 @@ def _fly_fallback(vehicle, failed, x0, seconds):
 
 def test_a_coupled_turn_ends_when_the_vehicle_has_come_to_rest(vehicle):
     # 0, 1, 8, 10 off (campaign seed 2027 row 1528's set): torque about all three axes, clean
-    # about z only, so the fallback turns with coupled thrusters. From the second of
+    # about z only, so the fallback turns with coupled thrusters. From the first of
     # benchmarks/fallback_stops.py's seed-11 states the turn's braking force brings the vehicle
     # to rest before the turn is done; turning on, its couples set the vehicle moving again.
-    x0 = _random_states(11, 20, 0.25, 0.02)[1]
+    # (The second state was this case until the coupled turn chose its push and rate from its
+    # own pushes: it now comes to rest by braking.)
+    x0 = _random_states(11, 20, 0.25, 0.02)[0]
     x, fb, turning_at_rest, hold_at = _fly_fallback(vehicle, (0, 1, 8, 10), x0, 60.0)
     assert fb.coupled_turns >= 1
     assert turning_at_rest == 0
@@ -336,3 +338,74 @@ def test_a_clean_turn_that_makes_no_progress_is_planned_anew(vehicle):
     assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
     assert np.linalg.norm(x[0:3]) < 2.0  # 1.25 m measured
     assert fb.turn_stalls >= 1
+
+
+def test_a_hold_without_torque_free_force_along_every_direction_does_not_pump_the_speed_up(vehicle):
+    # Linger census (seed 2028) row 2: 0, 2 and 3 off, so no torque-free force along body +-x;
+    # the fallback held at 0.008 m/s, the body turning at 0.058 rad/s about y (torque about y
+    # only with thruster 1's push). The hold's position PD could give its demand only along
+    # body y and z, which turn with the body: it pushed along the velocity, the speed rose to
+    # 0.15 m/s and the vehicle went into the station 115 s after the census window ended.
+    # Replayed here from the MuJoCo state at 60 s: before, 0.13 m/s after 115 s, 1.6 m away.
+    q = np.array([0.297700526, -0.297880577, 0.641014194, 0.641671537])
+    x0 = np.r_[-2.47362078, -2.66824967, -2.17579292, q / np.linalg.norm(q), -0.00317344467, 0.00478606627,
+               0.00536927057, -2.50555254e-05, -0.0582000349, 0.000177015114]
+    fb = StopAndHold(vehicle, DT, _mask(0, 2, 3))
+    X, _ = _fly(vehicle, fb, x0, 240.0, plant_failed=(0, 2, 3))
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert fb.phase == "hold"
+    # the hold's approach speed, and a little the turning directions add, never more
+    assert np.max(speed) < margins_pump_bound()
+    assert speed[-1] < 0.008 and np.max(speed[-600:]) < 0.01
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 0.6
+
+
+def margins_pump_bound():
+    from safety.fallback import HOLD_PUMP_FACTOR, HOLD_SPEED_MPS
+
+    return HOLD_PUMP_FACTOR * HOLD_SPEED_MPS + 0.002
+
+
+@pytest.mark.parametrize("failed", [(11,), (0, 2, 3), (4, 7)])
+def test_a_hold_without_torque_free_force_along_every_direction_still_backs_away(vehicle, failed):
+    # The velocity-only hold of a vehicle with failed thrusters keeps the back-away: slowly (at
+    # the hold speed), then damping only. Body z is the wall's normal; each set leaves
+    # torque-free force along +z (8 + 9) and none along another body direction.
+    wall = Body("wall", Box(np.array([4.0, 4.0, 0.2])), np.array([0.0, 0.0, -0.1]), np.array([0, 0, 0, 1.0]),
+                Ellipsoid(np.zeros(3), np.ones(3), np.array([0, 0, 0, 1.0])))
+    world = FclWorld(Station("s", (wall,)))
+    fb = StopAndHold(vehicle, DT, _mask(*failed), world=world)
+    x0 = np.r_[0.5, 0.2, 0.35, 0, 0, 0, 1, 0.005, 0, -0.005, 0, 0, 0]  # 0.05 m clearance, drifting in
+    X, _ = _fly(vehicle, fb, x0, 90.0, plant_failed=failed)
+    clear = np.array([world.clearance(p, vehicle.radius).distance for p in X[:, 0:3]])
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert fb.phase == "hold" and fb.backed_away_m > 0.2
+    assert clear.min() > 0.0
+    assert clear[-1] > margins.FALLBACK_STANDOFF_M - 0.06
+    assert np.max(speed[20:]) < 1.5 * 0.01 and speed[-1] < 0.01
+
+
+def test_a_slow_coupled_turn_chooses_a_push_and_rate_its_own_pushes_do_not_undo(vehicle):
+    # Census (seed 2027) row 1146, 3, 5, 8, 9 off (nothing pushes along body +z), flown on past
+    # its window: from 0.015 m/s the coupled turn onto the best direction turned about body x,
+    # whose torque only 10 and 11 give, both pushing along -z, along the velocity: each turn
+    # took the speed to 0.08 m/s, each brake back to 0.026 m/s, five times, then it coasted
+    # (1.4 m in two minutes; the MuJoCo flight touched the station at 125 s). Replayed from the
+    # MuJoCo state at 40 s with the health known.
+    q = np.array([0.0462425134, -0.9357052, -0.333207973, -0.106253732])
+    x0 = np.r_[-0.432497314, -2.58576337, -0.579527172, q / np.linalg.norm(q), -0.00214207295, -0.00956078738,
+               0.0117971626, -0.0149303438, -0.0221695149, 0.0134951268]
+    failed = (3, 5, 8, 9)
+    seen = {"peak": 0.0}
+
+    def observe(fb, x):
+        if fb.phase == "turn":
+            seen["peak"] = max(seen["peak"], float(np.linalg.norm(x[7:10])))
+
+    fb = StopAndHold(vehicle, DT, _mask(*failed))
+    X, _ = _fly(vehicle, fb, x0, 60.0, plant_failed=failed, observe=observe)
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert fb.coupled_turns >= 1
+    assert seen["peak"] < 0.03  # the turns no longer speed the vehicle up (0.08 m/s before)
+    assert fb.phase == "hold" and np.max(speed[-100:]) < 0.01
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 0.6

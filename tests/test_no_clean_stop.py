@@ -328,8 +328,6 @@ def test_row_236s_hand_over_with_the_right_health_stops(vehicle):
     assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 4.5  # 3.99 m measured
 
 
-@pytest.mark.xfail(strict=True, reason="known (session 10): a brake stalled by a spin about the one axis the "
-                   "velocity lies along; needs a despin that models its own pushes")
 def test_row_272s_stalled_brake_comes_to_rest(vehicle):
     """Campaign seed 2027, row 272 (1, 2, 3, 9 stuck off at 15.2 s): the force-priority brake spun
     the body up to 1.06 rad/s about body x while taking the speed from 0.27 to 0.02 m/s, and then
@@ -338,7 +336,8 @@ def test_row_272s_stalled_brake_comes_to_rest(vehicle):
     damped at low priority. The census flight ended its 45 s window still in the brake at
     0.02 m/s, 0.36 m from the station; flown to 150 s it touches it at 82.4 s (clearance
     -0.30 m). Replayed here on the RK4 model from the MuJoCo state at 22.7 s with the right health:
-    after 60 s it still coasts at 0.02 m/s (1.2 m), the spin down to 0.33 rad/s."""
+    after 60 s it still coasted at 0.02 m/s (1.2 m), the spin down to 0.33 rad/s (a strict xfail
+    until the brake tilted such a spin with clean torque first: at rest in 8.7 s, 0.11 m)."""
     failed = (1, 2, 3, 9)
     q = np.array([0.55482503, 0.627550273, 0.442816406, 0.319786604])
     x0 = _state([-0.376803539, -3.54231505, 2.10156434], [-0.00748038248, 0.020376906, -0.0024136593],
@@ -353,3 +352,4 @@ def test_row_272s_stalled_brake_comes_to_rest(vehicle):
             x = plant.step(x, u)
     assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
     assert np.linalg.norm(x[0:3] - x0[0:3]) < 1.0
+    assert fb.precessions > 0

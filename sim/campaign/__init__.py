@@ -119,7 +119,9 @@ def _setup(args, problems: list):
         if args.dispersions is not None:
             from .draws import load_dispersions
 
-            if spec_document(load_dispersions(args.dispersions)) != setup["dispersions_spec"]:
+            stored = setup["dispersions_spec"]  # normalized: a campaign from before a field was added has its default
+            stored = None if stored is None else spec_document(Dispersions.model_validate(stored))
+            if spec_document(load_dispersions(args.dispersions)) != stored:
                 problems.append(_cmd("--dispersions", "differs from the dispersions of the campaign being resumed"))
         if os.path.exists(setup["mission"]) and _sha256(setup["mission"]) != setup["mission_sha256"]:
             problems.append(_cmd("--resume", f"the mission file {setup['mission']} changed since the campaign started"))

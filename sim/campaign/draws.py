@@ -48,6 +48,7 @@ AFTER_ONSET_S = 45.0
 RANGES = {
     "onset_s": (0.0, 1.0e4),
     "after_onset_s": (1.0e-3, 1.0e4),
+    "settle_s": (0.0, 1.0e4),
     "scale": (0.0, 10.0),
     "position_m": (-1.0, 1.0),
     "velocity_mps": (-0.1, 0.1),
@@ -114,6 +115,8 @@ class FlightDraw:
     onset_s: float
     max_time_s: float
     scale: float | None = None
+    #: a monitor-on flight latched and not yet held at rest at max_time_s flies on up to this long [s]
+    settle_s: float = 0.0
     position_m: tuple[float, ...] = _zeros(3)
     velocity_mps: tuple[float, ...] = _zeros(3)
     attitude_rad: tuple[float, ...] = _zeros(3)
@@ -304,6 +307,9 @@ class Faults(_Strict):
     onset_s: Annotated[Dist, AfterValidator(lambda d: _in_range(d, "onset_s"))] = Field(
         default_factory=lambda: Uniform(dist="uniform", low=ONSET_MIN_S, high=ONSET_MAX_S))
     after_onset_s: float = Field(default=AFTER_ONSET_S, ge=RANGES["after_onset_s"][0], le=RANGES["after_onset_s"][1])
+    #: a flight the monitor has latched that is not yet held at rest at the window's end flies on,
+    #: up to this long [s], until the hold has kept it at rest (``qpmpc run --settle``; 0: none)
+    settle_s: float = Field(default=0.0, ge=RANGES["settle_s"][0], le=RANGES["settle_s"][1])
 
     @model_validator(mode="after")
     def _check(self):
@@ -517,7 +523,7 @@ class Sampler:
         nav_seed = int(np.random.SeedSequence([self.seed, i, 4]).generate_state(1)[0])
         return FlightDraw(
             flight=i, fault_class=c.name, kind=c.kind, thrusters=thr, onset_s=onset,
-            max_time_s=onset + spec.faults.after_onset_s, scale=scale,
+            max_time_s=onset + spec.faults.after_onset_s, scale=scale, settle_s=float(spec.faults.settle_s),
             position_m=vec(spec.initial.position_m, DIM["position"], 3),
             velocity_mps=vec(spec.initial.velocity_mps, DIM["velocity"], 3),
             attitude_rad=vec(spec.initial.attitude_rad, DIM["attitude"], 3),

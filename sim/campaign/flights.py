@@ -54,6 +54,8 @@ def command(mission_path: str, mode: str, draw: FlightDraw, monitor: bool, seed:
     argv += ["--seed", str(seed)]
     if not (recovery and monitor):
         argv += ["--max-time", repr(float(draw.max_time_s))]
+        if monitor and draw.settle_s > 0:
+            argv += ["--settle", repr(float(draw.settle_s))]
     if draw_file is not None:
         argv += ["--draw", draw_file]
     argv += ["--no-timing", "--out", out]
@@ -70,7 +72,8 @@ def flight_config(job: Job):
     return FlightConfig(fail=tuple(d.thrusters) if fault else (), fail_at=float(d.onset_s) if fault else 0.0,
                         fail_kind=d.kind if fault else "off", fail_scale=float(d.scale) if d.kind == "scale" else 1.0,
                         monitor=job.monitor, recovery=recov, seed=job.seed,
-                        max_time=None if recov else float(d.max_time_s), timing=False,
+                        max_time=None if recov else float(d.max_time_s),
+                        settle=float(d.settle_s) if (job.monitor and not recov) else 0.0, timing=False,
                         **d.flight_kwargs())
 
 
