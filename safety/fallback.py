@@ -22,7 +22,11 @@ Phases (from :meth:`StopAndHold.reset` on):
           than ``FALLBACK_STANDOFF_M`` (needs a world) it is first moved out along the outward
           normal of the nearest body. Then
           :math:`F = m k_d (\mathrm{sat}_{v_a}(-\tfrac{k_p}{k_d} e_r) - v)` (a PD law in S whose
-          approach speed is capped at ``FALLBACK_APPROACH_SPEED_MPS``).
+          approach speed is capped at ``FALLBACK_APPROACH_SPEED_MPS``). Without torque-free
+          force along every body direction the approach is capped at ``HOLD_SPEED_MPS``, a
+          back-away follows the way out only, and once the speed exceeds ``HOLD_PUMP_FACTOR``
+          times the hold speed the hold damps the velocity only (``hold_pumps``): the PD given
+          along the directions left, which turn with the body, can pump the speed up.
 
 Attitude, in every phase: :math:`\tau = J(-k_q\, \delta\theta - k_\omega \omega) + \omega \times
 J\omega` (``delta theta`` the body-frame rotation vector from the latched or turned attitude)
@@ -45,7 +49,8 @@ any internal error) gives the zero command.
 
 Coupled turns (no straight brake and no clean turn helps, or the force-priority brake stalled;
 never with a thruster assumed stuck on): with torque of both signs about all three axes, one turn
-about any axis, re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS`` and asking
+about any axis, pointing the push direction and flown at the rate cap that
+:meth:`StopAndHold._coupled_push` chooses with the turn's own pushes (``COUPLED_RATES_RADPS``), re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS`` and asking
 for braking force at the low weight there (below it, the force its couples give is mostly across
 the slow velocity and turns it with the body). With it about two principal axes only (e.g. 3, 8,
 9, 11 off), an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
@@ -60,6 +65,11 @@ that does not converge in ``COUPLED_TURN_TIME_FACTOR`` times its model time (plu
 ``HOLD_SPEED_MPS`` ends there (its purpose, a push against the velocity, is met) and the hold is
 latched; one during which a thruster is named off
 starts the fallback anew (the turn may have needed it).
+
+A spin along the velocity: a brake with nothing pushing against the velocity, the body spinning
+faster than ``PRECESS_MIN_RATE_RADPS`` about an axis within ``PRECESS_DONE_RAD`` of it, tilts the
+angular momentum away from the velocity with clean torque first (``precessions``): the velocity
+is fixed in a body spinning about it, and the pushes there average to nothing.
 
 Runaway guard: when the speed rose on each of the last ``GUARD_STEPS`` steps while braking or
 turning (or above 1.5 x the hold's approach cap), or braking stalled (``GUARD_STALL_STEPS`` brake
@@ -120,6 +130,9 @@ COUPLED_PUSH_FRACTION = 0.5
 #: [rad/s] the rate caps a coupled turn chooses from (with its push direction): its pushes grow
 #: with its rate, so a slow vehicle turns slowly
 COUPLED_RATES_RADPS = (0.5, 0.35, 0.25, 0.15, 0.1, 0.06, 0.04)
+COUPLED_AIM_PASSES = 3  #: fixed-point passes aiming a coupled turn where its pushes will have moved the velocity
+#: [s] a coupled turn's plan charges the speed its push will not meet after it this long of coasting
+COUPLED_MISS_S = 10.0
 #: [m/s] above this a coupled turn's target follows the velocity and the turn asks for braking force
 COUPLED_REAIM_SPEED_MPS = 0.1
 #: a coupled turn ends when the speed exceeds this factor of its speed at the start plus the slack
@@ -278,6 +291,7 @@ class StopAndHold:
         self._forced_at_stall = -1
         self._coupled_dir = np.zeros(3)
         self._coupled_rate = margins.FALLBACK_MAX_RATE_RADPS  # the current coupled turn's rate cap
+        self._reaim = False  # the current coupled turn follows the velocity (it started fast, and is still)
         self._coupled_v0 = 0.0
         self._turn_steps = 0
         self._turn_limit = 0
@@ -414,10 +428,16 @@ class StopAndHold:
         elif self._want_coupled:
             self._want_coupled = False
             self._start(x, q, speed, coupled=True, pair=True)
-        if self.phase == "turn" and self._coupled and self._pair_free is None and speed >= COUPLED_REAIM_SPEED_MPS:
+        if self.phase == "turn" and self._coupled and self._pair_free is None and self._reaim:
             # re-aimed every step: the turn's own force moves the velocity it turns against
-            # (not when slow: the target would chase the small velocity's every change)
-            self.q_ref = self._coupled_target(q, v / speed)
+            # (not when slow: the target would chase the small velocity's every change; and
+            # never again in this turn once slow: re-aimed each time the speed crossed the
+            # threshold, the target jumped from the aimed to the current velocity, 1.3 rad,
+            # when the turn was 0.04 rad from done, and the turn circled)
+            if speed >= COUPLED_REAIM_SPEED_MPS:
+                self.q_ref = self._coupled_target(q, v / speed)
+            else:
+                self._reaim = False
         elif self.phase == "turn" and self._pair_free is not None and self._leg_axis is not None:
             # an axis-pair turn's second leg is re-aimed every step: the couples that spin it up
             # push the body, and the velocity they move is the one the push must meet (campaign
@@ -655,9 +675,10 @@ class StopAndHold:
             bc = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0,
                          coupled_turns=True, pair_turns=pair)
             if bc.strategy == "coupled_turn":
-                self._coupled_dir, self._coupled_rate = self._coupled_push(x, q, speed, float(bc.turn_alpha),
-                                                                           np.array(bc.body_direction, float))
-                self.q_ref = self._coupled_target(q, x[7:10] / speed)
+                self._coupled_dir, self._coupled_rate, aim = self._coupled_push(x, q, speed, float(bc.turn_alpha),
+                                                                                np.array(bc.body_direction, float))
+                self.q_ref = self._coupled_target(q, aim)
+                self._reaim = speed >= COUPLED_REAIM_SPEED_MPS
                 self._turn_alpha = float(bc.turn_alpha)
                 self.phase = "turn"
                 self._coupled = True
@@ -666,7 +687,10 @@ class StopAndHold:
                 # the thrusters left cannot finish (the needed torque sign is gone about its
                 # axis, or the velocity keeps moving the target) gives up after this
                 self._turn_steps = 0
-                self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * bc.turn_time / self.dt) + COUPLED_TURN_EXTRA_STEPS
+                # (a slower rate cap than the model's takes longer)
+                t_model = max(float(bc.turn_time), float(turn_time(math.pi, float(np.linalg.norm(x[10:13])),
+                                                                   float(bc.turn_alpha), rate_max=self._coupled_rate)))
+                self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * t_model / self.dt) + COUPLED_TURN_EXTRA_STEPS
                 self.coupled_turns += 1
                 return
             if bc.strategy == "axis_pair_turn" and self._pair_despin_dv(x) < speed:
@@ -718,26 +742,52 @@ class StopAndHold:
         R = quat_to_rot(q)
         d_B = -(R.T @ v) / speed
         w = float(np.linalg.norm(x[10:13]))
-        best, choice = math.inf, (default, margins.FALLBACK_MAX_RATE_RADPS)
-        for D, a in zip(cap.directions, cap.accel):
-            if not a >= COUPLED_PUSH_FRACTION * cap.best[1]:
-                continue
-            ang = math.acos(min(max(float(D @ d_B), -1.0), 1.0))
-            axis = np.cross(D, d_B)
+        best, choice = math.inf, (default, margins.FALLBACK_MAX_RATE_RADPS, v / speed)
+
+        def turn(D, aim_B):
+            """The shortest rotation taking body ``D`` onto ``aim_B``: (angle, axis, R at its end,
+            the pushes' velocity change per rad/s of peak rate), or None."""
+            ang = math.acos(min(max(float(D @ aim_B), -1.0), 1.0))
+            axis = np.cross(D, aim_B)
             n = float(np.linalg.norm(axis))
             axis = axis / n if n > 1e-9 else _any_normal(D)
             up, down = _byproduct_along(byp, axis), _byproduct_along(byp, -axis)
             if up is None or down is None:
-                continue
+                return None
             R_end = R @ quat_to_rot(quat_exp(ang * axis))
-            push = (R @ up + R_end @ down) * float(axis @ self.J @ axis) / m  # [m/s] per rad/s of peak rate
+            return ang, R_end, (R @ up + R_end @ down) * float(axis @ self.J @ axis) / m
+
+        for D, a in zip(cap.directions, cap.accel):
+            if not a >= COUPLED_PUSH_FRACTION * cap.best[1]:
+                continue
             for cap_rate in COUPLED_RATES_RADPS:
-                peak = min(cap_rate, math.sqrt(TURN_ALPHA_FRACTION * alpha * ang))
-                s_after = float(np.linalg.norm(v + push * peak))
+                # aimed where the velocity will be when the turn ends (its pushes move it): a few
+                # fixed-point passes from the velocity now
+                aim = d_B
+                plan = None
+                for _ in range(COUPLED_AIM_PASSES):
+                    plan = turn(D, aim)
+                    if plan is None:
+                        break
+                    ang, R_end, push = plan
+                    v_after = v + push * min(cap_rate, math.sqrt(TURN_ALPHA_FRACTION * alpha * ang))
+                    s_after = float(np.linalg.norm(v_after))
+                    if s_after < 1e-9:
+                        break
+                    aim = -(R.T @ v_after) / s_after
+                if plan is None:
+                    continue
+                ang, R_end, push = plan
+                v_after = v + push * min(cap_rate, math.sqrt(TURN_ALPHA_FRACTION * alpha * ang))
+                s_after = float(np.linalg.norm(v_after))
+                along = -float((R_end @ D) @ v_after)  # what the push meets; the rest coasts on
+                across = float(np.linalg.norm(v_after + along * (R_end @ D)))
                 t = float(turn_time(ang, w, alpha, rate_max=cap_rate))
-                dist = 0.5 * (speed + s_after) * t + s_after * s_after / (2.0 * a)
+                dist = (0.5 * (speed + s_after) * t + max(along, 0.0) ** 2 / (2.0 * a)
+                        + (across + max(-along, 0.0)) * COUPLED_MISS_S)
                 if dist < best:
-                    best, choice = dist, (np.array(D, float), float(cap_rate))
+                    aim_S = -(R @ aim)
+                    best, choice = dist, (np.array(D, float), float(cap_rate), aim_S / float(np.linalg.norm(aim_S)))
         return choice
 
     def _coupled_target(self, q: np.ndarray, vhat: np.ndarray) -> np.ndarray:
