@@ -33,7 +33,7 @@ from safety.reach import capability  # noqa: E402
 
 #: fault sets of the seed-2027 campaign's hard rows (two torque axes, or torque axes with no clean
 #: turn): 236, 802, 984, 1462, 272, 1528 and 394
-DEFAULT_SETS = "4,7,8,9;3,8,9,11;0,3,4,8;3,4,7,10;1,2,3,9;0,1,8,10;8,9,11"
+DEFAULT_SETS = "4,7,8,9;3,8,9,11;0,3,4,8;3,4,7,10;1,2,3,9;0,1,8,10;8,9,11;3,5,8,9;5,7,8,9"
 DT = 0.1
 
 

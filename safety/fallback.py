@@ -594,8 +594,8 @@ class StopAndHold:
 
         Census (seed 2027) row 272, 1, 2, 3, 9 off: the brake left the body spinning at 1 rad/s
         about x, the velocity (0.02 m/s) along x, and no thruster pushes along body -x. A spin
-        about the velocity keeps the velocity fixed in the body: the pushes there are turn with
-        the body and average to nothing; a turn or despin with coupled thrusters costs more
+        about the velocity keeps the velocity fixed in the body: the pushes there turn with the
+        body and average to nothing; a turn or despin with coupled thrusters costs more
         speed than there is. Clean torque across the spin tilts it (torque about z: 4 + 7, 5 +
         6, no net force); as the body turns about its spin, the command follows the needed
         direction where the clean axes allow. Once the spin is ``PRECESS_DONE_RAD`` away from
@@ -721,20 +721,27 @@ class StopAndHold:
         else:
             self.phase = "brake"
 
-    def _coupled_push(self, x: np.ndarray, q: np.ndarray, speed: float, alpha: float, default: np.ndarray) -> np.ndarray:
-        """The body direction a coupled turn points against the velocity: of the table
-        directions with at least ``COUPLED_PUSH_FRACTION`` of the best zero-torque deceleration,
-        the one whose turn (the shortest rotation onto ``-v``) leaves the least speed, with the
-        pushes its spin-up and spin-down give (:func:`safety.reach.torque_byproduct`: the
-        least force that comes with each torque) at the attitudes they are given at, and then
-        the shortest stop (turn time at the current speed plus braking the speed left).
+    def _coupled_push(self, x: np.ndarray, q: np.ndarray, speed: float, alpha: float,
+                      default: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+        """A coupled turn's plan: ``(D, rate cap, aim)``, the body direction it points against
+        the velocity, its rate cap [rad/s] and the velocity direction (S) it aims at. Of the
+        table directions with at least ``COUPLED_PUSH_FRACTION`` of the best zero-torque
+        deceleration and the rate caps ``COUPLED_RATES_RADPS``, the pair with the shortest stop:
+        the turn (the shortest rotation onto the aim) at its rate, with the pushes its spin-up
+        and spin-down give (:func:`safety.reach.torque_byproduct`: the least force that comes
+        with each torque) at the attitudes they are given at, then braking what it meets of the
+        speed left and ``COUPLED_MISS_S`` of coasting for the rest. The aim is where those
+        pushes leave the velocity (``COUPLED_AIM_PASSES`` fixed-point passes from the velocity
+        now). ``default`` (the braking model's best direction, at the full rate) when no table
+        direction has a turn.
 
         The best direction alone (the first version) ignored those pushes. Census row 1146
         (3, 5, 8, 9 off) coasted at 0.026 m/s along body -z: the turn onto the best direction
         was about x, whose torque only thrusters 10 and 11 give, both pushing along -z, along
         the velocity; each turn took the speed to 0.08 m/s, each brake back to 0.026 m/s, for
-        ever. Turning about y instead (thrusters 0, 1 and 2, pushes across the velocity that
-        cancel) brings the +x pair against it for nothing."""
+        ever. Without the aim (90fdcbc), census row 142 (4, 5, 9, 11 off) turned from 0.02 m/s
+        onto the velocity before its pushes, which took it to 0.1 m/s, again and again, into
+        HALO."""
         cap = capability(self.vehicle, self.healthy, self.stuck_on)
         byp = torque_byproduct(self.vehicle, self.healthy)
         m = self.vehicle.mass
