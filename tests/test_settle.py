@@ -79,3 +79,17 @@ def test_a_campaigns_settle_reaches_the_monitor_on_flights_and_their_commands():
 def test_a_negative_settle_is_refused():
     with pytest.raises(ValueError):
         Dispersions.model_validate({"faults": {"settle_s": -1.0}})
+
+
+@pytest.mark.parametrize("value, problem", [(".nan", "finite"), ("-3", "greater than or equal to 0"),
+                                            ("1.0e5", "less than or equal to")])
+def test_a_bad_settle_in_a_dispersions_file_names_the_file_and_field(tmp_path, value, problem):
+    from sim.campaign.draws import load_dispersions
+    from sim.files import InputError
+
+    p = tmp_path / "d.yaml"
+    p.write_text(f"faults:\n  settle_s: {value}\n")
+    with pytest.raises(InputError) as exc:
+        load_dispersions(p)
+    msg = str(exc.value)
+    assert str(p) in msg and "faults.settle_s" in msg and problem in msg
