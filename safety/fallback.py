@@ -50,7 +50,9 @@ any internal error) gives the zero command.
 Coupled turns (no straight brake and no clean turn helps, or the force-priority brake stalled;
 never with a thruster assumed stuck on): with torque of both signs about all three axes, one turn
 about any axis, pointing the push direction and flown at the rate cap that
-:meth:`StopAndHold._coupled_push` chooses with the turn's own pushes (``COUPLED_RATES_RADPS``), re-aimed at the velocity every step above ``COUPLED_REAIM_SPEED_MPS`` and asking
+:meth:`StopAndHold._coupled_push` chooses with the turn's own pushes (``COUPLED_RATES_RADPS``),
+aimed at the velocity they will leave; a turn that starts above ``COUPLED_REAIM_SPEED_MPS`` is
+re-aimed at the velocity every step while it stays above (never again once below), asking
 for braking force at the low weight there (below it, the force its couples give is mostly across
 the slow velocity and turns it with the body). With it about two principal axes only (e.g. 3, 8,
 9, 11 off), an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
@@ -96,7 +98,8 @@ from qpmpc.vehicle import Vehicle
 
 from . import margins
 from .reach import _F_SCALE, _PRIORITY, _REG, _TAU_SCALE  # the allocation weights (shared with torque_byproduct)
-from .reach import _any_normal, braking, capability, health_masks, max_deceleration, shortest_arm, torque_byproduct, turn_time
+from .reach import (_any_normal, braking, capability, health_masks, max_deceleration, shortest_arm, torque_byproduct,
+                    turn_time)
 
 HOLD_SPEED_MPS = 0.01  #: [m/s] speed under which braking ends and the hold point is latched
 TURN_DONE_RAD = 0.05  #: [rad] attitude error that ends the turn phase
@@ -272,9 +275,8 @@ class StopAndHold:
         self.q_ref: np.ndarray | None = None
         self.r_hold: np.ndarray | None = None
         self.backed_away_m = 0.0
-        self._backing = False  # moving to a backed-away hold point (see the hold in _step)
         self._back_dir = np.zeros(3)
-        self._back_steps = 0
+        self._back_steps = 0  # > 0: moving to a backed-away hold point, at most this many more steps
         self._damp_only = False  # this hold damps the velocity only (it pumped: see the hold in _step)
         self.steps = 0
         self.forced_steps = 0  #: steps whose force needed torque (a rotation was accepted)
@@ -521,10 +523,10 @@ class StopAndHold:
             return self.allocate(np.concatenate([F_turn, self._turn_torque(q, w)]), force_first=False)
         if self.phase == "brake":
             vhat = v / speed
-            tilt = self._precess(R, v, w, speed, cap)
+            a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
+            tilt = self._precess(R, v, w, speed, cap, a)
             if tilt is not None:
                 return tilt
-            a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
             # ask at least the best the vehicle has; the zero-torque projection keeps what it can
             F_S = -m * min(max(a, cap.best[1]), speed / self.dt) * vhat
         else:  # hold
@@ -549,11 +551,11 @@ class StopAndHold:
                 if not self._damp_only and speed > HOLD_PUMP_FACTOR * HOLD_SPEED_MPS:
                     self._damp_only = True
                     self.hold_pumps += 1
-                if self._backing and (float(e @ out) > -BACKED_AWAY_DONE_M or self._back_steps <= 0):
-                    self._backing = False  # backed away (or out of time: what it could do, it did)
+                if self._back_steps > 0 and float(e @ out) > -BACKED_AWAY_DONE_M:
+                    self._back_steps = 0  # backed away
                 if self._damp_only:
                     v_des = np.zeros(3)
-                elif self._backing:
+                elif self._back_steps > 0:  # (out of time: what it could do, it did)
                     self._back_steps -= 1
                     # along the way out only, and not while moving back in
                     v_des = out * (-float(e @ out)) * (self.kp / self.kd)
@@ -587,9 +589,11 @@ class StopAndHold:
             u = u0  # the attitude part would add rotational energy: give the force alone
         return u
 
-    def _precess(self, R: np.ndarray, v: np.ndarray, w: np.ndarray, speed: float, cap) -> np.ndarray | None:
+    def _precess(self, R: np.ndarray, v: np.ndarray, w: np.ndarray, speed: float, cap,
+                 decel: float) -> np.ndarray | None:
         """The brake's command while the body spins about an axis near the velocity and nothing
-        pushes against it: clean torque that tilts the angular momentum away from the velocity
+        pushes against it (``decel``, the zero-torque deceleration along ``-v`` [m/s^2], under a
+        quarter of the best): clean torque that tilts the angular momentum away from the velocity
         (``precessions``), or ``None`` when that is not the case.
 
         Census (seed 2027) row 272, 1, 2, 3, 9 off: the brake left the body spinning at 1 rad/s
@@ -609,8 +613,7 @@ class StopAndHold:
         c = float(Lhat @ vhat)
         if abs(c) < math.cos(PRECESS_DONE_RAD):
             return None
-        a = max_deceleration(self.vehicle, -(R.T @ vhat), self.healthy, self.stuck_on)
-        if a > 0.25 * cap.best[1]:
+        if decel > 0.25 * cap.best[1]:
             return None  # something pushes against the velocity: brake
         d = vhat - c * Lhat
         n = float(np.linalg.norm(d))
@@ -784,9 +787,7 @@ class StopAndHold:
                     aim = -(R.T @ v_after) / s_after
                 if plan is None:
                     continue
-                ang, R_end, push = plan
-                v_after = v + push * min(cap_rate, math.sqrt(TURN_ALPHA_FRACTION * alpha * ang))
-                s_after = float(np.linalg.norm(v_after))
+                # (ang, R_end, v_after, s_after: of the last pass)
                 along = -float((R_end @ D) @ v_after)  # what the push meets; the rest coasts on
                 across = float(np.linalg.norm(v_after + along * (R_end @ D)))
                 t = float(turn_time(ang, w, alpha, rate_max=cap_rate))
@@ -869,8 +870,8 @@ class StopAndHold:
                     break
                 p = p + self.world.normal(p, rho) * (self.standoff - c)
             self.backed_away_m = float(np.linalg.norm(p - start))
-        self._backing = self.backed_away_m > BACKED_AWAY_DONE_M
-        if self._backing:
+        self._back_steps = 0
+        if self.backed_away_m > BACKED_AWAY_DONE_M:
             self._back_dir = (p - start) / self.backed_away_m
             # at the hold speed, the way out twice over plus a minute
             self._back_steps = int(math.ceil((2.0 * self.backed_away_m / HOLD_SPEED_MPS + 60.0) / self.dt))

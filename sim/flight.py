@@ -19,8 +19,9 @@ certified stays ``hold``. When no ``max_time`` was given, a resume extends the r
 to twice the certified rest-of-route time plus 60 s from the resume, if that is later.
 
 The run ends at mission completion, at ``max_time`` (for a latched flight not yet held at rest
-then, up to ``settle`` seconds later: ``qpmpc run --settle S``, a campaign's ``faults.settle_s``), or once a latched hold that will not be
-resumed has kept the vehicle at rest for ``HOLD_END_S``. A flight that ends held is never
+then, up to ``settle`` seconds later: ``qpmpc run --settle S``, a campaign's
+``faults.settle_s``), or once a latched hold that will not be resumed has kept the vehicle at
+rest for ``HOLD_END_S``. A flight that ends held is never
 "completed" (CONTRACT.md's completion rule); a flight held without recovery is never completed
 either: it runs on past the schedule's end until the fallback holds it at rest (bounded by
 ``max_time``). A flight that resumed after a trigger (``recovered``) is completed by the
