@@ -77,8 +77,10 @@ Runaway guard: when the speed rose on each of the last ``GUARD_STEPS`` steps whi
 turning (or above 1.5 x the hold's approach cap), or braking stalled (``GUARD_STALL_STEPS`` brake
 steps with less than ``GUARD_STALL_DECEL_MPS2`` of deceleration), the thrusters left out only on
 suspicion of being off (``relax_mask`` of :meth:`StopAndHold.set_health`) are put back in use,
-stuck-on ones stay out, and braking starts anew (``guard_trips``). Before that, a stalled brake
-whose commands were not delivered (the velocity change they should have made did not come) sets
+stuck-on ones stay out, and braking starts anew (``guard_trips``). A stalled force-priority
+brake looks for a coupled (or axis-pair) turn first; when that search found none, the next stall
+goes on to the relaxing (with nothing to relax, the search is made again at each stall). Before
+that, a stalled brake whose commands were not delivered (the velocity change they should have made did not come) sets
 the thrusters it commanded aside as dead (``dead``, ``dead_trips``): thrusters that failed off
 before the controller or the monitor named them.
 
@@ -138,7 +140,8 @@ COUPLED_AIM_PASSES = 3  #: fixed-point passes aiming a coupled turn where its pu
 COUPLED_MISS_S = 10.0
 #: [m/s] above this a coupled turn's target follows the velocity and the turn asks for braking force
 COUPLED_REAIM_SPEED_MPS = 0.1
-#: a coupled turn ends when the speed exceeds this factor of its speed at the start plus the slack
+#: a coupled turn ends when the speed exceeds this factor of the larger of its speed at the start
+#: and the speed its own planned pushes take it to (StopAndHold._coupled_push), plus the slack
 COUPLED_SPEED_GROWTH = 1.25
 COUPLED_SPEED_SLACK_MPS = 0.02
 MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled force-priority brake)
@@ -265,6 +268,8 @@ class StopAndHold:
             self.phase = "idle"
             self._coupled = False
             self._pair_next, self._pair_free = None, None
+        if changed:
+            self._no_coupled = False  # (what the thrusters left allow is looked for anew)
         self._speeds: list[float] = []
         self._brake_speeds: list[float] = []
         self._cmd_window = []
@@ -290,6 +295,7 @@ class StopAndHold:
         self._stalls = 0  # clean turns without progress since this reset
         self._turn_errs: list[float] = []  # the current clean turn's recent attitude errors [rad]
         self._want_coupled = False
+        self._no_coupled = False  # a stalled brake's coupled turn was looked for and none was found
         self._forced_at_stall = -1
         self._coupled_dir = np.zeros(3)
         self._coupled_rate = margins.FALLBACK_MAX_RATE_RADPS  # the current coupled turn's rate cap
@@ -358,7 +364,7 @@ class StopAndHold:
         if stalled and self._set_aside_dead():
             return
         if (stalled and self.phase == "brake" and not self.stuck_on.any() and self.forced_steps > self._forced_at_stall
-                and self.coupled_turns < MAX_COUPLED_TURNS
+                and self.coupled_turns < MAX_COUPLED_TURNS and not (self._no_coupled and self._relax.any())
                 and _has_coupled_turn(capability(self.vehicle, self.healthy, self.stuck_on))):
             # before taking back what an estimate left out: a stalled force-priority brake turns
             # with coupled thrusters first (a wrong estimate that leaves no coupled turn either
@@ -377,8 +383,9 @@ class StopAndHold:
         if self._coupled and self.phase == "turn" and not stalled:
             # A coupled turn's own force may raise the speed for a while (the guard's ten rising
             # steps would take the estimate back in the middle of every turn); it has its own
-            # time limit, and it ends when the speed grows past what its start can explain (a
-            # stuck-on thruster nobody named, say): then brake, and the guard judges as before.
+            # time limit, and it ends when the speed grows past what its start and its plan
+            # explain (a stuck-on thruster nobody named, say): then brake, and the guard judges
+            # as before.
             if speed > COUPLED_SPEED_GROWTH * self._coupled_v0 + COUPLED_SPEED_SLACK_MPS:
                 self.phase = "brake"
                 self._coupled = False
@@ -678,23 +685,8 @@ class StopAndHold:
             bc = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0,
                          coupled_turns=True, pair_turns=pair)
             if bc.strategy == "coupled_turn":
-                self._coupled_dir, self._coupled_rate, aim = self._coupled_push(x, q, speed, float(bc.turn_alpha),
-                                                                                np.array(bc.body_direction, float))
-                self.q_ref = self._coupled_target(q, aim)
-                self._reaim = speed >= COUPLED_REAIM_SPEED_MPS
-                self._turn_alpha = float(bc.turn_alpha)
-                self.phase = "turn"
-                self._coupled = True
-                self._coupled_v0 = float(speed)
-                # the model's turn time is for a half turn at the coupled acceleration; a turn
-                # the thrusters left cannot finish (the needed torque sign is gone about its
-                # axis, or the velocity keeps moving the target) gives up after this
-                self._turn_steps = 0
-                # (a slower rate cap than the model's takes longer)
-                t_model = max(float(bc.turn_time), float(turn_time(math.pi, float(np.linalg.norm(x[10:13])),
-                                                                   float(bc.turn_alpha), rate_max=self._coupled_rate)))
-                self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * t_model / self.dt) + COUPLED_TURN_EXTRA_STEPS
-                self.coupled_turns += 1
+                self._begin_coupled(x, q, speed, bc, self._coupled_push(x, q, speed, float(bc.turn_alpha),
+                                                                        np.array(bc.body_direction, float)))
                 return
             if bc.strategy == "axis_pair_turn" and self._pair_despin_dv(x) < speed:
                 # torque of both signs about two principal axes only: turn about the first, then
@@ -711,6 +703,13 @@ class StopAndHold:
                 self._turn_limit = self._leg_limit(bc.turn_angle, float(np.linalg.norm(x[10:13])), bc.turn_alpha)
                 self.coupled_turns += 1
                 return
+            # none that helps from here (a despin that costs more speed than it takes off, say):
+            # with estimates the guard may take back, the next stall of the brake goes on to that
+            # (census row 1122: the healthy 9 named off by the controller, each stall looked for
+            # a coupled turn, found none and braked on at 0.04 m/s to the end, 4.3 m out of the
+            # tube); without, the search is made again at each stall (the state changes: an
+            # axis-pair turn refused for its despin now may be flown later)
+            self._no_coupled = self._no_coupled or pair  # (the stall's search: with axis-pair turns)
             self.phase = "brake"
             return
         b = braking(self.vehicle, x, self.dt, self.healthy, self.stuck_on, decel_factor=1.0, axis_turns=True)
@@ -724,10 +723,35 @@ class StopAndHold:
         else:
             self.phase = "brake"
 
+    def _begin_coupled(self, x: np.ndarray, q: np.ndarray, speed: float, bc, plan) -> None:
+        """Start the coupled turn of braking model ``bc`` on ``plan`` (of :meth:`_coupled_push`)."""
+        self._coupled_dir, self._coupled_rate, aim, explained = plan
+        self.q_ref = self._coupled_target(q, aim)
+        self._reaim = speed >= COUPLED_REAIM_SPEED_MPS
+        self._turn_alpha = float(bc.turn_alpha)
+        self.phase = "turn"
+        self._coupled = True
+        # the speed this turn's own pushes explain (its spin-up's push comes first: the speed
+        # rises before the spin-down's takes part of it back; census row 1640, 4, 6, 8, 10 off:
+        # counted from the start speed alone, the guard aborted the turn from 0.022 m/s at
+        # 0.047, and each new plan from the faster state pushed more, 0.11 m/s into a keep-out)
+        self._coupled_v0 = max(float(speed), float(explained))
+        # the model's turn time is for a half turn at the coupled acceleration; a turn the
+        # thrusters left cannot finish (the needed torque sign is gone about its axis, or the
+        # velocity keeps moving the target) gives up after this
+        self._turn_steps = 0
+        # (a slower rate cap than the model's takes longer)
+        t_model = max(float(bc.turn_time), float(turn_time(math.pi, float(np.linalg.norm(x[10:13])),
+                                                           float(bc.turn_alpha), rate_max=self._coupled_rate)))
+        self._turn_limit = int(COUPLED_TURN_TIME_FACTOR * t_model / self.dt) + COUPLED_TURN_EXTRA_STEPS
+        self.coupled_turns += 1
+
     def _coupled_push(self, x: np.ndarray, q: np.ndarray, speed: float, alpha: float,
-                      default: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
-        """A coupled turn's plan: ``(D, rate cap, aim)``, the body direction it points against
-        the velocity, its rate cap [rad/s] and the velocity direction (S) it aims at. Of the
+                      default: np.ndarray) -> tuple[np.ndarray, float, np.ndarray, float]:
+        """A coupled turn's plan: ``(D, rate cap, aim, explained)``, the body direction it points
+        against the velocity, its rate cap [rad/s], the velocity direction (S) it aims at, and
+        the largest speed [m/s] its pushes take the vehicle to on the way (after the spin-up's
+        push, and at the end; the turn's speed guard allows for it). Of the
         table directions with at least ``COUPLED_PUSH_FRACTION`` of the best zero-torque
         deceleration and the rate caps ``COUPLED_RATES_RADPS``, the pair with the shortest stop:
         the turn (the shortest rotation onto the aim) at its rate, with the pushes its spin-up
@@ -752,11 +776,11 @@ class StopAndHold:
         R = quat_to_rot(q)
         d_B = -(R.T @ v) / speed
         w = float(np.linalg.norm(x[10:13]))
-        best, choice = math.inf, (default, margins.FALLBACK_MAX_RATE_RADPS, v / speed)
+        best, choice = math.inf, (default, margins.FALLBACK_MAX_RATE_RADPS, v / speed, speed)
 
         def turn(D, aim_B):
             """The shortest rotation taking body ``D`` onto ``aim_B``: (angle, axis, R at its end,
-            the pushes' velocity change per rad/s of peak rate), or None."""
+            the pushes' velocity change per rad/s of peak rate, the spin-up's alone), or None."""
             ang = math.acos(min(max(float(D @ aim_B), -1.0), 1.0))
             axis = np.cross(D, aim_B)
             n = float(np.linalg.norm(axis))
@@ -765,7 +789,8 @@ class StopAndHold:
             if up is None or down is None:
                 return None
             R_end = R @ quat_to_rot(quat_exp(ang * axis))
-            return ang, R_end, (R @ up + R_end @ down) * float(axis @ self.J @ axis) / m
+            k = float(axis @ self.J @ axis) / m
+            return ang, R_end, (R @ up + R_end @ down) * k, (R @ up) * k
 
         for D, a in zip(cap.directions, cap.accel):
             if not a >= COUPLED_PUSH_FRACTION * cap.best[1]:
@@ -779,8 +804,9 @@ class StopAndHold:
                     plan = turn(D, aim)
                     if plan is None:
                         break
-                    ang, R_end, push = plan
-                    v_after = v + push * min(cap_rate, math.sqrt(TURN_ALPHA_FRACTION * alpha * ang))
+                    ang, R_end, push, push_up = plan
+                    peak = min(cap_rate, math.sqrt(TURN_ALPHA_FRACTION * alpha * ang))
+                    v_after = v + push * peak
                     s_after = float(np.linalg.norm(v_after))
                     if s_after < 1e-9:
                         break
@@ -795,7 +821,9 @@ class StopAndHold:
                         + (across + max(-along, 0.0)) * COUPLED_MISS_S)
                 if dist < best:
                     aim_S = -(R @ aim)
-                    best, choice = dist, (np.array(D, float), float(cap_rate), aim_S / float(np.linalg.norm(aim_S)))
+                    explained = max(s_after, float(np.linalg.norm(v + push_up * peak)))
+                    best, choice = dist, (np.array(D, float), float(cap_rate), aim_S / float(np.linalg.norm(aim_S)),
+                                          explained)
         return choice
 
     def _coupled_target(self, q: np.ndarray, vhat: np.ndarray) -> np.ndarray:

@@ -411,6 +411,53 @@ def test_a_slow_coupled_turn_chooses_a_push_and_rate_its_own_pushes_do_not_undo(
     assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 1.2  # 1.06 m measured (1.39 m before, coasting on)
 
 
+def test_a_slow_coupled_turn_is_not_aborted_for_the_speed_its_own_pushes_give(vehicle):
+    # Census (seed 2027) row 1640, 4, 6, 8, 10 off at 14 s; at 38.3 s of the MuJoCo flight the
+    # monitor knows 6 and 8 off and suspects 4 (a suspicion the runaway guard may take back), 10
+    # is dead and unnamed. From 0.022 m/s a coupled turn was planned whose spin-up pushes the
+    # vehicle along the velocity (the spin-down takes part of it back). The turn's speed guard
+    # (1.25 x its start speed + 0.02 m/s) counted that push as unexplained: aborted at 0.047 m/s,
+    # braked, planned anew from there, three times, 0.11 m/s; the MuJoCo flight went 0.094 m into
+    # HALO's keep-out. The guard now allows for the speed the plan's own pushes give.
+    q = np.array([0.727028476, -0.637932151, -0.0824487528, 0.240154886])
+    x0 = np.r_[-0.926946908, -2.62355665, -0.933792177, q / np.linalg.norm(q), 0.015164379, 0.0154273651,
+               0.000874211367, 0.00136046041, -0.027340398, -0.0290129091]
+    seen = {"peak": 0.0}
+
+    def observe(fb, x):
+        seen["peak"] = max(seen["peak"], float(np.linalg.norm(x[7:10])))
+
+    fb = StopAndHold(vehicle, DT, _mask(4, 6, 8))
+    fb.set_health(_mask(4, 6, 8), None, relax_mask=~_mask(4))
+    X, _ = _fly(vehicle, fb, x0, 40.0, plant_failed=(4, 6, 8, 10), observe=observe)
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert fb.coupled_turns >= 1
+    assert fb.coupled_aborts == 0  # 3 before
+    assert seen["peak"] < 0.09  # 0.108 m/s before, 0.072 now
+    assert fb.phase == "hold" and speed[-1] < 0.01
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 0.5  # 0.21 m now, 1.06 m before
+
+
+def test_a_stalled_brake_without_a_coupled_turn_goes_on_to_the_guard(vehicle):
+    # Census (seed 2027) row 1122, 3, 5, 8, 11 off at 59.5 s; the controller also named the healthy
+    # 9 off, and the monitor latched at 62.2 s (this state) with the five left out as estimates
+    # the guard may take back. Every stall of the brake looked for a coupled turn first, found
+    # none (the despin would cost more speed than it takes off) and braked on, so the guard never
+    # came to putting 9 back: 0.04 m/s for the rest of the flight, spinning up to 1.6 rad/s, 4.3 m
+    # out of the tube. Now a stall after a search that found nothing goes on to the relaxing.
+    q = np.array([0.379235405, -0.378402593, 0.588090392, 0.60592217])
+    x0 = np.r_[-6.21165515, -1.55248742, -3.17970087, q / np.linalg.norm(q), 0.209592291, 0.03180895,
+               -0.019796684, -0.00562545329, -0.02084691, -0.0290287933]
+    believed = _mask(3, 5, 8, 9, 11)
+    fb = StopAndHold(vehicle, DT, believed)
+    fb.set_health(believed, None, relax_mask=~believed)
+    X, _ = _fly(vehicle, fb, x0, 60.0, plant_failed=(3, 5, 8, 11))
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert fb.guard_trips >= 1  # 0 before
+    assert fb.phase == "hold" and speed[-1] < 0.01  # held at 6.6 s (before: 0.042 m/s at 60 s)
+    assert np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)) < 1.0  # 0.53 m now, 2.5 m before and going on
+
+
 @pytest.mark.parametrize("failed", [(3, 8, 9), (4, 6, 7), (0, 2, 3), (0, 1, 9), (6, 8, 9), (8, 9, 10)])
 def test_slow_holds_with_failed_thrusters_never_speed_up(vehicle, failed):
     # Sampled where the hold's PD could pump: three thrusters off (no torque-free force along
