@@ -362,6 +362,40 @@ def test_leg_grazing_a_body_within_the_vehicle_radius_warns(tmp_path):
     assert any("passes 0.200 m from body 'HALO'" in s and "closer than the vehicle radius 0.3 m" in s for s in w), w
 
 
+def test_the_leg_warnings_skip_only_bodies_whose_bounding_ball_the_leg_clears(tmp_path, monkeypatch):
+    # the search along each leg is skipped for a body whose bounding ball the leg clears by the
+    # vehicle radius (10x faster on the Gateway); the warnings must be exactly those of the full
+    # search, sampled where it matters: legs through, grazing and just clearing every body
+    import sim.files._check as chk
+
+    station = load_mission(MISSION).station
+    rng = np.random.default_rng(12)
+
+    def free(p):  # inspection points must lie outside every keep-out
+        return all(float(b.keep_out.level(p)) > 1.05 for b in station.bodies)
+
+    pts = []
+    for body in station.bodies:
+        for _ in range(1):
+            while True:
+                d = rng.normal(size=3)
+                d /= np.linalg.norm(d)
+                c = np.asarray(body.center) + rng.normal(scale=1.5, size=3)
+                a, b = c - 4.0 * d, c + 4.0 * d
+                if free(a) and free(b):
+                    break
+            pts += [a, b]
+    m = mission_doc()
+    m["inspection_points"] = [{"t": 10.0 * i, "r": [float(v) for v in p], "q": IDENT, "r_in": 1.0}
+                              for i, p in enumerate(pts)]
+    mission = load_mission(write_yaml(tmp_path, m, "m.yaml"), mode="flyby")
+    fast = mission_warnings(mission)
+    monkeypatch.setattr(chk, "_bounding_radius", lambda shape: float("inf"))  # no skipping
+    full = mission_warnings(mission)
+    assert fast == full
+    assert sum("passes through" in w for w in full) >= 5 and sum("closer than the vehicle radius" in w for w in full) >= 1
+
+
 # --------------------------------------------------------------------------------------------
 # E. propellant, camera, targets
 # --------------------------------------------------------------------------------------------

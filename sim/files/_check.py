@@ -55,6 +55,26 @@ def _segment_distance(body, a: np.ndarray, b: np.ndarray) -> tuple[float, float]
     return min(cands)
 
 
+def _bounding_radius(shape) -> float:
+    """The radius of the smallest ball about the body's centre that holds its shape."""
+    if isinstance(shape, Sphere):
+        return float(shape.radius)
+    if isinstance(shape, Capsule):
+        return float(shape.radius + 0.5 * shape.length)
+    if isinstance(shape, Cylinder):
+        return float(np.hypot(shape.radius, 0.5 * shape.length))
+    if isinstance(shape, Box):
+        return float(0.5 * np.linalg.norm(shape.size))
+    raise TypeError(f"unknown shape {type(shape).__name__}")
+
+
+def _point_segment_distance(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
+    ab = b - a
+    n = float(ab @ ab)
+    s = 0.0 if n <= 0.0 else min(max(float((c - a) @ ab) / n, 0.0), 1.0)
+    return float(np.linalg.norm(a + s * ab - c))
+
+
 def mission_warnings(mission: Mission) -> list[str]:
     """What is valid but will not fly as written, one ``<field path>: <what>`` string each:
 
@@ -81,6 +101,10 @@ def mission_warnings(mission: Mission) -> list[str]:
     for i in range(len(pts) - 1):
         a, b = pts[i].r, pts[i + 1].r
         for body in mission.station.bodies:
+            # the shape lies in its bounding ball: a leg that clears the ball by the vehicle radius
+            # clears the shape (and gives no warning); the search below is then not needed
+            if _point_segment_distance(np.asarray(body.center, float), a, b) - _bounding_radius(body.shape) >= rho:
+                continue
             d, s = _segment_distance(body, a, b)
             if d < 0.0:
                 out.append(f"inspection_points[{i + 1}]: the leg from inspection_points[{i}] passes through body "
