@@ -731,11 +731,16 @@ class StopAndHold:
         self._turn_alpha = float(bc.turn_alpha)
         self.phase = "turn"
         self._coupled = True
-        # the speed this turn's own pushes explain (its spin-up's push comes first: the speed
-        # rises before the spin-down's takes part of it back; census row 1640, 4, 6, 8, 10 off:
-        # counted from the start speed alone, the guard aborted the turn from 0.022 m/s at
-        # 0.047, and each new plan from the faster state pushed more, 0.11 m/s into a keep-out)
-        self._coupled_v0 = max(float(speed), float(explained))
+        # A slow turn (torque alone, no braking force asked for) is judged against the speed its
+        # own pushes explain: its spin-up's push comes first, and the speed rises before the
+        # spin-down's takes part of it back (census row 1640, 4, 6, 8, 10 off: counted from the
+        # start speed alone, the guard aborted the turn from 0.022 m/s at 0.047, and each new
+        # plan from the faster state pushed more, 0.11 m/s into a keep-out). A fast one asks for
+        # braking force and follows the velocity, which the plan does not model: judged against
+        # its start (census rows 172 and 1422, 2, 6, 9, 11 off: judged against the plan, a turn
+        # from 0.27 m/s ran on to 0.345 m/s instead of handing over to the brake, 0.34 m out of
+        # the tube)
+        self._coupled_v0 = float(speed) if self._reaim else max(float(speed), float(explained))
         # the model's turn time is for a half turn at the coupled acceleration; a turn the
         # thrusters left cannot finish (the needed torque sign is gone about its axis, or the
         # velocity keeps moving the target) gives up after this
