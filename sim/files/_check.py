@@ -56,7 +56,8 @@ def _segment_distance(body, a: np.ndarray, b: np.ndarray) -> tuple[float, float]
 
 
 def _bounding_radius(shape) -> float:
-    """The radius of the smallest ball about the body's centre that holds its shape."""
+    """The radius of a ball about the body's centre that holds its shape (infinite for a shape
+    of another kind, e.g. a mesh of sim.autonomy: its legs are always searched)."""
     if isinstance(shape, Sphere):
         return float(shape.radius)
     if isinstance(shape, Capsule):
@@ -65,7 +66,7 @@ def _bounding_radius(shape) -> float:
         return float(np.hypot(shape.radius, 0.5 * shape.length))
     if isinstance(shape, Box):
         return float(0.5 * np.linalg.norm(shape.size))
-    raise TypeError(f"unknown shape {type(shape).__name__}")
+    return float("inf")
 
 
 def _point_segment_distance(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
