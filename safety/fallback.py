@@ -80,9 +80,9 @@ suspicion of being off (``relax_mask`` of :meth:`StopAndHold.set_health`) are pu
 stuck-on ones stay out, and braking starts anew (``guard_trips``). A stalled force-priority
 brake looks for a coupled (or axis-pair) turn first; when that search found none, the next stall
 goes on to the relaxing (with nothing to relax, the search is made again at each stall). Before
-that, a stalled brake whose commands were not delivered (the velocity change they should have made did not come) sets
-the thrusters it commanded aside as dead (``dead``, ``dead_trips``): thrusters that failed off
-before the controller or the monitor named them.
+that, a stalled brake whose commands were not delivered (the velocity change they should have
+made did not come) sets the thrusters it commanded aside as dead (``dead``, ``dead_trips``):
+thrusters that failed off before the controller or the monitor named them.
 
 Cost: one LP per braking step (~1 ms); the first step, and a re-planned turn (at most
 ``MAX_REPLANS``), search turns about the clean axes: up to ~50 LPs (~70 ms) after failures.
@@ -140,8 +140,9 @@ COUPLED_AIM_PASSES = 3  #: fixed-point passes aiming a coupled turn where its pu
 COUPLED_MISS_S = 10.0
 #: [m/s] above this a coupled turn's target follows the velocity and the turn asks for braking force
 COUPLED_REAIM_SPEED_MPS = 0.1
-#: a coupled turn ends when the speed exceeds this factor of the larger of its speed at the start
-#: and the speed its own planned pushes take it to (StopAndHold._coupled_push), plus the slack
+#: a coupled turn ends when the speed exceeds this factor of its speed at the start (of the larger
+#: of that and the speed its own planned pushes take it to, for a turn started under
+#: COUPLED_REAIM_SPEED_MPS: StopAndHold._begin_coupled), plus the slack
 COUPLED_SPEED_GROWTH = 1.25
 COUPLED_SPEED_SLACK_MPS = 0.02
 MAX_COUPLED_TURNS = 5  #: coupled turns at most per reset (each after a stalled force-priority brake)
