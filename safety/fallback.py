@@ -301,7 +301,7 @@ class StopAndHold:
         self._coupled_dir = np.zeros(3)
         self._coupled_rate = margins.FALLBACK_MAX_RATE_RADPS  # the current coupled turn's rate cap
         self._reaim = False  # the current coupled turn follows the velocity (it started fast, and is still)
-        self._coupled_v0 = 0.0
+        self._coupled_speed_ref = 0.0  # [m/s] what the coupled turn's speed guard counts from
         self._turn_steps = 0
         self._turn_limit = 0
         self._pair_next: tuple | None = None  # the second leg (axis, angle, alpha) of an axis-pair turn
@@ -387,7 +387,7 @@ class StopAndHold:
             # time limit, and it ends when the speed grows past what its start and its plan
             # explain (a stuck-on thruster nobody named, say): then brake, and the guard judges
             # as before.
-            if speed > COUPLED_SPEED_GROWTH * self._coupled_v0 + COUPLED_SPEED_SLACK_MPS:
+            if speed > COUPLED_SPEED_GROWTH * self._coupled_speed_ref + COUPLED_SPEED_SLACK_MPS:
                 self.phase = "brake"
                 self._coupled = False
                 self._pair_next, self._pair_free = None, None
@@ -699,7 +699,7 @@ class StopAndHold:
                 self._pair_free = 3 - int(np.argmax(np.abs(bc.turn_axis))) - int(np.argmax(np.abs(bc.turn_axis2)))
                 self.phase = "turn"
                 self._coupled = True
-                self._coupled_v0 = float(speed)
+                self._coupled_speed_ref = float(speed)
                 self._turn_steps = 0
                 self._turn_limit = self._leg_limit(bc.turn_angle, float(np.linalg.norm(x[10:13])), bc.turn_alpha)
                 self.coupled_turns += 1
@@ -741,7 +741,7 @@ class StopAndHold:
         # its start (census rows 172 and 1422, 2, 6, 9, 11 off: judged against the plan, a turn
         # from 0.27 m/s ran on to 0.345 m/s instead of handing over to the brake, 0.34 m out of
         # the tube)
-        self._coupled_v0 = float(speed) if self._reaim else max(float(speed), float(explained))
+        self._coupled_speed_ref = float(speed) if self._reaim else max(float(speed), float(explained))
         # the model's turn time is for a half turn at the coupled acceleration; a turn the
         # thrusters left cannot finish (the needed torque sign is gone about its axis, or the
         # velocity keeps moving the target) gives up after this

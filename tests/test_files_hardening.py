@@ -376,15 +376,14 @@ def test_the_leg_warnings_skip_only_bodies_whose_bounding_ball_the_leg_clears(tm
 
     pts = []
     for body in station.bodies:
-        for _ in range(1):
-            while True:
-                d = rng.normal(size=3)
-                d /= np.linalg.norm(d)
-                c = np.asarray(body.center) + rng.normal(scale=1.5, size=3)
-                a, b = c - 4.0 * d, c + 4.0 * d
-                if free(a) and free(b):
-                    break
-            pts += [a, b]
+        while True:
+            d = rng.normal(size=3)
+            d /= np.linalg.norm(d)
+            c = np.asarray(body.center) + rng.normal(scale=1.5, size=3)
+            a, b = c - 4.0 * d, c + 4.0 * d
+            if free(a) and free(b):
+                break
+        pts += [a, b]
     m = mission_doc()
     m["inspection_points"] = [{"t": 10.0 * i, "r": [float(v) for v in p], "q": IDENT, "r_in": 1.0}
                               for i, p in enumerate(pts)]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 import sys
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from qpmpc import Box, Capsule, Cylinder, Mission, Mode, Sphere, Station, Vehicle
 
+from ..metrics import polyline_distance
 from ._errors import Problem, clean
 from ._load import (
     BUILTIN_STATIONS,
@@ -69,13 +71,6 @@ def _bounding_radius(shape) -> float:
     return float("inf")
 
 
-def _point_segment_distance(c: np.ndarray, a: np.ndarray, b: np.ndarray) -> float:
-    ab = b - a
-    n = float(ab @ ab)
-    s = 0.0 if n <= 0.0 else min(max(float((c - a) @ ab) / n, 0.0), 1.0)
-    return float(np.linalg.norm(a + s * ab - c))
-
-
 def mission_warnings(mission: Mission) -> list[str]:
     """What is valid but will not fly as written, one ``<field path>: <what>`` string each:
 
@@ -104,7 +99,9 @@ def mission_warnings(mission: Mission) -> list[str]:
         for body in mission.station.bodies:
             # the shape lies in its bounding ball: a leg that clears the ball by the vehicle radius
             # clears the shape (and gives no warning); the search below is then not needed
-            if _point_segment_distance(np.asarray(body.center, float), a, b) - _bounding_radius(body.shape) >= rho:
+            # (a zero-length leg is at an infinite distance for polyline_distance: searched)
+            c, _ = polyline_distance(np.array([a, b]), np.zeros(2), np.asarray(body.center, float)[None])
+            if math.isfinite(float(c[0])) and float(c[0]) - _bounding_radius(body.shape) >= rho:
                 continue
             d, s = _segment_distance(body, a, b)
             if d < 0.0:
