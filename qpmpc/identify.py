@@ -38,8 +38,18 @@ constant at any command, while its opposite ("canceller") stuck off explains it 
 where the canceller happened to be commanded to exactly ``F_j - u_j``.
 
 **Onset.** A step the held estimate leaves unexplained (squared residual above ``onset_energy``)
-after at least ``confirm`` explained ones starts the window afresh: a fault that began inside the
-window is not stuck over all of it, so the steps before the onset would only blur the fit.
+after at least ``onset_quiet`` explained ones starts the window afresh: a fault that began inside
+the window is not stuck over all of it, so the steps before the onset would only blur the fit.
+(After one explained step, as before, a wrong estimate from a short window restarted the window
+at its next miss and was replaced by another from a window as short: four thrusters off from the
+start were never named.) The fault began somewhere inside the onset step, so there a set explains
+``phi`` times its signature, ``phi`` in [0, 1] fitted per set; alone in the window the onset step
+is fitted for stuck-on thrusters only (over a partial step an off or scaled thruster is
+confounded with the fraction, a stuck-on one only in its force, refitted at the next step; waiting
+a step for these too put a stuck-on flight 0.1 m past its hold point). Fitted at the full amount, a stuck-on thruster's
+partial first step made "its canceller off" the better explanation and the controller planned
+without the thruster it needed; the onset step is also the one step before the controller answers
+the fault, which tells "j on" from "its canceller off or scaled" by direction.
 
 **Persistence and the held estimate.** The estimate changes only when a different set beats the
 held one by more than ``hysteresis`` for ``confirm`` consecutive steps. The held set is kept while
@@ -129,12 +139,14 @@ class FaultIdentifier:
             is not a parameter mismatch: e.g. "infinite mass" would explain any thrusters off).
         onset_energy: one step's squared residual (noise units) under the held estimate above
             which the step is unexplained; the first of a run of such steps is an onset.
+        onset_quiet: explained steps an unexplained one must follow to be an onset (start the
+            window afresh); otherwise it joins the window.
     """
 
     def __init__(self, allocation, mass, inertia, dt, *, window: int = 30, accel_floor: float = ACCEL_FLOOR,
                  ang_accel_floor: float = ANG_ACCEL_FLOOR, rel_err: float = 0.02, confirm: int = 1, min_info: float = 9.0,
                  max_faults: int = 4, stuck_extra: float = 2.0, vehicle_params: bool = True,
-                 onset_energy: float = 36.0, min_stuck_force: float = 0.05,
+                 onset_energy: float = 36.0, onset_quiet: int = 5, min_stuck_force: float = 0.05,
                  scale_range: tuple = (0.0, 1.5), mass_range: tuple = (0.25, 4.0)):
         M = np.asarray(allocation, dtype=float)
         if M.ndim != 2 or M.shape[0] != 6 or M.shape[1] < 1 or not np.all(np.isfinite(M)):
@@ -146,11 +158,12 @@ class FaultIdentifier:
         self.n = n
         self.mass = _positive("mass", mass)
         self.dt = _positive("dt", dt)
-        for name, v in (("window", window), ("confirm", confirm), ("max_faults", max_faults)):
+        for name, v in (("window", window), ("confirm", confirm), ("max_faults", max_faults), ("onset_quiet", onset_quiet)):
             if not (isinstance(v, (int, np.integer)) and v >= 1):
                 raise IdentificationError(f"{name}: must be an integer >= 1, got {v!r}")
         self.window = int(window)
         self.confirm = int(confirm)
+        self.onset_quiet = int(onset_quiet)
         self.max_faults = int(max_faults)
         self.accel_floor = _positive("accel_floor", accel_floor)
         self.ang_accel_floor = _positive("ang_accel_floor", ang_accel_floor)
@@ -187,7 +200,9 @@ class FaultIdentifier:
         self._E = np.zeros((K, 6, self.H))
         self._k = 0  # steps folded in
         self._start = 0  # first step of the window (the onset of the current unexplained run)
-        self._quiet = self.confirm  # consecutive steps the held estimate explained
+        self._onset = False  # _start is an onset step (a fault may have begun inside it)
+        self._y0 = self._E0 = None  # that step's residual and signatures, kept out of the stack
+        self._quiet = self.onset_quiet  # consecutive steps the held estimate explained
         self.held: tuple = ()
         self._theta: dict[int, float] = {}
         self._cand: tuple | None = None
@@ -247,12 +262,13 @@ class FaultIdentifier:
         # is not stuck over all of it)
         e = self._Y[i] - self._explained(E)
         if float(e @ e) > self.onset_energy:
-            if self._quiet >= self.confirm:
+            if self._quiet >= self.onset_quiet:
                 self._start = self._k - 1
+                self._onset = True
             self._quiet = 0
         else:
             self._quiet += 1
-        self._select()
+        self._select(lone=self._onset and self._k - self._start == 1)
         return self.held
 
     def _explained(self, E) -> np.ndarray:
@@ -270,8 +286,28 @@ class FaultIdentifier:
 
     # ---- the fit ------------------------------------------------------------------------------
     def _stack(self):
-        """The window (the last ``window`` steps, none before the current run's onset) stacked."""
-        K = min(self._k - self._start, self.window)
+        """The window (the last ``window`` steps, none before the current run's onset) stacked,
+        the onset step apart.
+
+        A fault begins somewhere inside a step, so over the onset step a stuck thruster acted
+        for an unknown fraction ``phi`` of the period, which no constant explains: once a step
+        after it is in, the onset step is kept out of the stack (``self._y0``, ``self._E0``) and
+        a set explains ``phi`` times its signature there, ``phi`` in [0, 1] fitted per set
+        (:meth:`_onset_misfit`). Stacked at the full amount with the steps after it, a stuck-on
+        thruster's partial first step made "its canceller off" plus a stuck-on neighbour and an
+        inertia factor fit better than "it on" (census flights named cancellers failed at the
+        monitor's trigger); left out, one full step cannot tell "j on" from "its canceller
+        scaled", and the onset step, before the controller answers the fault, can (by its
+        direction, not its amount). Alone in the window the onset step is not fitted at all
+        (:meth:`update`).
+        """
+        self._y0 = self._E0 = None
+        start = self._start
+        if self._onset and self._k - self._start >= 2 and self._k - self._start <= self.window:
+            i0 = self._start % self.window
+            self._y0, self._E0 = self._Y[i0].copy(), self._E[i0].copy()
+            start += 1
+        K = min(self._k - start, self.window)
         idx = (self._k - 1 - np.arange(K)) % self.window
         return self._Y[idx].reshape(-1), self._E[idx].reshape(-1, self.H)
 
@@ -295,7 +331,32 @@ class FaultIdentifier:
             theta = {h: float(t) for h, t in zip(free, th)}
             if not all(self._plausible(h, t) for h, t in theta.items()):
                 return r, math.inf, theta
-        return r, float(r @ r), theta
+        rss = float(r @ r)
+        if self._y0 is not None:
+            rss += float(self._onset_misfit(self._onset_sig(S, theta)[:, None])[0])
+        return r, rss, theta
+
+    def _onset_sig(self, S, theta) -> np.ndarray:
+        """``(6,)`` set ``S``'s signature (parameters ``theta``) over the onset step."""
+        n, E0 = self.n, self._E0
+        s0 = np.zeros(6)
+        for h in S:
+            if h < n:
+                s0 += E0[:, h]
+            elif h < 2 * n:
+                s0 += E0[:, h - n] + theta.get(h, 0.0) * E0[:, h]
+            else:
+                s0 += theta.get(h, 0.0) * E0[:, h]
+        return s0
+
+    def _onset_misfit(self, sig) -> np.ndarray:
+        """Onset-step misfit of each column of ``sig`` (6, m): ``min over phi in [0, 1]`` of
+        ``|y0 - phi sig|^2`` (the fault acted for a fraction ``phi`` of the step)."""
+        y0 = self._y0
+        a = y0 @ sig
+        b = np.einsum("ij,ij->j", sig, sig)
+        phi = np.clip(np.divide(a, b, out=np.zeros_like(a), where=b > 1e-12), 0.0, 1.0)
+        return float(y0 @ y0) - 2.0 * phi * a + phi * phi * b
 
     def _plausible(self, h: int, t: float) -> bool:
         """Parameter ``t`` of hypothesis ``h`` within its physical range."""
@@ -331,9 +392,9 @@ class FaultIdentifier:
         t = self._thruster(h)
         return any(self._thruster(g) == t for g in S)
 
-    def _gains(self, r, E, S, allowed):
-        """Approximate score change of adding each hypothesis to ``S`` (residual ``r``; the
-        members' own parameters are not refitted here)."""
+    def _gains(self, r, E, S, allowed, theta=None):
+        """Approximate score change of adding each hypothesis to ``S`` (residual ``r``, the
+        members' parameters ``theta``; those are not refitted here)."""
         n = self.n
         v = E.T @ r
         d = self._info
@@ -347,12 +408,62 @@ class FaultIdentifier:
             th = v[free] / np.where(d[free] > 0, d[free], 1.0)
             ok = (d[free] > 0) & np.array([self._plausible(2 * n + i, t) for i, t in enumerate(th)])
             gain[free] = np.where(ok, v[free] * th, -np.inf)
+            if self._y0 is not None:
+                # the onset step: each addition's signature there, at the parameter it would get
+                E0 = self._E0
+                s0 = self._onset_sig(S, theta or {})
+                add = np.zeros((6, self.H))
+                add[:, :n] = E0[:, :n]
+                add[:, n:2 * n] = E0[:, :n] + np.where(np.isfinite(F), F, 0.0) * E0[:, n:2 * n]
+                add[:, free] = np.where(np.isfinite(th), th, 0.0) * E0[:, free]
+                m0 = self._onset_misfit(s0[:, None])[0]
+                m_add = self._onset_misfit(s0[:, None] + add)
+                gain += m0 - m_add
+                # for the pair move (_fresh): its onset misfit is not the sum of the singles'
+                on = s0[:, None, None] + add[:, :n, None] + add[:, None, :n]
+                m_pair = self._onset_misfit(on.reshape(6, n * n)).reshape(n, n)
+                self._pair_onset = m_add[:n, None] + m_add[None, :n] - m0 - m_pair
+            else:
+                self._pair_onset = None
         gain -= self._costs()
         ok = allowed.copy()
         if S:
             ok &= ~np.isin(self._thr, self._thr[list(S)])
         gain[~ok] = -np.inf
+        self._on_pair = self._on_pair_gains(v, S, ok, theta)
         return gain
+
+    def _on_pair_gains(self, v, S, ok, theta) -> np.ndarray:
+        """``(n, n)`` approximate score change of adding two thrusters stuck on together, each
+        force fitted jointly (two stuck on along one direction make a force without torque,
+        which neither explains alone, while "their two opposites off" does once the controller
+        leans on those: the pair move keeps that from winning by default)."""
+        n = self.n
+        voff, von = v[:n], v[n:2 * n]
+        Goo, Gnn, Gno = self._Goff, self._Gon, self._Gonoff
+        do, dn, cr = np.diag(Goo), np.diag(Gnn), np.diag(Gno)
+        red = 2.0 * (voff[:, None] + voff[None, :]) - (do[:, None] + do[None, :] + 2.0 * Goo)
+        wa = von[:, None] - cr[:, None] - Gno  # (a, b): G_a . (r - off_a - off_b)
+        wb = wa.T
+        da, db = dn[:, None], dn[None, :]
+        det = da * db - Gnn * Gnn
+        good = det > 1e-9 * da * db
+        with np.errstate(divide="ignore", invalid="ignore"):
+            Fa = np.where(good, (db * wa - Gnn * wb) / det, 0.0)
+            Fb = np.where(good, (da * wb - Gnn * wa) / det, 0.0)
+        gain = red + wa * Fa + wb * Fb
+        if self._y0 is not None:
+            E0 = self._E0
+            s0 = self._onset_sig(S, theta or {})
+            sig = (s0[:, None, None] + E0[:, :n, None] + E0[:, None, :n]
+                   + Fa[None] * E0[:, n:2 * n, None] + Fb[None] * E0[:, None, n:2 * n])
+            m0 = self._onset_misfit(s0[:, None])[0]
+            gain = gain + m0 - self._onset_misfit(sig.reshape(6, n * n)).reshape(n, n)
+        gain -= 2.0 * self._costs()[n]
+        on_ok = ok[n:2 * n]
+        valid = good & (Fa >= self.min_stuck_force) & (Fb >= self.min_stuck_force) & on_ok[:, None] & on_ok[None, :]
+        np.fill_diagonal(valid, False)
+        return np.where(valid, gain, -np.inf)
 
     def _costs(self) -> np.ndarray:
         pen = math.log(max(self.rows, 2))
@@ -362,11 +473,11 @@ class FaultIdentifier:
 
     def _fresh(self, Y, E, allowed):
         S: list = []
-        score, r, _ = self._score(S, Y, E)
+        score, r, theta = self._score(S, Y, E)
         n_th = 0
         n = self.n
         while True:
-            gain = self._gains(r, E, S, allowed)
+            gain = self._gains(r, E, S, allowed, theta)
             if n_th >= self.max_faults:
                 gain[:3 * n] = -np.inf
             h = int(np.argmax(gain))
@@ -379,19 +490,25 @@ class FaultIdentifier:
                 ok = np.isfinite(g)
                 if ok.sum() >= 2:
                     P = g[:, None] + g[None, :] - 2.0 * self._Goff
+                    if self._pair_onset is not None:
+                        P = P + self._pair_onset
                     P[~ok, :] = -np.inf
                     P[:, ~ok] = -np.inf
                     np.fill_diagonal(P, -np.inf)
                     a_, b_ = np.unravel_index(int(np.argmax(P)), P.shape)
                     if P[a_, b_] > best:
                         move, best = [int(a_), int(b_)], P[a_, b_]
+                Q = self._on_pair
+                a_, b_ = np.unravel_index(int(np.argmax(Q)), Q.shape)
+                if Q[a_, b_] > best:
+                    move, best = [n + int(a_), n + int(b_)], Q[a_, b_]
             if not best > 0:
                 break
             T = S + move
-            s2, r2, _ = self._score(T, Y, E)
+            s2, r2, th2 = self._score(T, Y, E)
             if not s2 < score:
                 break
-            S, score, r = T, s2, r2
+            S, score, r, theta = T, s2, r2, th2
             n_th += sum(m < 3 * n for m in move)
         # backward elimination
         changed = True
@@ -405,13 +522,21 @@ class FaultIdentifier:
                     break
         return tuple(sorted(S)), score
 
-    def _select(self) -> None:
+    def _select(self, lone: bool = False) -> None:
+        """Choose the held set from the window. ``lone``: the window is the onset step alone,
+        where only stuck-on hypotheses are open (see the module: over a partial step an off or
+        scaled thruster is confounded with the fraction, a stuck-on one only in its force)."""
         Y, E = self._stack()
-        self.rows = Y.size
+        self.rows = Y.size + (6 if self._y0 is not None else 0)
         self._info = np.einsum("ij,ij->j", E, E)
         self._cross = np.einsum("ij,ij->j", E[:, :self.n], E[:, self.n:2 * self.n])
         self._Goff = E[:, :self.n].T @ E[:, :self.n]
+        self._Gon = E[:, self.n:2 * self.n].T @ E[:, self.n:2 * self.n]
+        self._Gonoff = E[:, self.n:2 * self.n].T @ E[:, :self.n]
         allowed = self._allowed()
+        if lone:
+            allowed[:self.n] = False
+            allowed[2 * self.n:] = False
         # held members the window says nothing about are carried over, not judged
         judged = tuple(h for h in self.held if allowed[h] or (self.n <= h < 2 * self.n))
         carried = tuple(h for h in self.held if h not in judged)
@@ -478,8 +603,8 @@ class FaultIdentifier:
                     out[h] = float("nan")  # carried without evidence in the window
                     continue
                 T = [g for g in S if g != h]
-                alt, r, _ = self._score(T, Y, E)
-                gain = self._gains(r, E, T, allowed)
+                alt, r, th = self._score(T, Y, E)
+                gain = self._gains(r, E, T, allowed, th)
                 gain[h] = -np.inf
                 if h < self.n:
                     gain[2 * self.n + h] = -np.inf  # its scale nests "off" (s = 0): not an alternative

@@ -196,7 +196,9 @@ class FaultIsolator:
     impossible; and a set without an equilibrium is never returned when a simpler one that
     explains about as much has one. Because a hypothesis fixes the *amount* of the deviation
     from the command, an off thruster and an opposite thruster stuck on are told apart as soon as
-    the commands vary.
+    the commands vary. The run's first step is the fault's onset, inside which it began: there a
+    set explains a fraction in [0, 1] of its signature (fitted per set). Two thrusters stuck on
+    whose wrenches cancel are named off (the same residual at every command).
     """
 
     def __init__(self, vehicle: Vehicle, dt: float, nav_noise=None):
@@ -235,6 +237,7 @@ class FaultIsolator:
 
     def reset(self) -> None:
         self._run: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+        self._run_onset = False  # the run's first step is its onset (not popped off the window)
 
     def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x: np.ndarray, dt: float, prior=None) -> Residual:
         """One residual step; ``prior``: the hypothesis held so far (``{thruster: "off" | "on"}``),
@@ -252,51 +255,87 @@ class FaultIsolator:
             R = quat_to_rot(q)
             G = np.vstack([dt * (R @ self.MF_m) / thr_v, dt * self.Ja / thr_w])  # (6, n)
             y = np.concatenate([e[6:9] / thr_v, e[9:12] / thr_w])
+            if not self._run:
+                self._run_onset = True
             self._run.append((y, G * (-u_prev), G * (self.f_max - u_prev)))
             if len(self._run) > mg.RESIDUAL_WINDOW:
                 self._run.pop(0)
+                self._run_onset = False
             suspects = self._isolate(prior)
         else:
             self._run.clear()
         return Residual(e, ratio, exceeded, len(self._run), suspects)
 
     def _isolate(self, prior=None) -> dict:
-        Y = np.concatenate([r[0] for r in self._run])
         n = self.vehicle.n_thrusters
         N = 2 * n
-        # hypothesis h < n: thruster h stuck off; h >= n: thruster h - n stuck on
-        E = np.hstack([np.vstack([r[1] for r in self._run]), np.vstack([r[2] for r in self._run])])
-        G = E.T @ E
-        c = E.T @ Y
+        # The run's first step is its onset (unless the window has moved past it). A fault begins
+        # inside a step, so over the onset step a stuck thruster acted for an unknown fraction
+        # phi of it: there a hypothesis set explains phi times its signature, phi in [0, 1]
+        # fitted per set. Fitted at the full amount, a stuck-on thruster's partial first step
+        # made "its opposite off" fit better than "it on" (census flights: the fallback was told
+        # to do without the very thruster that cancels the stuck one); left out, the full steps
+        # after it, where the controller already leans on the canceller, cannot tell the two
+        # apart. The onset step, before any reaction, can: its direction, not its amount.
+        full = self._run[1:] if self._run_onset else self._run
+        if full:
+            Y = np.concatenate([r[0] for r in full])
+            # hypothesis h < n: thruster h stuck off; h >= n: thruster h - n stuck on
+            E = np.hstack([np.vstack([r[1] for r in full]), np.vstack([r[2] for r in full])])
+            G = E.T @ E
+            c = E.T @ Y
+            y2 = float(Y @ Y)
+        else:
+            G, c, y2 = np.zeros((N, N)), np.zeros(N), 0.0
+        if self._run_onset:
+            y0, off0, on0 = self._run[0]
+            E0 = np.hstack([off0, on0])
+            G0, c0, y02 = E0.T @ E0, E0.T @ y0, float(y0 @ y0)
+        else:
+            G0, c0, y02 = np.zeros((N, N)), np.zeros(N), 0.0
         d = np.diag(G).copy()
-        y2 = float(Y @ Y)
+        d0 = np.diag(G0).copy()
         k = len(self._run)
-        valid = d > 1e-12  # a thruster never commanded gives no evidence of being off
+        valid = d + d0 > 1e-12  # a thruster never commanded gives no evidence of being off
         rel2 = mg.RESIDUAL_MODEL_REL_ERR ** 2
+
+        def onset(a, b):
+            """Misfit and phi of the onset step for signature . residual ``a``, signature^2 ``b``."""
+            phi = np.clip(np.divide(a, b, out=np.zeros_like(a), where=b > 1e-12), 0.0, 1.0)
+            return y02 - 2.0 * phi * a + phi * phi * b, phi
 
         def misfit(S) -> float:
             if not S:
-                return y2
+                return y2 + y02
             i = list(S)
-            return float(y2 - 2 * c[i].sum() + G[np.ix_(i, i)].sum())
+            m0, _ = onset(np.array([c0[i].sum()]), np.array([G0[np.ix_(i, i)].sum()]))
+            return float(y2 - 2 * c[i].sum() + G[np.ix_(i, i)].sum() + m0[0])
 
         def explained(S, r=None) -> bool:
             # down to the noise floor, plus the model's relative error on the faults' own effect
             i = list(S)
-            e = float(G[np.ix_(i, i)].sum()) if i else 0.0
+            if i:
+                b0 = float(G0[np.ix_(i, i)].sum())
+                _, phi = onset(np.array([c0[i].sum()]), np.array([b0]))
+                e = float(G[np.ix_(i, i)].sum()) + float(phi[0]) ** 2 * b0
+            else:
+                e = 0.0
             return (misfit(S) if r is None else r) <= 0.25 * k + rel2 * e
 
         # ---- parsimonious search: the fewest hypotheses that explain the residual (a beam per
         # number of faults; the first level and the pairs are exhaustive)
-        levels: list[list[tuple[float, tuple]]] = [[(y2, ())]]
+        levels: list[list[tuple[float, tuple]]] = [[(y2 + y02, ())]]
         beam = [()]
         for _ in range(mg.RESIDUAL_MAX_FAULTS):
             cand: dict[tuple, float] = {}
             for S in beam:
                 used = {h % n for h in S}
-                base = misfit(S)
-                cross = G[list(S)].sum(axis=0) if S else np.zeros(N)
-                gain = base - 2 * c + d + 2 * cross  # misfit of S + {h}
+                i = list(S)
+                base = y2 - 2 * c[i].sum() + G[np.ix_(i, i)].sum() if S else y2
+                cross = G[i].sum(axis=0) if S else np.zeros(N)
+                a0 = (c0[i].sum() if S else 0.0) + c0
+                b0 = (G0[np.ix_(i, i)].sum() if S else 0.0) + d0 + 2 * (G0[i].sum(axis=0) if S else 0.0)
+                gain = base - 2 * c + d + 2 * cross + onset(a0, b0)[0]  # misfit of S + {h}
                 for h in np.flatnonzero(valid):
                     if h % n in used:
                         continue
@@ -304,7 +343,9 @@ class FaultIsolator:
                     cand[T] = float(gain[h])
             if not cand:
                 break
-            lvl = sorted((r, T) for T, r in cand.items())
+            # misfits equal to rounding (an opposite pair both off and both on have one
+            # signature) go to the lower ids, the off hypotheses, not to floating-point noise
+            lvl = sorted((round(r, 6), T) for T, r in cand.items())
             levels.append(lvl)
             beam = [T for _, T in lvl[:N]]
         # smallest number of faults whose best explains; ties (within a noise unit) broken for
@@ -321,7 +362,7 @@ class FaultIsolator:
             # nothing explains down to the floor: add faults while each removes most of what is
             # left and beats one noise unit per step
             choice = ()
-            r_prev = y2
+            r_prev = y2 + y02
             for lvl in levels[1:]:
                 r, T = lvl[0]
                 if not (r_prev - r > k and r <= 0.5 * r_prev):
@@ -357,6 +398,15 @@ class FaultIsolator:
                 if alt is not None:
                     choice = alt
                     break
+        # two thrusters stuck on whose wrenches cancel have the signature of the two off (the
+        # same residual at every command): name such pairs off, one answer for one residual
+        on = [h - n for h in choice if h >= n]
+        W = self.vehicle.allocation * self.f_max
+        scale = float(np.max(np.abs(W))) or 1.0
+        for a in on:
+            for b in on:
+                if a < b and np.max(np.abs(W[:, a] + W[:, b])) <= 1e-9 * scale and a + n in choice and b + n in choice:
+                    choice = tuple(sorted((set(choice) - {a + n, b + n}) | {a, b}))
         return {h % n: ("off" if h < n else "on") for h in sorted(choice, key=lambda h: h % n)}
 
     def _equilibrium(self, S) -> bool:

@@ -311,6 +311,51 @@ def test_the_monitor_isolator_and_the_controller_estimate_agree_on_stuck_on(ref_
     assert monitor == controller == {j: "on"}
 
 
+@pytest.mark.parametrize("frac", [0.15, 0.3, 0.5, 0.85])
+@pytest.mark.parametrize("j", range(12))
+def test_a_stuck_on_fault_that_begins_inside_a_step_never_names_its_canceller(ref_vehicle, model, j, frac):
+    """Faults begin inside a control step: over the onset step the stuck-on thruster pushed for
+    only ``frac`` of the period, which no constant-force hypothesis explains. Census flights
+    (stuck on at a random time, the controller answering with the canceller from the next step)
+    had the controller plan without the canceller, and the monitor's isolator hand it to the
+    fallback as off: "canceller off" fitted the partial step plus the full ones better than
+    "j on". Neither may name any healthy thruster off at any step, and both end at "j on"."""
+    from safety import margins as mg
+    from safety.monitor import FaultIsolator
+
+    M = np.asarray(model.allocation)
+    c = _canceller(M, j)
+    rng = np.random.default_rng(400 + j)
+    U = _commands(rng, 12, 0.5, 24, density=0.4)
+    onset = 14
+    # from the step after the onset the "controller" answers the new residual with the canceller
+    # (what the MPC did in the census flights: its command to the canceller doubled)
+    U[onset + 1:, c] = np.minimum(0.5, U[onset + 1:, c] + 0.25)
+    iso = FaultIsolator(ref_vehicle, DT)
+    dyn = Dynamics(model, DT)
+    est = ThrusterHealthEstimator(dyn, DT)
+    x = make_state([0, 0, 0], [0, 0, 0, 1])
+    suspected: dict = {}
+    for k, u in enumerate(U):
+        v = u.copy()
+        v[j] = 0.5
+        if k < onset:
+            x1 = dyn.step(x, u)
+        elif k == onset:
+            x1 = dyn.step(dyn.step(x, u, (1 - frac) * DT), v, frac * DT)
+        else:
+            x1 = dyn.step(x, v)
+        res = iso.update(x, u, x1, DT, prior=suspected)
+        if res.run >= mg.RESIDUAL_CONSECUTIVE:  # what the monitor adopts (safety/monitor.py)
+            suspected = dict(res.suspects)
+        failed = est.update(x, u, x1)
+        assert not failed.any(), (k, np.flatnonzero(failed))
+        assert not any(kind == "off" for kind in suspected.values()), (k, suspected)
+        x = x1
+    assert suspected == {j: "on"}
+    assert {i: e.kind for i, e in est.estimate().items()} == {j: "on"}
+
+
 @pytest.mark.parametrize("dead", [(3,), (0, 2, 7, 9)])
 def test_the_monitor_isolator_and_the_controller_estimate_agree_on_stuck_off(ref_vehicle, model, dead):
     rng = np.random.default_rng(300 + len(dead))

@@ -4,7 +4,7 @@ names no healthy thruster failed in a nominal flight, and still names a real stu
 Flown on the reference dynamics (qpmpc/dynamics_reference.py) with white noise on every measured
 state: 2 mm, 0.5 mm/s, 1 mrad, 0.2 mrad/s (the campaign's navigation dispersion). Not told, the
 identifier takes the 7 mm/s^2 of noise in its one-step velocity residual for thruster faults and the
-MPC plans without healthy thrusters (7 of 12 in the nominal flight below).
+MPC plans without healthy thrusters (in one of the three seeded flights below, 2 of 12 for 2 s).
 """
 
 from __future__ import annotations
@@ -35,12 +35,14 @@ def _fly(mission, vehicle, *, told: bool, off=(), steps=200, seed=7, probe=True)
     rng = np.random.default_rng(seed)
     sig = np.repeat(NOISE, 3)
     x = start_state(mission)
+    c.ever_failed = set()  # every thruster it planned without at some step
     for k in range(steps):
         t = 0.1 * k
         e = sig * rng.standard_normal(12)
         q = quat_mul(x[3:7], quat_exp(e[6:9]))
         xm = np.r_[x[0:3] + e[0:3], q / np.linalg.norm(q), x[7:10] + e[3:6], x[10:13] + e[9:12]]
         x = plant.step(x, c.step(xm, t).u, t)
+        c.ever_failed |= set(c.believed_failed)
     return c, x
 
 
@@ -48,11 +50,17 @@ def test_told_the_noise_no_healthy_thruster_is_declared_failed(three_points, ref
     told, x = _fly(three_points, ref_vehicle, told=True)
     assert told.believed_failed == () and told.fault_estimate == {}
     assert np.linalg.norm(x[0:3] - three_points.points[-1].r) < 0.02
-    # what the floors fix (7 of 12 with this seed): the identification alone, without the
-    # probes (they fire thrusters it cannot judge after a first fault, which here takes back
-    # the noise's false declarations: nothing is left declared at the end with them)
-    not_told, _ = _fly(three_points, ref_vehicle, told=False, probe=False)
-    assert len(not_told.believed_failed) >= 1
+    assert told.ever_failed == set()
+    # what the floors fix: the identification alone, without the probes (they fire thrusters it
+    # cannot judge after a first fault, which takes back the noise's false declarations). With
+    # seed 7, 7 of 12 were left declared at the end before the onset step got its own fraction
+    # and a new window needed 5 explained steps (qpmpc/identify.py); now, over the three seeds
+    # below, untold, seed 8 plans without two healthy thrusters for 2 s. Told, never at any step.
+    untold = [_fly(three_points, ref_vehicle, told=False, probe=False, seed=s)[0].ever_failed for s in (7, 8, 9)]
+    assert any(untold), untold
+    for s in (8, 9):
+        c, _ = _fly(three_points, ref_vehicle, told=True, seed=s, probe=False)
+        assert c.ever_failed == set() and c.fault_estimate == {}, s
 
 
 def test_told_the_noise_a_stuck_off_thruster_is_still_named(three_points, ref_vehicle):
