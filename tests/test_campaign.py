@@ -293,7 +293,25 @@ def test_campaign_outputs_and_statistics(reference):
     kept = {int(p.name) for p in flights.iterdir() if (p / "trajectory.csv").exists()} if flights.exists() else set()
     assert kept == {r["index"] for r in rows if r["collided"] or r["keepout_violation_m"] > 0
                     or r["keepin_violation_m"] > 0 or r["held"] or r["triggered"]}
-    assert any(r["triggered"] and not r["held"] for r in rows if r["index"] in kept)  # the case now kept too
+    assert kept  # the stuck-on flight with the monitor on triggered and was held
+
+
+def test_the_kept_flights_include_a_trigger_without_a_hold():
+    """The keep rule on each of its cases, a trigger not followed by a hold at rest among them (the
+    report's "triggered but not held" verdict). The reference campaign above had such a flight until
+    the identification changed (e9b416b: now its stuck-off flight does not trigger and its stuck-on
+    one is held): the rule is tested here on rows, not on what two flights happen to do."""
+    from sim.campaign.flights import kept
+
+    base = {"error": "", "collided": False, "keepout_violation_m": 0.0, "keepin_violation_m": 0.0,
+            "held": False, "triggered": False}
+    assert not kept(base)
+    for key, value in (("collided", True), ("keepout_violation_m", 0.01), ("keepin_violation_m", 0.2),
+                       ("held", True), ("triggered", True)):
+        assert kept({**base, key: value}), key
+    assert kept({**base, "triggered": True, "held": False})
+    assert not kept({**base, "error": "RuntimeError: x", "triggered": True})
+    assert not kept({**base, "keepout_violation_m": None, "keepin_violation_m": None})
 
 
 def test_the_rows_command_reproduces_the_flight(reference):
