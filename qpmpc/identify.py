@@ -537,6 +537,13 @@ class FaultIdentifier:
         if lone:
             allowed[:self.n] = False
             allowed[2 * self.n:] = False
+            # a thruster held off or scaled is not renamed stuck on by one partial step: over it
+            # the off thruster's opposite going dead looks the same (four off from the start: the
+            # fallback's first burn on dead thruster 2 named "0 on", which displaced "0 off"; the
+            # next step kept "2 off" alone and a vehicle with 0 dead was certified healthy)
+            for h in self.held:
+                if h < self.n or 2 * self.n <= h < 3 * self.n:
+                    allowed[self.n + self._thruster(h)] = False
         # held members the window says nothing about are carried over, not judged
         judged = tuple(h for h in self.held if allowed[h] or (self.n <= h < 2 * self.n))
         carried = tuple(h for h in self.held if h not in judged)

@@ -10,7 +10,9 @@ MPC's constraint code to judge the MPC: certification is :mod:`safety.reach`'s o
                and the command actually sent (``controller.observe(x, t, u_sent)``), so its
                identification keeps running. A hold that cannot be certified stays here.
 ``identify``   at rest in the fallback's hold: thrusters the identification cannot judge yet
-               (``controller.needs_excitation()``) get a short pulse each, with the healthy
+               (``controller.needs_excitation()``), and every thruster called failed since the
+               latch (by the identification, the controller or the monitor) that the estimate
+               now calls healthy, get a short pulse each, with the healthy
                thrusters cancelling its wrench (a healthy vehicle does not move; a thruster that
                does not fire shows in the residual), only far from every body; until the
                estimate (``controller.estimator.fault_estimate()``) has not changed for
@@ -80,6 +82,10 @@ class Certificate:
         faults: the identified vehicle handed to the monitor (``{thruster: "off" | "on" |
             "scale:<F>"}``).
         figures: what was measured (propellant, impulse estimate, stop room, ...).
+        unverified: thrusters called failed since the latch, called healthy now, that no pulse
+            has shown working (none could be cancelled, or the vehicle was too near a body):
+            counted off here, in ``faults`` and, at the resume, told to the controller
+            (``set_health``) so that the plan, the monitor and the certificate agree.
     """
 
     ok: bool
@@ -88,6 +94,7 @@ class Certificate:
     w_max: float = float("nan")
     faults: dict = field(default_factory=dict)
     figures: dict = field(default_factory=dict)
+    unverified: tuple = ()
 
 
 def route_impulse(vehicle, points, r, v_max: float, w_max: float, healthy, stuck_on, *,
@@ -164,6 +171,7 @@ class RecoverySupervisor:
         self.errors = 0  #: controller calls that raised (counted, never propagated)
         self._label = "nominal"
         self._pending: Certificate | None = None
+        self._doubted: set[int] = set()  #: thrusters called failed since the latch (see _note_doubts)
         self._reset_identify()
 
     # ---- log --------------------------------------------------------------------------------
@@ -193,6 +201,11 @@ class RecoverySupervisor:
                 # forms no residual of its own
                 self.controller.observe(np.asarray(x, dtype=float), float(t), np.asarray(u_sent_prev, dtype=float))
             self.controller.set_limits(v_max=cert.v_max, w_max=cert.w_max)
+            if cert.unverified:
+                told = getattr(self.controller, "told_healthy", None)
+                told = np.ones(self.vehicle.n_thrusters, dtype=bool) if told is None else np.array(told, dtype=bool)
+                told[list(cert.unverified)] = False
+                self.controller.set_health(told)
             self.controller.resume(np.asarray(x, dtype=float), float(t))
         except Exception as exc:  # noqa: BLE001 - a controller that cannot resume: stay held
             self.errors += 1
@@ -218,6 +231,7 @@ class RecoverySupervisor:
                 self.controller.observe(x, float(t), np.asarray(u_sent_prev, dtype=float))
             except Exception:  # noqa: BLE001 - identification is best effort here; the hold is not
                 self.errors += 1
+        self._note_doubts()
         u = self.monitor.command(x)
         fb_phase = self.monitor.state
         if self.final:
@@ -245,6 +259,8 @@ class RecoverySupervisor:
     def _latched(self, t: float) -> None:
         self.state = "hold"
         self._pending = None
+        self._doubted: set[int] = set()
+        self._note_doubts()
         trig = self.monitor.trigger
         self._event(t, "recovery_hold", "hold", {"trigger": None if trig is None else trig.reason,
                                                   "resumes_so_far": len(self.resumes)})
@@ -262,12 +278,31 @@ class RecoverySupervisor:
     def _reset_identify(self) -> None:
         self._t_identify = math.nan
         self._pulsed: set[int] = set()
+        self._verified: set[int] = set()  #: thrusters a pulse was sent to in this identification
         self._pulse: np.ndarray | None = None
         self._pulse_left = 0
         self._quiet_left = 0
         self._est_key = None
         self._t_est = math.nan
         self._despinning = False
+
+    def _failed_now(self) -> set[int]:
+        """Thrusters someone calls failed now: the identification (off, on or scaled), the
+        controller's ``believed_failed``, the monitor's suspects."""
+        out = {int(i) for i, e in self._estimate().items() if getattr(e, "kind", None) in ("off", "on", "scale")}
+        try:
+            out.update(int(j) for j in (getattr(self.controller, "believed_failed", ()) or ()))
+        except Exception:  # noqa: BLE001
+            self.errors += 1
+        out.update(int(j) for j in self.monitor.suspected)
+        return out
+
+    def _note_doubts(self) -> None:
+        """Remember every thruster called failed since the latch: one the identification later
+        calls healthy is pulsed before a certificate counts on it (a dropped belief is not
+        evidence: the table's four-failure flight once certified dead thruster 0 healthy after a
+        partial step renamed it)."""
+        self._doubted.update(j for j in self._failed_now() if 0 <= j < self.vehicle.n_thrusters)
 
     def _estimate(self) -> dict:
         est = getattr(self.controller, "estimator", None)
@@ -320,12 +355,15 @@ class RecoverySupervisor:
             self._quiet_left -= 1
             return u
         want = [int(j) for j in np.flatnonzero(self._needs_excitation()) if int(j) not in self._pulsed]
+        failed = self._failed_now()
+        want += [j for j in sorted(self._doubted) if j not in failed and j not in self._pulsed and j not in want]
         if want:
             far = self.monitor.world.clearance(x[0:3], self.vehicle.radius).distance >= mg.RECOVERY_EXCITE_CLEARANCE_M
             j = want[0]
             self._pulsed.add(j)
             pulse = self._pulse_for(j) if far else None
             if pulse is not None:
+                self._verified.add(j)
                 self._pulse, self._pulse_left = pulse, mg.RECOVERY_PULSE_STEPS - 1
                 self._event(t, "recovery_excite", "identify", {"thruster": j, "pulse_N": mg.RECOVERY_PULSE_N,
                                                                "cancel": {str(i): float(v) for i, v in enumerate(pulse)
@@ -494,6 +532,12 @@ class RecoverySupervisor:
                     healthy[j] = False
         for j in getattr(self.controller, "believed_failed", ()) or ():
             healthy[int(j)] = False  # the controller plans without them (told, or inferred and latched)
+        unverified = tuple(sorted(self._doubted - self._failed_now() - self._verified))
+        for j in unverified:
+            faults[str(j)] = "off"
+            healthy[j] = False
+        if unverified:
+            fig["unverified_off"] = list(unverified)
         for j, kind in mon.suspected.items():
             if kind == "on" and not stuck[j]:
                 return Certificate(False, f"disagreement: the monitor suspects thruster {j} stuck on, the identification "
@@ -549,4 +593,4 @@ class RecoverySupervisor:
             if not left - reserve >= need:
                 return Certificate(False, f"propellant: {left:.4g} kg left (estimate), the rest of the route needs "
                                    f"{need:.4g} kg plus a {reserve:.4g} kg reserve", v_max, w_max, faults, fig)
-        return Certificate(True, "certified", float(v_max), float(w_max), faults, fig)
+        return Certificate(True, "certified", float(v_max), float(w_max), faults, fig, unverified)

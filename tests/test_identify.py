@@ -251,6 +251,38 @@ def test_four_stuck_off(model):
     assert np.flatnonzero(hist[-1][1]).tolist() == dead
 
 
+def test_a_thruster_held_off_is_not_renamed_on_when_another_one_is_found_dead(model):
+    """The table's four-failure flight with recovery (0, 2, 7, 9 off from the start): the
+    controller had named 0 off and stopped commanding it; the fallback's first burn fired dead
+    thruster 2 (opposite to 0), and that lone onset step named "0 on", displacing "0 off"; the
+    next step kept "2 off" and the recovery certified a vehicle with dead thruster 0 healthy.
+    Every step must keep 0 off, and 2 must be found too."""
+    rng = np.random.default_rng(5)
+    dead = [0, 2]
+    A = _commands(rng, 12, 0.5, 20)
+    A[:, 0] = rng.uniform(0.1, 0.5, 20)
+    A[:, 2] = 0.0
+    B = _commands(rng, 12, 0.5, 12)  # the plan without 0; 2 not commanded yet
+    B[:, dead] = 0.0
+    burn = np.zeros((1, 12))
+    burn[0, [1, 2, 5, 6, 8, 11]] = 0.5  # the fallback's first braking command in that flight
+    C = _commands(rng, 12, 0.5, 12)
+    C[:, 0] = 0.0
+    C[:, 2] = rng.uniform(0.1, 0.5, 12)
+    U = np.vstack([A, B, burn, C])
+
+    def off(u):
+        v = u.copy()
+        v[dead] = 0.0
+        return v
+
+    _, hist = _fly(model, U, off)
+    assert hist[19][0] == {"0": "off"}
+    for k in range(19, len(U)):
+        assert hist[k][0].get("0") == "off", (k, hist[k][0])
+    assert hist[-1][0] == {"0": "off", "2": "off"}
+
+
 def test_reset_forgets(model):
     U = np.full((10, 12), 0.0)
     est, _ = _fly(model, U, lambda u: np.where(np.arange(12) == 1, 0.5, u))

@@ -347,6 +347,53 @@ def test_supervisor_identifies_excites_certifies_and_resumes(vehicle, station):
     assert not mon.healthy_mask[[0, 2, 7, 9]].any() and mon.resumes == [sup.resumes[0]]
 
 
+class _ForgetfulController(Controller):
+    """Names ``drop`` and 2 off at the latch, drops ``drop`` after a few held steps (as a partial
+    onset step once made the real identification do: the table's four-failure flight certified
+    dead thruster 0 healthy) and names it again only when a pulse on it is not seen."""
+
+    def __init__(self, drop):
+        super().__init__({drop: "off", 2: "off"})
+        self.drop = drop
+        self.pulsed = 0
+        self.told_healthy = None
+
+    def observe(self, x, t, u_sent):
+        super().observe(x, t, u_sent)
+        if len(self.observed) == 3:
+            self._faults.pop(self.drop, None)
+        if np.asarray(u_sent)[self.drop] > 0.2:  # commanded and (in this plant) dead: the residual shows it
+            self.pulsed += 1
+            self._faults[self.drop] = "off"
+
+    def set_health(self, healthy):
+        self.told_healthy = np.array(healthy, dtype=bool)
+
+
+def test_a_thruster_called_failed_since_the_latch_is_pulsed_before_it_is_certified_healthy(vehicle, station):
+    ctrl = _ForgetfulController(3)
+    sup, mon, labels = _supervised(vehicle, station, ctrl, plant_off=(3, 2))
+    excited = [e.figures["thruster"] for e in mon.events if e.reason == "recovery_excite"]
+    assert excited == [3] and ctrl.pulsed >= 1
+    cert = sup.certificates[-1]
+    assert cert.ok and cert.faults == {"2": "off", "3": "off"} and cert.unverified == ()
+    assert labels[-1] == "resume" and ctrl.told_healthy is None
+
+
+def test_a_dropped_belief_that_no_pulse_can_check_is_certified_off_and_told(vehicle, station):
+    """Thruster 0's pulse cannot be cancelled with 2 off (2 is its opposite): without positive
+    evidence it stays off in the certificate, for the monitor and for the plan."""
+    ctrl = _ForgetfulController(0)
+    sup, mon, labels = _supervised(vehicle, station, ctrl, plant_off=(0, 2))
+    assert sup._pulse_for(0) is None
+    assert not [e for e in mon.events if e.reason == "recovery_excite"]
+    cert = sup.certificates[-1]
+    assert cert.ok and cert.unverified == (0,) and cert.faults == {"0": "off", "2": "off"}
+    assert 0 not in cert.figures["healthy"] and cert.figures["unverified_off"] == [0]
+    assert labels[-1] == "resume" and not ctrl.told_healthy[0] and ctrl.told_healthy.sum() == 11
+    assert not mon.healthy_mask[0]
+
+
 def test_an_excitation_pulse_is_cancelled_on_a_healthy_vehicle(vehicle, station):
     ctrl = Controller({}, unseen=(3,))
     mon = _monitor(vehicle, station)
