@@ -392,9 +392,11 @@ class FaultIdentifier:
         t = self._thruster(h)
         return any(self._thruster(g) == t for g in S)
 
-    def _gains(self, r, E, S, allowed, theta=None):
+    def _gains(self, r, E, S, allowed, theta=None, pairs=False):
         """Approximate score change of adding each hypothesis to ``S`` (residual ``r``, the
-        members' parameters ``theta``; those are not refitted here)."""
+        members' parameters ``theta``; those are not refitted here). ``pairs``: also the pair
+        moves' gains (``_pair_onset``, ``_on_pair``), which only the forward selection reads
+        (the costliest part: n^2 onset misfits and the stuck-on pair solve)."""
         n = self.n
         v = E.T @ r
         d = self._info
@@ -419,18 +421,20 @@ class FaultIdentifier:
                 m0 = self._onset_misfit(s0[:, None])[0]
                 m_add = self._onset_misfit(s0[:, None] + add)
                 gain += m0 - m_add
-                # for the pair move (_fresh): its onset misfit is not the sum of the singles'
-                on = s0[:, None, None] + add[:, :n, None] + add[:, None, :n]
-                m_pair = self._onset_misfit(on.reshape(6, n * n)).reshape(n, n)
-                self._pair_onset = m_add[:n, None] + m_add[None, :n] - m0 - m_pair
-            else:
+                if pairs:
+                    # for the pair move (_fresh): its onset misfit is not the sum of the singles'
+                    on = s0[:, None, None] + add[:, :n, None] + add[:, None, :n]
+                    m_pair = self._onset_misfit(on.reshape(6, n * n)).reshape(n, n)
+                    self._pair_onset = m_add[:n, None] + m_add[None, :n] - m0 - m_pair
+            elif pairs:
                 self._pair_onset = None
         gain -= self._costs()
         ok = allowed.copy()
         if S:
             ok &= ~np.isin(self._thr, self._thr[list(S)])
         gain[~ok] = -np.inf
-        self._on_pair = self._on_pair_gains(v, S, ok, theta)
+        if pairs:
+            self._on_pair = self._on_pair_gains(v, S, ok, theta)
         return gain
 
     def _on_pair_gains(self, v, S, ok, theta) -> np.ndarray:
@@ -477,7 +481,7 @@ class FaultIdentifier:
         n_th = 0
         n = self.n
         while True:
-            gain = self._gains(r, E, S, allowed, theta)
+            gain = self._gains(r, E, S, allowed, theta, pairs=n_th + 2 <= self.max_faults)
             if n_th >= self.max_faults:
                 gain[:3 * n] = -np.inf
             h = int(np.argmax(gain))
