@@ -170,6 +170,10 @@ class Residual:
         exceeded: ``ratio > 1``.
         run: consecutive exceeding steps so far.
         suspects: ``{thruster: "off" | "on"}`` best explanation of the current run (may be empty).
+        refuted: members of the held hypothesis (``prior``) the data contradicts: the nominal
+            model explained each of the last ``RESIDUAL_CONSECUTIVE`` steps, and the held
+            hypothesis, which predicted these members' own deviation beyond the threshold on each
+            of them, did not (see :meth:`FaultIsolator.update`).
     """
 
     error: np.ndarray
@@ -177,6 +181,7 @@ class Residual:
     exceeded: bool
     run: int
     suspects: dict
+    refuted: tuple = ()
 
 
 class FaultIsolator:
@@ -238,10 +243,21 @@ class FaultIsolator:
     def reset(self) -> None:
         self._run: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._run_onset = False  # the run's first step is its onset (not popped off the window)
+        self._contra: list[set] = []  # consecutive steps the held hypothesis mispredicted (members named)
 
     def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x: np.ndarray, dt: float, prior=None) -> Residual:
         """One residual step; ``prior``: the hypothesis held so far (``{thruster: "off" | "on"}``),
-        kept while it explains the run as well as the best fresh one (see :meth:`_isolate`)."""
+        kept while it explains the run as well as the best fresh one (see :meth:`_isolate`).
+
+        A held hypothesis is also tested on the steps the nominal model explains: its members'
+        deviations (stuck on: ``f_max - u``; off: ``-u``) are predicted, and a member whose own
+        predicted deviation exceeds half the threshold on each of ``RESIDUAL_CONSECUTIVE``
+        consecutive steps on which the hypothesis as a whole mispredicts by more than the
+        threshold is ``refuted``. Without it a wrong stuck-on suspicion outlived every step
+        that showed it wrong: census row 598 (6 and 7 off at f_max, the same residual as 4 and 5
+        stuck on) was held with "4, 5 on", the fallback stopped cancelling them, nothing
+        accelerated, the nominal model explained every step, so no run ever started, and the
+        vehicle drifted 5 m out of the tube, unable to brake along -y without 6 and 7.)"""
         x_pred = self.dyn.step(np.asarray(x_prev, float), np.asarray(u_prev, float), dt)
         e = state_error(np.asarray(x, float), x_pred)
         a_cmd = _norm(self.MF_m @ u_prev)
@@ -262,9 +278,44 @@ class FaultIsolator:
                 self._run.pop(0)
                 self._run_onset = False
             suspects = self._isolate(prior)
+            self._contra.clear()
         else:
             self._run.clear()
-        return Residual(e, ratio, exceeded, len(self._run), suspects)
+        refuted: tuple = ()
+        if not exceeded and prior:
+            refuted = self._refute(x_prev, u_prev, e, dt, thr_v, thr_w, prior)
+        elif not exceeded:
+            self._contra.clear()
+        return Residual(e, ratio, exceeded, len(self._run), suspects, refuted)
+
+    def _refute(self, x_prev, u_prev, e, dt, thr_v, thr_w, prior) -> tuple:
+        """The held hypothesis on a step the nominal model explains (see :meth:`update`)."""
+        q = x_prev[3:7] / np.linalg.norm(x_prev[3:7])
+        R = quat_to_rot(q)
+        G = np.vstack([dt * (R @ self.MF_m) / thr_v, dt * self.Ja / thr_w])  # (6, n)
+        y = np.concatenate([e[6:9] / thr_v, e[9:12] / thr_w])
+        n = self.vehicle.n_thrusters
+        total = np.zeros(6)
+        big = set()
+        for i, kind in prior.items():
+            i = int(i)
+            if not 0 <= i < n:
+                continue
+            du = (self.f_max[i] - u_prev[i]) if kind == "on" else -u_prev[i]
+            sig = G[:, i] * du
+            total += sig
+            if max(_norm(sig[0:3]), _norm(sig[3:6])) > 0.5:
+                big.add(i)
+        miss = y - total
+        if max(_norm(miss[0:3]), _norm(miss[3:6])) > 1.0 and big:
+            self._contra.append(big)
+        else:
+            self._contra.clear()
+            return ()
+        if len(self._contra) < mg.RESIDUAL_CONSECUTIVE:
+            return ()
+        out = set.intersection(*self._contra[-mg.RESIDUAL_CONSECUTIVE:])
+        return tuple(sorted(out))
 
     def _isolate(self, prior=None) -> dict:
         n = self.vehicle.n_thrusters
@@ -867,6 +918,13 @@ class Monitor:
                         if self.latched:  # tell the fallback what it may (no longer) use
                             self._update_fallback_health()
                     reasons.append("residual")
+                elif res.refuted:
+                    # the nominal model explained the last steps and the held suspicion did not:
+                    # those members go (the residual judges them anew if they misbehave again)
+                    fig["refuted"] = [int(i) for i in res.refuted]
+                    self.suspected = {i: kind for i, kind in self.suspected.items() if int(i) not in res.refuted}
+                    if self.latched:
+                        self._update_fallback_health()
         fig["suspected"] = dict(self.suspected)
         self._x_prev, self._t_prev = xs, tf
 

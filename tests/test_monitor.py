@@ -395,6 +395,105 @@ def test_isolator_keeps_a_stuck_on_hypothesis_under_the_fallbacks_cancelling_com
     assert res.suspects == {3: "on"}
 
 
+def _iso_steps(vehicle, iso, U, plant_fault, prior, x=None):
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x = _state([0.0, 0.0, 0.0]) if x is None else x
+    out = []
+    for u in U:
+        ua = plant_fault(np.array(u, dtype=float))
+        xn = x
+        for _ in range(SUB):
+            xn = plant.step(xn, ua)
+        out.append(iso.update(x, np.array(u, dtype=float), xn, DT, prior=prior))
+        x = xn
+    return out
+
+
+def test_a_held_stuck_on_suspicion_the_nominal_model_refutes_is_dropped(vehicle):
+    """Census row 598: 6 and 7 died while commanded at full thrust, the same residual as 4 and 5
+    stuck on, and the isolator named "4, 5 on". Once the fallback stopped commanding 6 and 7,
+    nothing accelerated: the nominal model explained every step, no residual run started, and
+    the wrong suspicion was held to the end (5 m out of the tube). The held hypothesis predicts
+    1 N it never sees: after RESIDUAL_CONSECUTIVE such steps both members are refuted."""
+    from safety import margins as mg
+    from safety.monitor import FaultIsolator
+
+    iso = FaultIsolator(vehicle, DT)
+    U = np.zeros((6, 12))
+    U[:, 0] = U[:, 1] = 0.02  # small commands elsewhere, 4 to 7 not commanded
+
+    def dead67(u):
+        u[[6, 7]] = 0.0
+        return u
+
+    res = _iso_steps(vehicle, iso, U, dead67, {4: "on", 5: "on"})
+    assert all(not r.exceeded and r.suspects == {} for r in res)
+    k = mg.RESIDUAL_CONSECUTIVE
+    assert [r.refuted for r in res[:k - 1]] == [()] * (k - 1)
+    assert res[k - 1].refuted == (4, 5)
+
+
+def test_a_true_stuck_on_or_an_idle_off_suspicion_is_never_refuted(vehicle):
+    """The refutation only judges steps the nominal model explains, and only members whose own
+    predicted deviation is large: a thruster really stuck on (cancelled or not) leaves a residual
+    or matches its prediction, and an off thruster that is not commanded predicts nothing."""
+    from safety.monitor import FaultIsolator
+
+    iso = FaultIsolator(vehicle, DT)
+    U = np.zeros((8, 12))
+    U[:, 1] = vehicle.f_max[1]  # the fallback cancelling T3 with T1
+
+    def on3(u):
+        u[3] = vehicle.f_max[3]
+        return u
+
+    res = _iso_steps(vehicle, iso, U, on3, {3: "on"})
+    assert all(r.refuted == () for r in res)
+    iso.reset()
+    U = np.zeros((8, 12))
+    U[:, 0] = 0.05
+
+    def off2(u):
+        u[2] = 0.0
+        return u
+
+    res = _iso_steps(vehicle, iso, U, off2, {2: "off"})  # 2 never commanded: no evidence either way
+    assert all(r.refuted == () and not r.exceeded for r in res)
+    iso.reset()
+    U[:, 2] = 0.3  # 2 commanded and firing: the off suspicion is refuted
+
+    res = _iso_steps(vehicle, iso, U, lambda u: u, {2: "off"})
+    assert res[-1].refuted == (2,)
+
+
+def test_the_monitor_drops_a_refuted_suspicion_and_tells_the_fallback(vehicle, station):
+    """T3 fires at full thrust for 4 steps (latched, "3 on" suspected, the fallback cancels it
+    with T1), then stops (a valve that closes again): the fallback's cancelling command now
+    moves the vehicle exactly as the nominal model says, the suspicion predicts it should not,
+    and it is dropped; the fallback then plans with T3 again."""
+    from safety.monitor import Monitor
+
+    mon = Monitor(station, vehicle, DT, check_deadline=False)
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x = _state([0.0, 0.0, 0.0])
+    u = np.zeros(12)
+    seen = []
+    for k in range(14):
+        mon.check(k * DT, x, None, None, u if k else None)
+        seen.append(dict(mon.suspected))
+        u = mon.command(x) if mon.latched else np.zeros(12)
+        ua = u.copy()
+        if k < 4:
+            ua[3] = vehicle.f_max[3]
+        xn = x
+        for _ in range(SUB):
+            xn = plant.step(xn, ua)
+        x = xn
+    assert mon.latched and mon.trigger.reason == "residual"
+    assert {3: "on"} in seen
+    assert seen[-1] == {} and not mon.fallback.stuck_on.any() and mon.fallback.healthy[3]
+
+
 def test_stuck_on_thruster_closed_loop_monitor_and_fallback_stop(vehicle, station):
     """RK4 plant, T3 stuck on at full thrust from t = 0 while coasting at 0.2 m/s: the residual
     triggers within a few steps with {3: on} only, and the fallback (T1 cancelling T3) stops the
