@@ -312,10 +312,10 @@ class FaultIsolator:
         else:
             self._contra.clear()
             return ()
+        del self._contra[:-mg.RESIDUAL_CONSECUTIVE]
         if len(self._contra) < mg.RESIDUAL_CONSECUTIVE:
             return ()
-        out = set.intersection(*self._contra[-mg.RESIDUAL_CONSECUTIVE:])
-        return tuple(sorted(out))
+        return tuple(sorted(set.intersection(*self._contra)))
 
     def _isolate(self, prior=None) -> dict:
         n = self.vehicle.n_thrusters
