@@ -56,7 +56,8 @@ class SolutionCheck:
         if res.status not in CHECKABLE:
             return res, False
         if z is None or z.shape != (self.n_var,) or not math.isfinite(float(z.sum())):
-            return SolveResult(SolveStatus.NON_FINITE, res.iterations, res.primal_residual, res.dual_residual, res.objective, res.solve_ms, "non-finite solution"), False
+            return SolveResult(SolveStatus.NON_FINITE, res.iterations, res.primal_residual, res.dual_residual, res.objective, res.solve_ms,
+                               "non-finite solution", claimed=res.status), False
         self._A_csc.data[:] = Ax
         Az = self._A_csc @ z
         h1 = self._hard_end
@@ -80,4 +81,4 @@ class SolutionCheck:
         worst_v = max(float(viol.max()), float(vs.max()), float(sv.max()))
         return SolveResult(SolveStatus.CONSTRAINT_VIOLATION, res.iterations, res.primal_residual, res.dual_residual,
                            res.objective, res.solve_ms,
-                           f"{bad_hard} hard and {bad_soft} soft rows violated, worst {worst_v:.3g}"), False
+                           f"{bad_hard} hard and {bad_soft} soft rows violated, worst {worst_v:.3g}", claimed=res.status), False

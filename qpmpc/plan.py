@@ -62,6 +62,10 @@ class SolveResult:
     objective: float = float("nan")
     solve_ms: float = 0.0
     message: str = ""
+    #: the backend's own status when the controller's re-check replaced it (NON_FINITE or
+    #: CONSTRAINT_VIOLATION of an iterate the backend called SOLVED, or one stopped by its
+    #: budget); None when the status is the backend's
+    claimed: SolveStatus | None = None
 
 
 @dataclass(frozen=True)

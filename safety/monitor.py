@@ -30,7 +30,9 @@ Each :meth:`Monitor.check` runs, in order of severity (the first failing one is 
 ``residual``           the model residual exceeded its threshold ``RESIDUAL_CONSECUTIVE``
                        steps in a row
 ``qp_invalid``         the QP's answer was unusable: non-finite, violating its hard rows,
-                       infeasible, or the backend failed (at once, no streak needed)
+                       infeasible, or the backend failed (at once, no streak needed). An
+                       iterate stopped by its budget that fails the controller's re-check is
+                       a slow solve (``SolveResult.claimed``): counted for ``qp_failures``
 ``qp_failures``        ``MAX_CONSECUTIVE_QP_FAILURES`` consecutive unsolved QPs
 ``deadline``           ``MAX_CONSECUTIVE_DEADLINE_MISSES`` consecutive steps over
                        ``DEADLINE_FACTOR`` periods
@@ -863,9 +865,18 @@ class Monitor:
             fig["qp_failures_run"] = self._qp_fail
             # a solver that returns garbage (non-finite, violating its own hard rows, infeasible,
             # or failing outright) is not a slow solver: hold now rather than after a streak
-            if getattr(status, "value", None) in _INVALID_QP:
+            claimed = getattr(getattr(getattr(info, "result", None), "claimed", None), "value", None)
+            if getattr(status, "value", None) in _INVALID_QP and not (
+                    status.value == "constraint_violation" and claimed in _BUDGET_QP):
                 fig["qp_status"] = status.value
                 reasons.append("qp_invalid")
+            elif claimed in _BUDGET_QP:
+                # a solve stopped by its budget whose iterate failed the controller's re-check:
+                # slow, not garbage (the shifted previous plan is flown); it counts in the streak.
+                # Judged invalid at once, it latched census rows 598 and 1966 one to four seconds
+                # after an onset the controller was flying through (2000 iterations, 0.02-0.035
+                # primal residual), and the fallback's stop from 0.26 m/s left the tube by 1.69 m
+                fig["qp_status"] = f"{status.value} ({claimed})"
             # every plan that is flown is judged: solved, and also one stopped by its budget
             # (max_iter, time_limit, solved_inaccurate) that passed the controller's re-check; a
             # step that fell back on the previous plan flies a plan judged when it was new
@@ -997,6 +1008,9 @@ _ORDER = ["non_finite_state", "invalid_attitude", "non_finite_input", "input_out
 #: QP outcomes that mean the solver's answer is unusable (qpmpc.plan.SolveStatus values), as opposed
 #: to a solve stopped by its budget (max_iter, time_limit, solved_inaccurate), which only counts
 _INVALID_QP = frozenset({"non_finite", "constraint_violation", "error", "primal_infeasible", "dual_infeasible"})
+#: the budget statuses: a ``constraint_violation`` the controller's re-check made of one of these
+#: (``SolveResult.claimed``) is a slow solve, counted in the streak, not an invalid answer
+_BUDGET_QP = frozenset({"max_iter", "time_limit", "solved_inaccurate"})
 
 
 def propellant_reserve_kg(vehicle: Vehicle, healthy, stuck_on, speed: float) -> float:

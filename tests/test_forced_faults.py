@@ -8,6 +8,7 @@ import pytest
 from qpmpc.dynamics import Dynamics, RigidBodyModel, make_state
 from qpmpc.mpc import LingerMPC, MPCSettings
 from qpmpc.plan import SolveResult, SolveStatus
+from safety import margins
 from safety.monitor import Monitor
 
 
@@ -65,6 +66,27 @@ def test_bad_qp_results_hold_within_one_period(loop, fault):
         out, verdict, u = one_step(ctrl, mon, x, t + 0.1 * (k + 1), u)
         assert_held_safely(mon, u, ctrl.f_max)
     assert np.linalg.norm(x[7:10]) < 0.05
+
+
+def test_a_budget_stopped_iterate_the_recheck_refuses_counts_as_a_failure_not_an_invalid_answer(loop):
+    """Census rows 598 and 1966: 2000 OSQP iterations, the iterate refused by the re-check
+    (CONSTRAINT_VIOLATION, claimed MAX_ITER) one to four seconds after an onset; judged invalid, it
+    latched at once. It is a slow solve: the shifted plan is flown, and only a streak latches."""
+    ctrl, mon, plant, x = loop
+    x, t, u_prev = fly_nominal(ctrl, mon, plant, x, 30)
+    n = ctrl.n_var
+    real = ctrl.backend.solve
+    ctrl.backend.solve = lambda: (np.ones(n), np.zeros(ctrl.n_con), SolveResult(SolveStatus.MAX_ITER, 2000, 0.03, 0.0, 0.0, 50.0, "forced"))
+    for k in range(margins.MAX_CONSECUTIVE_QP_FAILURES - 1):
+        out, verdict, u = one_step(ctrl, mon, x, t, u_prev)
+        assert out.info.result.status is SolveStatus.CONSTRAINT_VIOLATION and out.info.result.claimed is SolveStatus.MAX_ITER
+        assert verdict.ok and not mon.latched and out.info.used_previous_plan
+        x = plant.step(x, u)
+        t, u_prev = t + 0.1, u
+    out, verdict, u = one_step(ctrl, mon, x, t, u_prev)
+    assert not verdict.ok and verdict.reason == "qp_failures"
+    assert_held_safely(mon, u, ctrl.f_max)
+    ctrl.backend.solve = real
 
 
 def test_nan_state_holds_within_one_period(loop):

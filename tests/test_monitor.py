@@ -147,6 +147,21 @@ def test_consecutive_qp_failures_slack_and_deadline(vehicle, station):
         assert mon.check(2.0 + k * DT, far, None, failed, None).ok
     assert mon.check(3.0, far, None, failed, None).reason == "qp_failures"
 
+    # an iterate stopped by its budget that the controller's re-check refused is a slow solve:
+    # counted in the streak, never an invalid answer at once; a SOLVED claim refused is invalid
+    for claimed in (SolveStatus.MAX_ITER, SolveStatus.TIME_LIMIT, SolveStatus.SOLVED_INACCURATE):
+        slow = StepInfo(SolveResult(SolveStatus.CONSTRAINT_VIOLATION, 2000, claimed=claimed), used_previous_plan=True, total_ms=5.0)
+        mon = Monitor(station, vehicle, DT)
+        for k in range(margins.MAX_CONSECUTIVE_QP_FAILURES - 1):
+            v = mon.check(k * DT, far, None, slow, None)
+            assert v.ok and v.figures["qp_status"] == f"constraint_violation ({claimed.value})"
+        assert mon.check(1.0, far, None, slow, None).reason == "qp_failures"
+    for claimed in (SolveStatus.SOLVED, None):
+        bad = StepInfo(SolveResult(SolveStatus.CONSTRAINT_VIOLATION, 20, claimed=claimed), used_previous_plan=True, total_ms=5.0)
+        assert Monitor(station, vehicle, DT).check(0.0, far, None, bad, None).reason == "qp_invalid"
+    nonfinite = StepInfo(SolveResult(SolveStatus.NON_FINITE, 2000, claimed=SolveStatus.MAX_ITER), used_previous_plan=True, total_ms=5.0)
+    assert Monitor(station, vehicle, DT).check(0.0, far, None, nonfinite, None).reason == "qp_invalid"
+
     mon = Monitor(station, vehicle, DT)
     assert mon.check(0.0, far, None, _solved(keep_out=0.5 * margins.SLACK_TOL), None).ok
     assert mon.check(0.1, far, None, _solved(keep_out=2 * margins.SLACK_TOL), None).reason == "slack_keep_out"

@@ -311,6 +311,9 @@ def test_bad_solver_results_fall_back_to_the_shifted_plan(running, kind):
     before = ctrl.qp_failures
     out = ctrl.step(x, t)
     assert_safe_fallback(ctrl, out, before, expected)
+    # the backend's own claim is kept when the re-check replaced it (the monitor tells a slow
+    # solve from garbage by it)
+    assert out.info.result.claimed is (claimed if expected is not claimed else None)
     # the shifted previous plan: its first command is the previous plan's second one
     np.testing.assert_allclose(out.u, np.clip(prev.plan.inputs[1], 0, ctrl.f_max), atol=1e-12)
     np.testing.assert_allclose(out.plan.states[:-1], prev.plan.states[1:], atol=1e-12)
