@@ -103,7 +103,7 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
     # figures: the run folder's own, else drawn into out/figures/<label>/
     flight_text = {}
     for f in inputs.flights:
-        mf = display_path(f.mission_file) if f.mission_file else None
+        mf = str(f.mission_file) if f.mission_file else None  # as recorded (see recorded_path)
         cmd, rec = run_command(f, mf)
         flight_text[f.label] = FlightText(F.flight_events(f.run) if f.run is not None else [], cmd, rec)
     if figures:
@@ -113,7 +113,7 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
     camps = []
     for c in inputs.campaigns:
         groups = campaign_groups(c) if c.rows else stated_without_rows(c)
-        cmf = display_path(c.setup["mission"]) if isinstance(c.setup.get("mission"), str) else (display_path(default) if default else None)
+        cmf = str(c.setup["mission"]) if isinstance(c.setup.get("mission"), str) else (display_path(default) if default else None)
         worst = [(r, *reproduce_command(r, cmf)) for r in worst_flights(c)]
         camps.append(CampaignSection(c.label, [e for e in (c.csv_evidence, c.json_evidence) if e], groups, worst,
                                      _campaign_command(c, default), bool(c.rows)))
@@ -171,7 +171,10 @@ def _campaign_command(c, default) -> str:
     st = c.setup
     seed = st.get("seed", r.get("seed") if c.rows else next((e.get("seed") for e in c.summary if "seed" in e), None))
     n = st.get("runs") or (len({r.get("flight") for r in c.rows}) if c.rows else next((e.get("runs") for e in c.summary), None))
-    mission = display_path(st["mission"]) if isinstance(st.get("mission"), str) else (display_path(default) if default else "MISSION.yaml")
+    # a recorded path is shown as recorded: made relative to the working folder it would read
+    # differently from one checkout to another (a table flown in /work/main showed
+    # "missions/gateway.yaml" there and "/work/main/missions/gateway.yaml" in a clone)
+    mission = str(st["mission"]) if isinstance(st.get("mission"), str) else (display_path(default) if default else "MISSION.yaml")
     parts = ["qpmpc", "campaign", mission, "--runs", str(n)]
     if seed is not None:
         parts += ["--seed", str(seed)]
