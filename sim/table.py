@@ -36,11 +36,18 @@ CASES = {
 }
 
 
+#: the paper's reference route as the package ships it: a byte copy of the checkout's
+#: ``missions/gateway.yaml`` (tests/test_table.py keeps them equal). Looked up beside the package
+#: it was not there in a plain (non-editable) install, and ``qpmpc table`` then showed no paper
+#: figures at all, silently
+REFERENCE_ROUTE = Path(__file__).resolve().parent / "data" / "reference-route.yaml"
+
+
 def default_mission_path() -> Path:
     here = Path.cwd() / "missions" / "gateway.yaml"
     if here.exists():
         return here
-    return Path(__file__).resolve().parent.parent / "missions" / "gateway.yaml"
+    return REFERENCE_ROUTE
 
 
 def _fingerprint(mission) -> tuple:
@@ -64,11 +71,8 @@ def is_reference_route(mission) -> bool:
     are the paper's figures shown beside ours."""
     from .files import load_mission
 
-    ref = Path(__file__).resolve().parent.parent / "missions" / "gateway.yaml"
-    if not ref.exists():
-        return False
     try:
-        return _fingerprint(load_mission(ref)) == _fingerprint(mission)
+        return _fingerprint(load_mission(REFERENCE_ROUTE)) == _fingerprint(mission)
     except Exception:  # noqa: BLE001 - a comparison that cannot be made is not a match
         return False
 

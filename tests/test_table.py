@@ -116,3 +116,15 @@ def test_each_case_writes_a_run_folder_the_report_reads(tmp_path, monkeypatch):
     inp = load_inputs([out])
     assert len(inp.flights) == 1 and inp.flights[0].run is not None
     assert inp.flights[0].source == "table" and inp.flights[0].case == "flyby-nominal+monitor"
+
+
+def test_the_packaged_reference_route_is_the_missions_file_and_ships_with_the_package():
+    """``qpmpc table`` judges "the paper's route" against the copy in sim/data (it looked beside the
+    package before, where a plain pip install has no missions/ folder: no paper figures, silently)."""
+    import tomllib
+
+    root = Path(__file__).resolve().parents[1]
+    assert table.REFERENCE_ROUTE.read_bytes() == (root / "missions" / "gateway.yaml").read_bytes()
+    assert table.REFERENCE_ROUTE.parent == Path(table.__file__).resolve().parent / "data"
+    data = tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["package-data"]["sim"]
+    assert "data/*.yaml" in data
