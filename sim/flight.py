@@ -237,88 +237,93 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
     triggers = []  # (t, reason) of every latch
     resumes = []  # t of every resume
     k = 0
-    while k <= n_steps or (settle > 0.0 and monitor is not None and monitor.latched
-                           and k <= int(math.ceil((max_time + settle) / dt - 1e-9))):
-        k += 1
-        t = plant.t
-        x = plant.state()
-        xm = nav.measure(x)  # what the controller and the monitor see (x itself without navigation error)
-        if not told and t >= cfg.fail_at - 1e-9:
-            health = np.ones(n, dtype=bool)
-            health[list(cfg.fail)] = False
-            controller.set_health(health)
-            told = True
-        resumed = supervisor is not None and monitor.latched and supervisor.begin_step(t, xm, u_prev)
-        if resumed:
-            resumes.append(float(t))
-            cert = supervisor.certificates[-1]
-            rest = cert.figures.get("route_time_s")
-            if cfg.max_time is None and rest is not None and math.isfinite(rest):
-                max_time = max(max_time, t + 2.0 * rest + 60.0)
-                n_steps = int(math.ceil(max_time / dt - 1e-9))
-                progress.total = max_time
-        latched = monitor is not None and monitor.latched
-        state_label = "hold" if latched else "nominal"
-        qp_status = ""
-        ms = float("nan")
-        if not latched:
-            tic = time.perf_counter()
-            out = _step_holding_sigint(controller, xm, t)  # an interrupt raises KeyboardInterrupt: let it out
-            ms = 1e3 * (time.perf_counter() - tic)
-            step_ms.append(ms)
-            u, plan, info = out.u, out.plan, out.info
-            qp_status = info.result.status.value
-            if _interrupted(info):  # a solver that caught the SIGINT itself: still an interrupt
-                raise KeyboardInterrupt
-            if info.used_previous_plan:
-                state_label = "degraded"
-        if monitor is not None:
-            verdict = monitor.check(t, xm, None if latched else plan, None if latched else info, u_prev)
-            if monitor.latched:
-                if not latched:
-                    trig = trig or (t, verdict)  # the summary's trigger is the first
-                    triggers.append((float(t), verdict.reason))
-                if supervisor is not None:
-                    u = supervisor.command(t, xm, u_prev, stepped=not latched)
-                    state_label = supervisor.label
+    sigint = _SigintBetweenSteps()
+    try:
+        while k <= n_steps or (settle > 0.0 and monitor is not None and monitor.latched
+                               and k <= int(math.ceil((max_time + settle) / dt - 1e-9))):
+            k += 1
+            sigint.deliver()  # a Ctrl-C during the step is raised here, between steps (see there)
+            t = plant.t
+            x = plant.state()
+            xm = nav.measure(x)  # what the controller and the monitor see (x itself without navigation error)
+            if not told and t >= cfg.fail_at - 1e-9:
+                health = np.ones(n, dtype=bool)
+                health[list(cfg.fail)] = False
+                controller.set_health(health)
+                told = True
+            resumed = supervisor is not None and monitor.latched and supervisor.begin_step(t, xm, u_prev)
+            if resumed:
+                resumes.append(float(t))
+                cert = supervisor.certificates[-1]
+                rest = cert.figures.get("route_time_s")
+                if cfg.max_time is None and rest is not None and math.isfinite(rest):
+                    max_time = max(max_time, t + 2.0 * rest + 60.0)
+                    n_steps = int(math.ceil(max_time / dt - 1e-9))
+                    progress.total = max_time
+            latched = monitor is not None and monitor.latched
+            state_label = "hold" if latched else "nominal"
+            qp_status = ""
+            ms = float("nan")
+            if not latched:
+                tic = time.perf_counter()
+                out = _step_holding_sigint(controller, xm, t)  # an interrupt raises KeyboardInterrupt: let it out
+                ms = 1e3 * (time.perf_counter() - tic)
+                step_ms.append(ms)
+                u, plan, info = out.u, out.plan, out.info
+                qp_status = info.result.status.value
+                if _interrupted(info):  # a solver that caught the SIGINT itself: still an interrupt
+                    raise KeyboardInterrupt
+                if info.used_previous_plan:
+                    state_label = "degraded"
+            if monitor is not None:
+                verdict = monitor.check(t, xm, None if latched else plan, None if latched else info, u_prev)
+                if monitor.latched:
+                    if not latched:
+                        trig = trig or (t, verdict)  # the summary's trigger is the first
+                        triggers.append((float(t), verdict.reason))
+                    if supervisor is not None:
+                        u = supervisor.command(t, xm, u_prev, stepped=not latched)
+                        state_label = supervisor.label
+                    else:
+                        u = monitor.command(xm)
+                        state_label = monitor.state
+                elif resumed:
+                    state_label = "resume"
+            u = np.asarray(u, dtype=float)
+            # the log row: state at t, the thrust applied over [t, t + dt)
+            plant.apply(u)
+            plant.advance()
+            applied = plant.mean_forces
+            sent = plant.command  # what the vehicle's computer sent (after sanitizing), not what a faulty thruster gave
+            pos = x[None, 0:3]
+            clr = float(metrics.sphere_clearance(mission, pos)[0])
+            lat = float(metrics.polyline_distance(P, radii, pos)[0][0])
+            rows.append([t, *x.tolist(), *applied.tolist(), clr, lat, state_label, qp_status, ms if cfg.timing else 0.0])
+            times.append(t)
+            states.append(x)
+            u_prev = sent
+            progress.update(t, state_label)
+            # completion and end conditions
+            while summ_pass < len(P) and np.linalg.norm(x[0:3] - P[summ_pass]) <= min(0.25, radii[summ_pass]):
+                summ_pass += 1
+            speed = float(np.linalg.norm(x[7:10]))
+            latched = monitor is not None and monitor.latched
+            if completed_at is None and not latched and summ_pass == len(P) and speed < 0.01 and \
+                    np.linalg.norm(x[0:3] - P[-1]) <= 0.1:
+                completed_at = t
+            # linger mode keeps holding the last point for its t_l (the hold is part of the mission); a
+            # latched flight is not complete: it runs on until the fallback holds it (or max_time)
+            if completed_at is not None and not latched and (mission.mode is not Mode.LINGER or t >= controller.schedule.t_end):
+                break
+            if latched and (supervisor is None or supervisor.final):
+                if speed < 0.01 and monitor.state == "hold":
+                    held_since = t if held_since is None else held_since
+                    if t - held_since >= HOLD_END_S:
+                        break
                 else:
-                    u = monitor.command(xm)
-                    state_label = monitor.state
-            elif resumed:
-                state_label = "resume"
-        u = np.asarray(u, dtype=float)
-        # the log row: state at t, the thrust applied over [t, t + dt)
-        plant.apply(u)
-        plant.advance()
-        applied = plant.mean_forces
-        sent = plant.command  # what the vehicle's computer sent (after sanitizing), not what a faulty thruster gave
-        pos = x[None, 0:3]
-        clr = float(metrics.sphere_clearance(mission, pos)[0])
-        lat = float(metrics.polyline_distance(P, radii, pos)[0][0])
-        rows.append([t, *x.tolist(), *applied.tolist(), clr, lat, state_label, qp_status, ms if cfg.timing else 0.0])
-        times.append(t)
-        states.append(x)
-        u_prev = sent
-        progress.update(t, state_label)
-        # completion and end conditions
-        while summ_pass < len(P) and np.linalg.norm(x[0:3] - P[summ_pass]) <= min(0.25, radii[summ_pass]):
-            summ_pass += 1
-        speed = float(np.linalg.norm(x[7:10]))
-        latched = monitor is not None and monitor.latched
-        if completed_at is None and not latched and summ_pass == len(P) and speed < 0.01 and \
-                np.linalg.norm(x[0:3] - P[-1]) <= 0.1:
-            completed_at = t
-        # linger mode keeps holding the last point for its t_l (the hold is part of the mission); a
-        # latched flight is not complete: it runs on until the fallback holds it (or max_time)
-        if completed_at is not None and not latched and (mission.mode is not Mode.LINGER or t >= controller.schedule.t_end):
-            break
-        if latched and (supervisor is None or supervisor.final):
-            if speed < 0.01 and monitor.state == "hold":
-                held_since = t if held_since is None else held_since
-                if t - held_since >= HOLD_END_S:
-                    break
-            else:
-                held_since = None
+                    held_since = None
+    finally:
+        sigint.restore()
     progress.close()
     times = np.array(times)
     states = np.array(states)
@@ -415,6 +420,34 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
     if not cfg.timing:
         events = _untimed(events)
     return FlightResult(summary, cols, rows, events)
+
+
+class _SigintBetweenSteps:
+    """SIGINT held back (blocked) through every flight step and delivered between steps.
+
+    A Ctrl-C that arrives while C code calls back into Python is lost: the FCL broadphase's
+    callback (``safety.world``, from the monitor's clearance check) raised the
+    ``KeyboardInterrupt`` inside python-fcl, which printed it and went on, and the flight ran to
+    its end and exited 0 (``tests/test_cli_run.py``, the interrupt 5 s into a run). Blocked, the
+    signal stays pending; :meth:`deliver` unblocks it once per step, at the top of the loop, where
+    Python's handler raises ``KeyboardInterrupt`` in plain Python code. :meth:`restore` puts the
+    thread's mask back (also when the flight raises).
+    """
+
+    def __init__(self):
+        self.old = None
+        if hasattr(signal, "pthread_sigmask"):
+            self.old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def deliver(self) -> None:
+        if self.old is not None and signal.SIGINT not in self.old:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self.old)  # a pending Ctrl-C is delivered now
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+
+    def restore(self) -> None:
+        if self.old is not None:
+            signal.pthread_sigmask(signal.SIG_SETMASK, self.old)
+            self.old = None
 
 
 def _step_holding_sigint(controller, x, t):

@@ -276,6 +276,31 @@ def test_sigint_at_any_moment_exits_130_and_leaves_no_finished_flight(tmp_path, 
     assert [p.name for p in tmp_path.iterdir() if p.name.startswith(".")] == []
 
 
+def test_a_ctrl_c_inside_the_monitors_fcl_callback_still_stops_the_run(tmp_path):
+    """A SIGINT that arrives while python-fcl calls back into Python (the monitor's clearance
+    query) raised KeyboardInterrupt inside the callback, where fcl printed and dropped it: the
+    flight ran on to its end and exited 0 (the fresh-clone run of test_sigint_at_any_moment, 5 s).
+    The signal is now held through each step and raised between steps: exit 130, nothing written."""
+    out = tmp_path / "out"
+    code = (
+        "import os, signal, sys\n"
+        "import safety.world as W\n"
+        "orig = W.FclWorld._pair\n"
+        "calls = [0]\n"
+        "def pair(self, a, b):\n"
+        "    calls[0] += 1\n"
+        "    if calls[0] == 200:\n"
+        "        os.kill(os.getpid(), signal.SIGINT)\n"
+        "    return orig(self, a, b)\n"
+        "W.FclWorld._pair = pair\n"
+        "from sim.cli import main\n"
+        f"sys.exit(main(['run', {str(MISSION)!r}, '--max-time', '20', '--no-figures', '--out', {str(out)!r}]))\n")
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 130, (p.returncode, p.stdout[-500:], p.stderr[-2000:])
+    assert "results in" not in p.stdout and "interrupted" in p.stderr
+    assert not out.exists()
+
+
 def test_plant_divergence_exits_1_saying_so(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)  # MuJoCo logs its warning to MUJOCO_LOG.TXT in the working folder
     from sim.plant import Plant
