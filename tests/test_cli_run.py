@@ -295,7 +295,8 @@ def test_a_ctrl_c_inside_the_monitors_fcl_callback_still_stops_the_run(tmp_path)
         "W.FclWorld._pair = pair\n"
         "from sim.cli import main\n"
         f"sys.exit(main(['run', {str(MISSION)!r}, '--max-time', '20', '--no-figures', '--out', {str(out)!r}]))\n")
-    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300)
+    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=300,
+                       preexec_fn=sigint_as_terminal)
     assert p.returncode == 130, (p.returncode, p.stdout[-500:], p.stderr[-2000:])
     assert "results in" not in p.stdout and "interrupted" in p.stderr
     assert not out.exists()
