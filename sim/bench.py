@@ -30,7 +30,6 @@ import math
 import os
 import platform
 import sys
-import tempfile
 import time
 from pathlib import Path
 
@@ -49,23 +48,10 @@ RATE_HZ = 10.0
 CORRIDOR_CONFIG = "corridor-8-keepouts"
 CORRIDOR_HORIZON = 20
 
-#: The reference mission (missions/gateway.yaml), used only when that file cannot be found
-#: (e.g. an installed package run outside the repository). Station and vehicle are built-ins.
-_REFERENCE_MISSION_YAML = """\
-name: gateway-inspection
-station: gateway
-vehicle: default
-mode: linger
-limits: {v_max: 0.3, w_max: 0.15}
-inspection_points:
-  - {t: 0.0, t_l: 0.0, r: [0.5, -4.3, 7.4], q: [0.0, 0.0, 0.707106781, 0.707106781], r_in: 1.0}
-  - {t: 43.0, t_l: 3.0, r: [-1.0, -3.05, -1.85], q: [0.190388086, -0.190388086, 0.680993669, 0.680993669], r_in: 1.0}
-  - {t: 75.0, t_l: 3.0, r: [-6.55, -1.6, -3.15], q: [0.369842718, -0.369842718, 0.602674343, 0.602674343], r_in: 1.0}
-  - {t: 128.0, t_l: 3.0, r: [4.4, 0.0, -4.2], q: [0.707106781, 0.0, 0.707106781, 0.0], r_in: 1.0}
-  - {t: 162.0, t_l: 3.0, r: [10.0, -2.97, -2.97], q: [0.270598050, -0.270598050, 0.653281482, 0.653281482], r_in: 1.0}
-  - {t: 187.0, t_l: 3.0, r: [7.25, -4.2, 0.0], q: [0.0, 0.0, 0.707106781, 0.707106781], r_in: 1.0}
-  - {t: 212.0, t_l: 3.0, r: [4.6, -2.97, 2.97], q: [-0.270598050, 0.270598050, 0.653281482, 0.653281482], r_in: 1.0}
-"""
+#: The reference mission when missions/gateway.yaml cannot be found (an installed package run
+#: outside the repository): the copy the package ships (sim/data/reference-route.yaml, kept equal
+#: to missions/gateway.yaml by tests/test_table.py; it was an inline copy of the route here)
+REFERENCE_ROUTE = Path(__file__).resolve().parent / "data" / "reference-route.yaml"
 
 CONTRACT_KEYS = ("horizon", "solver", "n_keepouts", "step_ms_p50", "step_ms_p99", "solve_ms_p50", "steps")
 
@@ -94,12 +80,7 @@ def load_bench_mission(arg: str | None) -> tuple[Mission, str]:
     from .files import load_mission
 
     path, label = resolve_mission_path(arg)
-    if path is not None:
-        return load_mission(path), label
-    with tempfile.TemporaryDirectory() as d:
-        p = Path(d) / "gateway-inspection.yaml"
-        p.write_text(_REFERENCE_MISSION_YAML)
-        return load_mission(p), label
+    return load_mission(path if path is not None else REFERENCE_ROUTE), label
 
 
 def corridor_mission(vehicle, *, length: float = 12.0, ring_spacing: float = 3.0, ring_radius: float = 1.7,

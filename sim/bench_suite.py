@@ -44,6 +44,7 @@ from qpmpc import Mission, Mode
 from qpmpc.settings import SOLVERS
 
 from .bench import (
+    DEFAULT_MISSION,
     RATE_HZ,
     REPO,
     corridor_mission,
@@ -105,7 +106,10 @@ def class_mission(fc: FlightClass) -> Mission:
         if fc.mission == "corridor-binding":
             m = binding_corridor_mission(m)
     else:
-        m, _ = load_bench_mission(str(REPO / fc.mission))
+        # the working folder's missions/ first, then the checkout beside the package (as
+        # `qpmpc bench --mission`); the reference route falls back to the packaged copy. It read
+        # REPO / mission only, which a plain pip install does not have: the suite stopped at once
+        m, _ = load_bench_mission(None if fc.mission == DEFAULT_MISSION else fc.mission)
     return m if m.mode.value == fc.mode else m.with_mode(fc.mode)
 
 

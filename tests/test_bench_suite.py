@@ -279,3 +279,28 @@ def test_suite_flights_with_the_piqp_backend(tmp_path):
     assert len(man["problems"]) == 2 and all(p["replay_iterations_match"] for p in man["problems"])
     (clar,) = [r for r in json.loads((out / "solvers.json").read_text()) if r["class"] == "all"]
     assert clar["success_rate"] == 1.0
+
+
+def test_the_suites_missions_are_found_from_the_working_folder_without_the_package_checkout(tmp_path, monkeypatch):
+    """A plain pip install has no missions/ beside the package: `qpmpc bench --suite`, run in a
+    checkout, stopped at once ("site-packages/missions/gateway.yaml: no such file"). The classes'
+    missions are looked up in the working folder first, and the reference route falls back to
+    the packaged copy."""
+    import shutil
+    from pathlib import Path
+
+    from sim.files import load_mission
+
+    root = Path(__file__).resolve().parents[1]
+    (tmp_path / "missions").mkdir()
+    for name in ("outpost.yaml", "outpost-station.yaml"):
+        shutil.copy(root / "missions" / name, tmp_path / "missions" / name)
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setattr(bench, "REPO", tmp_path / "nowhere")  # as in site-packages: no checkout beside it
+    monkeypatch.setattr(bs, "REPO", tmp_path / "nowhere")
+    by_name = {fc.name: fc for fc in bs.CLASSES}
+    outpost = bs.class_mission(by_name["outpost-linger"])
+    assert outpost.name == load_mission(root / "missions" / "outpost.yaml").name
+    ref = bs.class_mission(by_name["flyby-4-off"])  # no missions/gateway.yaml here: the packaged route
+    np.testing.assert_array_equal(ref.positions, load_mission(root / "missions" / "gateway.yaml").positions)
+    assert ref.mode.value == "flyby"
