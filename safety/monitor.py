@@ -269,10 +269,7 @@ class FaultIsolator:
         exceeded = ratio > 1.0
         suspects: dict = {}
         if exceeded:
-            q = x_prev[3:7] / np.linalg.norm(x_prev[3:7])
-            R = quat_to_rot(q)
-            G = np.vstack([dt * (R @ self.MF_m) / thr_v, dt * self.Ja / thr_w])  # (6, n)
-            y = np.concatenate([e[6:9] / thr_v, e[9:12] / thr_w])
+            G, y = self._normalized(x_prev, e, dt, thr_v, thr_w)
             if not self._run:
                 self._run_onset = True
             self._run.append((y, G * (-u_prev), G * (self.f_max - u_prev)))
@@ -290,12 +287,16 @@ class FaultIsolator:
             self._contra.clear()
         return Residual(e, ratio, exceeded, len(self._run), suspects, refuted)
 
+    def _normalized(self, x_prev, e, dt, thr_v, thr_w) -> tuple[np.ndarray, np.ndarray]:
+        """``(G, y)``: the per-thruster velocity and rate signatures ``(6, n)`` of one newton over
+        the step and the step's residual ``(6,)``, both in threshold units."""
+        R = quat_to_rot(x_prev[3:7] / np.linalg.norm(x_prev[3:7]))
+        G = np.vstack([dt * (R @ self.MF_m) / thr_v, dt * self.Ja / thr_w])
+        return G, np.concatenate([e[6:9] / thr_v, e[9:12] / thr_w])
+
     def _refute(self, x_prev, u_prev, e, dt, thr_v, thr_w, prior) -> tuple:
         """The held hypothesis on a step the nominal model explains (see :meth:`update`)."""
-        q = x_prev[3:7] / np.linalg.norm(x_prev[3:7])
-        R = quat_to_rot(q)
-        G = np.vstack([dt * (R @ self.MF_m) / thr_v, dt * self.Ja / thr_w])  # (6, n)
-        y = np.concatenate([e[6:9] / thr_v, e[9:12] / thr_w])
+        G, y = self._normalized(x_prev, e, dt, thr_v, thr_w)
         n = self.vehicle.n_thrusters
         total = np.zeros(6)
         big = set()

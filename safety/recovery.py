@@ -259,8 +259,8 @@ class RecoverySupervisor:
     def _latched(self, t: float) -> None:
         self.state = "hold"
         self._pending = None
-        self._doubted: set[int] = set()
-        self._note_doubts()
+        self._doubted.clear()
+        self._note_doubts()  # the beliefs at the latch, before this step's observe can change them
         trig = self.monitor.trigger
         self._event(t, "recovery_hold", "hold", {"trigger": None if trig is None else trig.reason,
                                                   "resumes_so_far": len(self.resumes)})

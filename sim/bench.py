@@ -48,11 +48,6 @@ RATE_HZ = 10.0
 CORRIDOR_CONFIG = "corridor-8-keepouts"
 CORRIDOR_HORIZON = 20
 
-#: The reference mission when missions/gateway.yaml cannot be found (an installed package run
-#: outside the repository): the copy the package ships (sim/data/reference-route.yaml, kept equal
-#: to missions/gateway.yaml by tests/test_table.py; it was an inline copy of the route here)
-REFERENCE_ROUTE = Path(__file__).resolve().parent / "data" / "reference-route.yaml"
-
 CONTRACT_KEYS = ("horizon", "solver", "n_keepouts", "step_ms_p50", "step_ms_p99", "solve_ms_p50", "steps")
 
 
@@ -78,6 +73,7 @@ def resolve_mission_path(arg: str | None) -> tuple[Path | None, str]:
 def load_bench_mission(arg: str | None) -> tuple[Mission, str]:
     """The mission (``sim.files.load_mission``) and a label; raises ``sim.files.InputError``."""
     from .files import load_mission
+    from .table import REFERENCE_ROUTE  # when missions/gateway.yaml is nowhere: the packaged copy
 
     path, label = resolve_mission_path(arg)
     return load_mission(path if path is not None else REFERENCE_ROUTE), label

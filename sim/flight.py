@@ -266,7 +266,7 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
             ms = float("nan")
             if not latched:
                 tic = time.perf_counter()
-                out = _step_holding_sigint(controller, xm, t)  # an interrupt raises KeyboardInterrupt: let it out
+                out = controller.step(xm, t)  # SIGINT held (sigint): raised at the next step's top
                 ms = 1e3 * (time.perf_counter() - tic)
                 step_ms.append(ms)
                 u, plan, info = out.u, out.plan, out.info
@@ -425,7 +425,10 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
 class _SigintBetweenSteps:
     """SIGINT held back (blocked) through every flight step and delivered between steps.
 
-    A Ctrl-C that arrives while C code calls back into Python is lost: the FCL broadphase's
+    OSQP installs its own SIGINT handler while it solves: a Ctrl-C then either ends the solve as
+    "interrupted" (which a controller could take for a solver fault) or, when the solve ends
+    before OSQP looks at its flag, is lost altogether. And a Ctrl-C that arrives while C code
+    calls back into Python is lost too: the FCL broadphase's
     callback (``safety.world``, from the monitor's clearance check) raised the
     ``KeyboardInterrupt`` inside python-fcl, which printed it and went on, and the flight ran to
     its end and exited 0 (``tests/test_cli_run.py``, the interrupt 5 s into a run). Blocked, the
@@ -448,24 +451,6 @@ class _SigintBetweenSteps:
         if self.old is not None:
             signal.pthread_sigmask(signal.SIG_SETMASK, self.old)
             self.old = None
-
-
-def _step_holding_sigint(controller, x, t):
-    """``controller.step(x, t)`` with SIGINT held back (blocked) until the step returns.
-
-    OSQP installs its own SIGINT handler while it solves: a Ctrl-C then either ends the solve as
-    "interrupted" (which a controller could take for a solver fault) or, when the solve ends
-    before OSQP looks at its flag, is lost altogether. Blocked, the signal stays pending whatever
-    handler is installed, and is delivered to Python's own handler the moment the step returns,
-    which raises ``KeyboardInterrupt`` there: every Ctrl-C stops the run, none becomes a fault.
-    """
-    if not hasattr(signal, "pthread_sigmask"):
-        return controller.step(x, t)
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
-    try:
-        return controller.step(x, t)
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 def mission_warnings(mission: Mission) -> list[str]:

@@ -103,7 +103,7 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
     # figures: the run folder's own, else drawn into out/figures/<label>/
     flight_text = {}
     for f in inputs.flights:
-        mf = str(f.mission_file) if f.mission_file else None  # as recorded (see recorded_path)
+        mf = str(f.mission_file) if f.mission_file else None  # as recorded (see _campaign_command)
         cmd, rec = run_command(f, mf)
         flight_text[f.label] = FlightText(F.flight_events(f.run) if f.run is not None else [], cmd, rec)
     if figures:
