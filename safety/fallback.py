@@ -54,7 +54,9 @@ about any axis, pointing the push direction and flown at the rate cap that
 aimed at the velocity they will leave; a turn that starts above ``COUPLED_REAIM_SPEED_MPS`` is
 re-aimed at the velocity every step while it stays above (never again once below), asking
 for braking force at the low weight there (below it, the force its couples give is mostly across
-the slow velocity and turns it with the body). With it about two principal axes only (e.g. 3, 8,
+the slow velocity and turns it with the body, so it is asked for only once the body faces the
+velocity: where the brake's torque-free fit gives at least ``COUPLED_SLOW_PUSH_FIT`` of its
+demand). With it about two principal axes only (e.g. 3, 8,
 9, 11 off), an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
 about the first axis, then one about the second, re-aimed at the velocity every step (its own
 spin-up moves it), each capped at ``FALLBACK_PAIR_MAX_RATE_RADPS`` and planned with the pushes
@@ -140,6 +142,9 @@ COUPLED_AIM_PASSES = 3  #: fixed-point passes aiming a coupled turn where its pu
 COUPLED_MISS_S = 10.0
 #: [m/s] above this a coupled turn's target follows the velocity and the turn asks for braking force
 COUPLED_REAIM_SPEED_MPS = 0.1
+#: under COUPLED_REAIM_SPEED_MPS a coupled turn asks for braking force only where the thrusters give
+#: at least this fraction of it without torque in the current attitude (the brake's own test)
+COUPLED_SLOW_PUSH_FIT = 0.5
 #: a coupled turn ends when the speed exceeds this factor of its speed at the start (of the larger
 #: of that and the speed its own planned pushes take it to, for a turn started under
 #: COUPLED_REAIM_SPEED_MPS: StopAndHold._begin_coupled), plus the slack
@@ -524,6 +529,16 @@ class StopAndHold:
                 # 0.1 m/s (benchmarks/fallback_stops.py, 13 of 20 states stopped; 20 of 20
                 # without that force below this speed, the same speed the turn stops re-aiming at)
                 F_turn = R.T @ (-m * min(cap.best[1], speed / self.dt) * (v / speed))
+            elif self._coupled and self._pair_free is None:
+                # Slow, but the body has turned a push against the velocity already: where the
+                # brake's own test passes (its torque-free fit gives at least half of its demand,
+                # so the force is along -v, not across it), ask for it as above. Without it the
+                # turn spent its last seconds slowing its rotation at the speed it had: census
+                # seed 2028, row 448 (2, 5, 8, 9 off), 3.3 s at 0.098 m/s with thrusters 0 and 1
+                # already facing the velocity, 0.10 m into a keep-out (0 with it); on
+                # benchmarks/fallback_stops.py the travel of the three sets with coupled turns
+                # about all three axes fell (median 0.80 / 0.81 / 0.98 -> 0.60 / 0.78 / 0.70 m).
+                F_turn = self._aligned_brake(R, v, speed, cap)
             # (not in an axis-pair turn: its few push directions are mostly across the velocity
             # while it turns, and that force turned the velocity with the body: campaign seed
             # 2027, row 394, 8, 9, 11 off, each turn took off only a third of the speed)
@@ -596,6 +611,18 @@ class StopAndHold:
         if cap.alpha <= 0 and float((self.M[3:] @ u + self._stuck_wrench[3:]) @ w) > 0:
             u = u0  # the attitude part would add rotational energy: give the force alone
         return u
+
+    def _aligned_brake(self, R: np.ndarray, v: np.ndarray, speed: float, cap) -> np.ndarray:
+        """The brake's body force demand against ``v`` when the thrusters give at least
+        ``COUPLED_SLOW_PUSH_FIT`` of it without torque in the current attitude (the brake's own
+        test), else zero."""
+        F_B = R.T @ (-self.vehicle.mass * min(cap.best[1], speed / self.dt) * (v / speed))
+        u0 = self.allocate(np.concatenate([F_B, np.zeros(3)]), force_first=False)
+        F_ok = self.M[:3] @ u0 + self._stuck_wrench[:3]
+        need = float(np.linalg.norm(F_B))
+        if need > 0.0 and float(F_ok @ F_B) >= COUPLED_SLOW_PUSH_FIT * need * need:
+            return F_B
+        return np.zeros(3)
 
     def _precess(self, R: np.ndarray, v: np.ndarray, w: np.ndarray, speed: float, cap,
                  decel: float) -> np.ndarray | None:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel
-from qpmpc.rotation import quat_error, quat_exp
+from qpmpc.rotation import quat_error, quat_exp, quat_to_rot
 from qpmpc.station import Body, Box, Ellipsoid, Station
 from qpmpc.vehicle import Thruster, Vehicle
 from safety import margins
@@ -286,12 +286,13 @@ def _fly_fallback(vehicle, failed, x0, seconds):
 
 def test_a_coupled_turn_ends_when_the_vehicle_has_come_to_rest(vehicle):
     # 0, 1, 8, 10 off (campaign seed 2027 row 1528's set): torque about all three axes, clean
-    # about z only, so the fallback turns with coupled thrusters. From the ninth of
+    # about z only, so the fallback turns with coupled thrusters. From the second of
     # benchmarks/fallback_stops.py's seed-11 states the turn's braking force brings the vehicle
     # to rest before the turn is done; turning on, its couples set the vehicle moving again.
     # (The second state was this case until the coupled turn chose its push, rate and aim from
-    # its own pushes, session 11: most states now come to rest by braking after the turn.)
-    x0 = _random_states(11, 20, 0.25, 0.02)[8]
+    # its own pushes, session 11; the ninth until a slow coupled turn facing the velocity asked
+    # for braking force, session 15, which brings the second one to rest in its turn again.)
+    x0 = _random_states(11, 20, 0.25, 0.02)[1]
     x, fb, turning_at_rest, hold_at = _fly_fallback(vehicle, (0, 1, 8, 10), x0, 60.0)
     assert fb.coupled_turns >= 1
     assert turning_at_rest == 0
@@ -314,6 +315,32 @@ def test_a_slow_coupled_turn_asks_for_no_braking_force(vehicle):
     assert fb.phase == "hold" and np.linalg.norm(x[7:10]) < 0.01
     assert hold_at is not None and hold_at < 45.0  # 33.6 s measured
     assert np.linalg.norm(x[0:3] - x0[0:3]) < 1.5
+
+
+def test_a_slow_coupled_turn_that_faces_the_velocity_brakes_on_the_way(vehicle):
+    # The other side of the test above: a slow coupled turn asks for no braking force while its
+    # force would be across the velocity, but once the body faces the velocity (the brake's
+    # own test: at least half of its demand torque-free) it does. Census seed 2028, row 448
+    # (2, 5, 8, 9 off) spent the last 3.3 s of such a turn at 0.098 m/s with thrusters 0 and 1
+    # already facing the velocity, and went 0.10 m into a keep-out. The seventh seed-11 state,
+    # 0, 1, 8, 10 off: travel 1.06 m when the turn only turned, 0.54 m now.
+    x0 = _random_states(11, 20, 0.25, 0.02)[6]
+    fb = StopAndHold(vehicle, DT, _mask(0, 1, 8, 10))
+    slow_turn = []  # per step: a coupled turn under the re-aim speed (and above the hold speed)
+
+    def observe(fb, x):
+        slow_turn.append(fb.phase == "turn" and fb._coupled and 0.01 <= np.linalg.norm(x[7:10]) < 0.1)
+
+    X, U = _fly(vehicle, fb, x0, 60.0, plant_failed=(0, 1, 8, 10), observe=observe)
+    assert fb.coupled_turns >= 1
+    # in the slow part of its turns, some steps pushed against the velocity (0.1 N or more)
+    M = np.array(vehicle.allocation)
+    against = [float(-(quat_to_rot(X[k][3:7]) @ (M[:3] @ U[k])) @ (X[k][7:10] / np.linalg.norm(X[k][7:10])))
+               for k in range(len(U)) if slow_turn[k]]
+    assert against and max(against) > 0.1
+    assert fb.phase == "hold" and np.linalg.norm(X[-1][7:10]) < 0.01
+    travel = float(np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)))
+    assert travel < 0.8, travel
 
 
 def test_a_clean_turn_that_makes_no_progress_is_planned_anew(vehicle):
