@@ -175,7 +175,7 @@ def _read_trajectory(path: Path, problems: list):
     if len(problems) > n0:
         return {}, [], [], 0
     body = rows[1:]
-    text_cols = {"state", "qp_status", "reason"}
+    text_cols = {"state", "qp_status", "reason", "fault_estimate"}
     columns = {}
     idx = {c: i for i, c in enumerate(head)}
     for k, r in enumerate(body):

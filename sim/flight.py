@@ -221,8 +221,9 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
     n_steps = int(math.ceil(max_time / dt - 1e-9))
     settle = float(cfg.settle) if cfg.settle and math.isfinite(cfg.settle) and cfg.settle > 0 else 0.0
     cols = ["t", "x", "y", "z", "qx", "qy", "qz", "qw", "vx", "vy", "vz", "wx", "wy", "wz"] + [f"f{i}" for i in range(n)] + \
-           ["clearance", "lateral_dev", "state", "qp_status", "step_ms"]
+           ["clearance", "lateral_dev", "state", "qp_status", "step_ms", "fault_estimate", "fault_confidence"]
     rows, times, states = [], [], []
+    ident = _IdentificationRecord(cfg, n)
     step_ms = []
     progress = _Progress(cfg.progress, max_time, f"{mission.name} ({mission.mode.value})")
     u_prev = None
@@ -298,7 +299,9 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
             pos = x[None, 0:3]
             clr = float(metrics.sphere_clearance(mission, pos)[0])
             lat = float(metrics.polyline_distance(P, radii, pos)[0][0])
-            rows.append([t, *x.tolist(), *applied.tolist(), clr, lat, state_label, qp_status, ms if cfg.timing else 0.0])
+            est_text, est_conf = ident.record(t, controller)
+            rows.append([t, *x.tolist(), *applied.tolist(), clr, lat, state_label, qp_status, ms if cfg.timing else 0.0,
+                         est_text, est_conf])
             times.append(t)
             states.append(x)
             u_prev = sent
@@ -376,6 +379,13 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
         # runs no identification (MPCSettings.estimate_health off)
         "fault_estimate": (dict(controller.estimator.fault_estimate()) if getattr(controller, "estimator", None) is not None
                            else {}),
+        # the smallest-first view of the same estimate: each named thruster's confidence (null: carried
+        # without evidence in the window); when the estimate first named the injected fault exactly,
+        # from the onset; the healthy thrusters it ever named off or on (docs/identification.md)
+        "fault_confidence": ident.final_confidence(controller),
+        "fault_identified_at_s": ident.identified_at,
+        "fault_identified_s": None if ident.identified_at is None else float(ident.identified_at - cfg.fail_at),
+        "healthy_declared_failed": sorted(ident.healthy_declared),
         "fail_at_s": float(cfg.fail_at) if cfg.fail else None,
         "fail_kind": cfg.fail_kind if cfg.fail else None,
         "fail_scale": float(cfg.fail_scale) if (cfg.fail and cfg.fail_kind == "scale") else None,
@@ -420,6 +430,79 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
     if not cfg.timing:
         events = _untimed(events)
     return FlightResult(summary, cols, rows, events)
+
+
+class _IdentificationRecord:
+    """The vehicle's fault estimate in every step record, and what the summary says about it.
+
+    Per step (``record``): ``fault_estimate``, the thruster faults the identification holds as
+    ``"j:off"``, ``"j:on"`` or ``"j:scale:F"`` joined by ``;`` (``""``: none), and
+    ``fault_confidence``, the smallest of their confidences (``""``: none named; ``nan`` when one
+    of them has none). A member the window holds no evidence about (an off thruster the
+    controller no longer commands) has the confidence of the last step that had some while it
+    was named the same way (none when it never had any). Kept across the flight: the first step at or
+    after the onset whose estimate names exactly the injected fault (``identified_at``; a scale
+    fault counts as named as ``scale``, or as ``off`` for a factor 0), and every thruster named
+    off or on while healthy in truth (before the onset all are; ``healthy_declared``)."""
+
+    def __init__(self, cfg: FlightConfig, n: int):
+        self.fail_at = float(cfg.fail_at) if cfg.fail else math.inf
+        self.truth: dict[int, tuple[str, ...]] = {}
+        for j in cfg.fail:
+            if cfg.fail_kind == "scale":
+                self.truth[int(j)] = ("scale", "off") if float(cfg.fail_scale) == 0.0 else ("scale",)
+            else:
+                self.truth[int(j)] = (cfg.fail_kind,)
+        self.identified_at: float | None = None
+        self.healthy_declared: set[int] = set()
+        self._last: dict[int, tuple[str, float]] = {}  # thruster: (kind, last confidence with evidence)
+
+    @staticmethod
+    def _estimate(controller) -> dict:
+        est = getattr(controller, "estimator", None)
+        return {} if est is None else est.estimate()  # (cheap while nothing is held)
+
+    def _confidences(self, est: dict) -> dict[int, float]:
+        out = {}
+        for j, e in est.items():
+            j = int(j)
+            if math.isfinite(e.confidence):
+                self._last[j] = (e.kind, float(e.confidence))
+            kind, c = self._last.get(j, (None, float("nan")))
+            out[j] = c if kind == e.kind else float("nan")
+        for j in [j for j in self._last if j not in est]:
+            del self._last[j]  # no longer named: a later naming starts afresh
+        return out
+
+    def record(self, t: float, controller) -> tuple[str, object]:
+        est = self._estimate(controller)
+        confs = self._confidences(est)
+        if not est:
+            named = {}
+            text, conf = "", ""
+        else:
+            named = {int(j): e.kind for j, e in est.items()}
+            text = ";".join(f"{j}:scale:{e.value:.3g}" if e.kind == "scale" else f"{j}:{e.kind}"
+                            for j, e in sorted(est.items()))
+            vals = list(confs.values())
+            conf = float("nan") if any(math.isnan(c) for c in vals) else float(min(vals))
+        faulty = t >= self.fail_at - 1e-9
+        for j, kind in named.items():
+            if kind in ("off", "on") and not (faulty and j in self.truth):
+                self.healthy_declared.add(j)
+        if (self.identified_at is None and faulty and self.truth and set(named) == set(self.truth)
+                and all(named[j] in kinds for j, kinds in self.truth.items())):
+            self.identified_at = float(t)
+        return text, conf
+
+    def final_confidence(self, controller) -> dict:
+        """``{thruster: confidence}`` of the final estimate, as in the last step record (null: never
+        any evidence while so named)."""
+        out = {}
+        for j, e in sorted(self._estimate(controller).items()):
+            kind, c = self._last.get(int(j), (None, float("nan")))
+            out[str(j)] = c if (kind == e.kind and math.isfinite(c)) else None
+        return out
 
 
 class _SigintBetweenSteps:

@@ -506,3 +506,46 @@ def test_a_recovery_campaign_flies_the_monitor_on_rows_to_the_mission_end(files,
     assert main(["campaign", "--resume", str(reference), "--recovery"]) == 2
     assert "--recovery: True differs from the campaign being resumed (False)" in capsys.readouterr().err
     assert main(["campaign", "--resume", str(out)]) == 0
+
+
+def test_the_identification_columns_are_recorded_and_counted(reference):
+    rows = output.read_rows(reference / "campaign.csv")
+    for r in rows:
+        assert isinstance(r["recovered"], bool) and isinstance(r["points_passed"], int)
+        assert r["fault_estimate"] is None or all(p.count(":") >= 1 for p in r["fault_estimate"].split())
+    g = json.loads((reference / "campaign.json").read_text())[0]
+    ok = [r for r in rows if r["monitor"]]
+    assert g["faulted"] == sum(bool(r["thrusters"]) for r in ok)
+    ts = [r["fault_identified_s"] for r in ok if r["thrusters"] and r["fault_identified_s"] is not None]
+    assert g["identified"] == len(ts) and g["identified"] >= 1  # the stuck-on flight names its thruster
+    assert g["identified_s_max"] == pytest.approx(max(ts))
+    assert g["healthy_declared_failed"] == sum(bool(r["healthy_declared_failed"]) for r in ok)
+
+
+def test_a_campaign_from_before_the_identification_columns_reads_and_resumes(files, reference, tmp_path, capsys):
+    # the committed evidence campaigns have no identification columns: read with those cells
+    # empty (and counted as not recorded, never as "none found"); --resume rewrites the file in
+    # the current form before appending rows to it
+    old = tmp_path / "old"
+    old.mkdir()
+    for name in ("campaign-setup.json",):
+        (old / name).write_bytes((reference / name).read_bytes())
+    rows = output.read_rows(reference / "campaign.csv")
+    before = [c for c in output.NAMES if c not in dict(output.IDENTIFICATION)]
+    with open(old / "campaign.csv", "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(before)
+        for r in rows[:2]:
+            w.writerow([output._cell(r[c]) for c in before])
+    back = output.read_rows(old / "campaign.csv")
+    assert [r["index"] for r in back] == [0, 1]
+    assert all(r[c] is None for r in back for c, _ in output.IDENTIFICATION)
+    assert all(r[c] == rows[i][c] for i, r in enumerate(back) for c in before if c != "wall_s")
+    g = statistics.group_figures(back)
+    assert g["faulted"] is None and g["identified"] is None and g["healthy_declared_failed"] is None
+    assert main(["campaign", "--resume", str(old), "--workers", "1"]) == 0
+    with open(old / "campaign.csv", newline="") as f:
+        assert next(csv.reader(f)) == output.NAMES
+    new = output.read_rows(old / "campaign.csv")
+    assert [r["index"] for r in new] == list(range(2 * RUNS))
+    assert all(r["recovered"] is None for r in new[:2]) and all(isinstance(r["recovered"], bool) for r in new[2:])

@@ -71,6 +71,72 @@ def test_one_unknown_failure_is_absorbed(flyby_one_failure):
     assert s["controller_inferred_failed"] == [0]
 
 
+def test_the_one_failure_is_identified_in_every_step_record(flyby_one_failure):
+    # issue 12: the estimate and its confidence in every step record and in summary.json
+    res = flyby_one_failure
+    s = res.summary
+    i_est, i_conf = res.columns.index("fault_estimate"), res.columns.index("fault_confidence")
+    named = [r for r in res.rows if r[i_est]]
+    assert named and all(r[i_est] == "0:off" for r in named)
+    first = res.rows.index(named[0])
+    assert all(r[i_est] == "0:off" for r in res.rows[first:])  # never dropped once named
+    assert s["fault_identified_at_s"] == pytest.approx(res.rows[first][0]) and s["fault_identified_s"] < 2.0
+    assert all(0.5 < r[i_conf] <= 1.0 for r in named)
+    assert s["fault_estimate"] == {"0": "off"} and 0.9 < s["fault_confidence"]["0"] <= 1.0
+    assert s["healthy_declared_failed"] == []
+
+
+class _Estimator:
+    def __init__(self):
+        self.now = {}
+
+    def estimate(self):
+        return self.now
+
+
+class _Controller:
+    def __init__(self):
+        self.estimator = _Estimator()
+
+
+def test_the_identification_record_names_the_truth_and_the_healthy_declared_failed():
+    from qpmpc.identify import Estimate
+    from sim.flight import _IdentificationRecord
+
+    c = _Controller()
+    rec = _IdentificationRecord(FlightConfig(fail=(2, 5), fail_at=1.0, fail_kind="off"), 12)
+    c.estimator.now = {2: Estimate("off", 0.0, 0.9)}
+    assert rec.record(0.5, c) == ("2:off", 0.9)
+    assert rec.healthy_declared == {2}  # before the onset every thruster is healthy
+    assert rec.record(1.0, c) == ("2:off", 0.9) and rec.identified_at is None  # a part of the truth
+    c.estimator.now = {2: Estimate("off", 0.0, float("nan")), 5: Estimate("on", 0.4, 0.8)}
+    assert rec.record(1.1, c) == ("2:off;5:on", 0.8) and rec.identified_at is None  # 5 has the wrong kind
+    assert rec.healthy_declared == {2}  # 5 really is failed (off, named on): not a healthy one
+    c.estimator.now = {2: Estimate("off", 0.0, float("nan")), 5: Estimate("off", 0.0, float("nan"))}
+    text, conf = rec.record(1.2, c)
+    assert text == "2:off;5:off" and conf != conf  # 5 never had evidence while named off: nan
+    assert rec.identified_at == 1.2  # the carried 2 keeps its last confidence; the truth is named
+    assert rec.final_confidence(c) == {"2": 0.9, "5": None}
+    c.estimator.now = {2: Estimate("off", 0.0, 0.95), 5: Estimate("off", 0.0, 0.97), 7: Estimate("scale", 0.6, 0.7)}
+    assert rec.record(1.3, c) == ("2:off;5:off;7:scale:0.6", 0.7)
+    assert rec.healthy_declared == {2} and rec.identified_at == 1.2  # a scale is not "declared failed"
+    c.estimator.now = {7: Estimate("on", 0.5, 0.99)}
+    rec.record(1.4, c)
+    assert rec.healthy_declared == {2, 7}
+    # a scale fault: named as a scale (or off, for a factor 0)
+    rec = _IdentificationRecord(FlightConfig(fail=(3,), fail_at=0.0, fail_kind="scale", fail_scale=0.0), 12)
+    c.estimator.now = {3: Estimate("off", 0.0, 0.9)}
+    rec.record(0.1, c)
+    assert rec.identified_at == 0.1 and rec.healthy_declared == set()
+    rec = _IdentificationRecord(FlightConfig(fail=(3,), fail_at=0.0, fail_kind="scale", fail_scale=0.5), 12)
+    rec.record(0.1, c)
+    assert rec.identified_at is None and rec.healthy_declared == set()
+    # no fault: never identified; nothing named gives empty cells
+    rec = _IdentificationRecord(FlightConfig(), 12)
+    c.estimator.now = {}
+    assert rec.record(0.0, c) == ("", "") and rec.identified_at is None
+
+
 def test_four_failures_with_the_monitor_end_held_without_collision(flyby_four_failures_monitored):
     res = flyby_four_failures_monitored
     s = res.summary

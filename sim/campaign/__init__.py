@@ -191,6 +191,7 @@ def main(args) -> int:
     csv_path = out / "campaign.csv"
     try:
         done = {r["index"] for r in output.read_rows(csv_path, repair=True)}
+        output.upgrade(csv_path)  # an older campaign's file gets the identification columns (empty) first
     except output.CorruptCampaign as exc:
         print(_cmd("--resume", str(exc)), file=sys.stderr)
         return 2

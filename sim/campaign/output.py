@@ -27,15 +27,27 @@ SCALARS = [("completed", bool), ("collided", bool), ("inspect_time_s", float), (
 
 _DRAW_TYPES = {"fault_class": str, "thrusters": str, "kind": str, "nav_seed": int}
 
+#: what the vehicle identified and whether it resumed (issue 12; added after the first campaigns):
+#: ``recovered`` and ``points_passed`` from summary.json, ``fault_estimate`` the final estimate as
+#: ``j:kind`` (``j:scale:F``) separated by spaces, ``fault_identified_s`` the time from the onset to
+#: the first step whose estimate named exactly the injected fault (empty: never),
+#: ``healthy_declared_failed`` the thrusters named off or on while healthy (space-separated)
+IDENTIFICATION = [("recovered", bool), ("points_passed", int), ("fault_estimate", str), ("fault_identified_s", float),
+                  ("healthy_declared_failed", str)]
+
 COLUMNS: list[tuple[str, type]] = (
     [("index", int), ("flight", int), ("seed", int), ("mode", str), ("monitor", bool)]
     + [(c, _DRAW_TYPES.get(c, float)) for c in draw_columns()]
     + [("stoppable", bool), ("held", bool), ("triggered", bool), ("t_trigger_s", float), ("reason", str)]
     + SCALARS
     + [("error", str), ("command", str), ("wall_s", float)]
+    + IDENTIFICATION
 )
 NAMES = [c for c, _ in COLUMNS]
 TYPES = dict(COLUMNS)
+#: the header of a campaign from before IDENTIFICATION (read with those cells empty; --resume
+#: rewrites such a file in the current form before appending: :func:`upgrade`)
+_NAMES_BEFORE_IDENTIFICATION = [c for c in NAMES if c not in dict(IDENTIFICATION)]
 #: columns that depend on the host (left out when comparing campaigns)
 WALL_CLOCK = ("wall_s",)
 
@@ -123,21 +135,40 @@ def read_rows(path: Path, *, repair: bool = False) -> list[dict]:
         head = next(reader)
     except StopIteration:
         return []
-    if head != NAMES:
+    if head == _NAMES_BEFORE_IDENTIFICATION:
+        names, missing = head, {c: None for c, _ in IDENTIFICATION}  # an older campaign's file
+    elif head == NAMES:
+        names, missing = NAMES, {}
+    else:
         raise CorruptCampaign(f"{path}: its header is not this version's campaign columns")
     rows, seen = [], set()
     for k, cells in enumerate(reader, start=2):
-        if len(cells) != len(NAMES):
-            raise CorruptCampaign(f"{path}: line {k} has {len(cells)} cells, expected {len(NAMES)}")
+        if len(cells) != len(names):
+            raise CorruptCampaign(f"{path}: line {k} has {len(cells)} cells, expected {len(names)}")
         try:
-            row = {c: _parse(c, v) for c, v in zip(NAMES, cells)}
+            row = {c: _parse(c, v) for c, v in zip(names, cells)}
         except ValueError as exc:
             raise CorruptCampaign(f"{path}: line {k}: {exc}") from None
+        row.update(missing)
         if row["index"] in seen:
             continue
         seen.add(row["index"])
         rows.append(row)
     return rows
+
+
+def upgrade(path: Path) -> bool:
+    """Rewrite a ``campaign.csv`` from before :data:`IDENTIFICATION` in the current form (those
+    cells empty), so that rows appended to it match its header; whether it did."""
+    path = Path(path)
+    if not path.exists() or not path.stat().st_size:
+        return False
+    with open(path, newline="") as f:
+        head = next(csv.reader(f), None)
+    if head != _NAMES_BEFORE_IDENTIFICATION:
+        return False
+    write_sorted(path, read_rows(path))
+    return True
 
 
 def write_sorted(path: Path, rows: list[dict]) -> None:

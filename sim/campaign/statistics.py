@@ -81,8 +81,30 @@ def group_figures(rows: list[dict]) -> dict:
     c["keepin_violation_p95_upper"] = cp_upper(c["keepin_violations_stoppable"] + e, n_st)
     # what a recovery campaign is for: the share of the stoppable draws that finished the route
     c["completed_stoppable_fraction"] = c["completed_stoppable"] / n_st if n_st else None
+    c.update(_identification(ok))
     c["p95_upper"] = bounds
     return c
+
+
+def _identification(ok: list[dict]) -> dict:
+    """What the vehicle identified (the IDENTIFICATION columns; every figure ``None`` for rows from
+    a campaign that did not record them): ``faulted`` flights (a fault drawn), ``identified``
+    (the estimate named exactly the injected fault at some step), the time from the onset to
+    that step (p50, p95, max, over the identified), and ``healthy_declared_failed`` (flights in
+    which a healthy thruster was named off or on)."""
+    import numpy as np
+
+    rec = [r for r in ok if r.get("recovered") is not None]  # (every recorded flight has it True or False)
+    if not rec:
+        return {"faulted": None, "identified": None, "identified_s_p50": None, "identified_s_p95": None,
+                "identified_s_max": None, "healthy_declared_failed": None}
+    faulted = [r for r in rec if (r.get("thrusters") or "").strip()]
+    ts = np.array([r["fault_identified_s"] for r in faulted if r.get("fault_identified_s") is not None], dtype=float)
+    return {"faulted": len(faulted), "identified": int(ts.size),
+            "identified_s_p50": float(np.percentile(ts, 50)) if ts.size else None,
+            "identified_s_p95": float(np.percentile(ts, 95)) if ts.size else None,
+            "identified_s_max": float(ts.max()) if ts.size else None,
+            "healthy_declared_failed": sum(bool((r.get("healthy_declared_failed") or "").strip()) for r in rec)}
 
 
 def summarize(rows: list[dict], *, seed: int, runs: int, interrupted: bool = False,
@@ -115,7 +137,10 @@ def describe(g: dict) -> str:
             f"keep-out violations {g['keepout_violations']} (stoppable: {g['keepout_violations_stoppable']}, bound "
             f"{pct(g['keepout_violation_p95_upper'])}), keep-in violations {g['keepin_violations']}, errors {g['errors']}, "
             f"min clearance {'-' if mc is None else f'{mc:.3f} m'}"
-            + (f", recovery on: completed {g['completed_stoppable']} of the {g['stoppable']} stoppable" if g.get("recovery") else ""))
+            + (f", recovery on: completed {g['completed_stoppable']} of the {g['stoppable']} stoppable" if g.get("recovery") else "")
+            + (f", identified {g['identified']} of {g['faulted']} faults (p95 {g['identified_s_p95']:.1f} s after the onset), "
+               f"healthy thrusters named failed in {g['healthy_declared_failed']}"
+               if g.get("faulted") and g.get("identified_s_p95") is not None else ""))
 
 
 __all__ = ["CONFIDENCE", "cp_upper", "describe", "group_figures", "summarize"]
