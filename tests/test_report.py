@@ -445,3 +445,22 @@ def test_a_gzipped_campaign_is_read_as_the_plain_one(tmp_path, capsys):
     assert cli(["report", str(packed), "--out", str(tmp_path / "rd")]) == 2
     err = capsys.readouterr().err
     assert "campaign.csv.gz" in err and "gzip" in err and "Traceback" not in err
+
+
+def test_identification_requirement_counts_a_healthy_thruster_named_failed(tmp_path):
+    # R7 (issue 12): judged only where the flight or row records the identification
+    old = write_run(tmp_path / "old")  # no healthy_declared_failed: from before the record
+    r7 = {r.id: r for r in _report(tmp_path, old, out="r0").requirements}["R7"]
+    assert r7.verdict == "not evidenced" and "not judged: 1" in r7.measured
+    good = write_run(tmp_path / "good", faulted=True, summary_over={
+        "healthy_declared_failed": [], "fault_identified_s": 0.4, "failed_thrusters": [3]})
+    r7 = {r.id: r for r in _report(tmp_path, good, out="r1").requirements}["R7"]
+    assert r7.verdict == "met" and "0 of 1 flights" in r7.measured and "1 of 1 faulted" in r7.measured
+    rows = [campaign_row(i, m) for i in range(3) for m in (True, False)]
+    for k, r in enumerate(rows):
+        r.update(index=k, recovered=False, healthy_declared_failed="", fault_identified_s="", thrusters="")
+    rows[2].update(healthy_declared_failed="5 7", thrusters="3", fault_identified_s=2.5)
+    camp = write_campaign(tmp_path / "camp", rows)
+    r7 = {r.id: r for r in _report(tmp_path, good, camp, out="r2").requirements}["R7"]
+    assert r7.verdict == "not met" and "1 of 7 flights" in r7.measured and "row 2 (5 7)" in r7.measured
+    assert "2 of 2 faulted" in r7.measured

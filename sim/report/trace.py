@@ -102,7 +102,76 @@ def build_requirements(inputs: Inputs, claims: list) -> list[Requirement]:
     g6 = by["G6"]
     out.append(Requirement("R5", "propellant: the inspection within the tank", g6.threshold, g6.measured, g6.verdict, g6.evidence, "G6"))
     out += table_cases(inputs)
+    out.append(_identification(inputs))
     return out
+
+
+def _declared(v) -> list[str]:
+    """The thrusters of a ``healthy_declared_failed`` value: a summary's list, or a campaign
+    cell (space separated; a single index parses as a number)."""
+    if v is None:
+        return []
+    if isinstance(v, (list, tuple)):
+        return [str(j) for j in v]
+    return str(v).split()
+
+
+def _identification(inputs: Inputs) -> Requirement:
+    """R7 (issue 12): no healthy thruster named failed by the identification, in any flight
+    (nominal or faulted, monitor on or off) or campaign row that records it; and the time from the
+    onset to the estimate naming the injected fault. Flights and rows from before the record
+    (no ``healthy_declared_failed``) are not judged, and said so."""
+    viol, n, ev, bad, times, faulted, unrecorded = 0, 0, [], [], [], 0, 0
+    for f in inputs.flights:
+        if "healthy_declared_failed" not in f.summary:
+            unrecorded += 1
+            continue
+        n += 1
+        named = _declared(f.get("healthy_declared_failed"))
+        if named:
+            viol += 1
+            bad.append(f"{f.label} ({' '.join(named)})")
+        if f.get("failed_thrusters"):
+            faulted += 1
+            t = num(f.get("fault_identified_s"))
+            if t is not None:
+                times.append(t)
+        ev.append(Evidence(f.evidence, flight_anchor(f), f.label))
+    for camp in inputs.campaigns:
+        rec = [r for r in camp.rows if r.get("recovered") is not None and r.get("error") in (None, "")]
+        unrecorded += sum(1 for r in camp.rows if r.get("recovered") is None)
+        if not rec:
+            continue
+        for r in rec:
+            n += 1
+            named = _declared(r.get("healthy_declared_failed"))
+            if named:
+                viol += 1
+                if len(bad) < 8:
+                    bad.append(f"{camp.label} row {r.get('index')} ({' '.join(named)})")
+            if r.get("thrusters") not in (None, ""):
+                faulted += 1
+                t = num(r.get("fault_identified_s"))
+                if t is not None:
+                    times.append(t)
+        ev.append(Evidence(camp.csv_evidence, f"campaign-{camp.label}", f"{len(rec)} flights with the identification record"))
+    if n:
+        meas = f"{viol} of {n} flights named a healthy thruster off or on"
+        if bad:
+            meas += ": " + ", ".join(bad) + (" ..." if viol > len(bad) else "")
+        if times:
+            meas += (f"; the injected fault named exactly in {len(times)} of {faulted} faulted flights, "
+                     f"{float(np.percentile(times, 95)):.1f} s after the onset at the 95th percentile "
+                     f"(median {float(np.median(times)):.1f} s, max {max(times):.1f} s)")
+        elif faulted:
+            meas += f"; the injected fault never named exactly in the {faulted} faulted flights"
+    else:
+        meas = "no flight records what its identification named"
+    if unrecorded:
+        meas += f" (not judged: {unrecorded} flights or rows from before the record)"
+    return Requirement("R7", "identification: no healthy thruster declared failed (issue 12)",
+                       "healthy_declared_failed empty on every flight and campaign row that records it", meas,
+                       NOT_MET if viol else (MET if n else NOT_EVIDENCED), ev, "G3")
 
 
 def infer_case(f) -> str | None:
