@@ -56,7 +56,7 @@ re-aimed at the velocity every step while it stays above (never again once below
 for braking force at the low weight there (below it, the force its couples give is mostly across
 the slow velocity and turns it with the body, so it is asked for only once the body faces the
 velocity: where the brake's torque-free fit gives at least ``COUPLED_SLOW_PUSH_FIT`` of its
-demand). With it about two principal axes only (e.g. 3, 8,
+demand, over the turn's last ``COUPLED_SLOW_PUSH_END_RAD``). With it about two principal axes only (e.g. 3, 8,
 9, 11 off), an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
 about the first axis, then one about the second, re-aimed at the velocity every step (its own
 spin-up moves it), each capped at ``FALLBACK_PAIR_MAX_RATE_RADPS`` and planned with the pushes
@@ -145,6 +145,7 @@ COUPLED_REAIM_SPEED_MPS = 0.1
 #: under COUPLED_REAIM_SPEED_MPS a coupled turn asks for braking force only where the thrusters give
 #: at least this fraction of it without torque in the current attitude (the brake's own test)
 COUPLED_SLOW_PUSH_FIT = 0.5
+COUPLED_SLOW_PUSH_END_RAD = 0.3  #: [rad] and only over the turn's last this much (see StopAndHold._step)
 #: a coupled turn ends when the speed exceeds this factor of its speed at the start (of the larger
 #: of that and the speed its own planned pushes take it to, for a turn started under
 #: COUPLED_REAIM_SPEED_MPS: StopAndHold._begin_coupled), plus the slack
@@ -537,8 +538,16 @@ class StopAndHold:
                 # seed 2028, row 448 (2, 5, 8, 9 off), 3.3 s at 0.098 m/s with thrusters 0 and 1
                 # already facing the velocity, 0.10 m into a keep-out (0 with it); on
                 # benchmarks/fallback_stops.py the travel of the three sets with coupled turns
-                # about all three axes fell (median 0.80 / 0.81 / 0.98 -> 0.60 / 0.78 / 0.70 m).
-                F_turn = self._aligned_brake(R, v, speed, cap)
+                # about all three axes fell (median 0.80 / 0.81 / 0.98 -> 0.72 / 0.78 / 0.84 m,
+                # max 1.27 / 1.45 / 1.67 -> 1.09 / 1.36 / 1.43 m).
+                # Only over the turn's last COUPLED_SLOW_PUSH_END_RAD: the turn is aimed at the
+                # velocity its own pushes will leave, and braking earlier changes that velocity,
+                # so the turn ends aimed at one that is gone (a first version braked wherever the
+                # body swept past the velocity: census seed 2027, row 824, 7, 8, 9 off, braked at
+                # the start of a turn, ended it off the velocity, and turned and braked for 50 s,
+                # 0.21 m into a keep-out, clearance 0.094 m, where it had been held at 43.7 s).
+                if float(np.linalg.norm(quat_error(q, self.q_ref))) < COUPLED_SLOW_PUSH_END_RAD:
+                    F_turn = self._aligned_brake(R, v, speed, cap)
             # (not in an axis-pair turn: its few push directions are mostly across the velocity
             # while it turns, and that force turned the velocity with the body: campaign seed
             # 2027, row 394, 8, 9, 11 off, each turn took off only a third of the speed)

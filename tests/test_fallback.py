@@ -323,7 +323,7 @@ def test_a_slow_coupled_turn_that_faces_the_velocity_brakes_on_the_way(vehicle):
     # own test: at least half of its demand torque-free) it does. Census seed 2028, row 448
     # (2, 5, 8, 9 off) spent the last 3.3 s of such a turn at 0.098 m/s with thrusters 0 and 1
     # already facing the velocity, and went 0.10 m into a keep-out. The seventh seed-11 state,
-    # 0, 1, 8, 10 off: travel 1.06 m when the turn only turned, 0.54 m now.
+    # 0, 1, 8, 10 off: travel 1.06 m when the turn only turned, 0.77 m now.
     x0 = _random_states(11, 20, 0.25, 0.02)[6]
     fb = StopAndHold(vehicle, DT, _mask(0, 1, 8, 10))
     slow_turn = []  # per step: a coupled turn under the re-aim speed (and above the hold speed)
@@ -340,7 +340,25 @@ def test_a_slow_coupled_turn_that_faces_the_velocity_brakes_on_the_way(vehicle):
     assert against and max(against) > 0.1
     assert fb.phase == "hold" and np.linalg.norm(X[-1][7:10]) < 0.01
     travel = float(np.max(np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)))
-    assert travel < 0.8, travel
+    assert travel < 0.9, travel
+
+
+@pytest.mark.parametrize("angle, brakes", [(0.1, True), (0.29, True), (0.31, False), (1.0, False)])
+def test_a_slow_coupled_turn_brakes_only_over_its_last_part(vehicle, angle, brakes):
+    # 2, 5, 8, 9 off (row 448's set); moving at 0.05 m/s along body -x, which thrusters 0 and 1
+    # push against without torque. A slow coupled turn `angle` from its target asks for that
+    # braking force only over its last COUPLED_SLOW_PUSH_END_RAD (0.3 rad): braking earlier
+    # changes the velocity the turn is aimed at (census row 824 under a first version).
+    from qpmpc.rotation import quat_exp as qexp
+
+    fb = StopAndHold(vehicle, DT, _mask(2, 5, 8, 9))
+    fb.phase, fb._coupled, fb._pair_free, fb._reaim = "turn", True, None, False
+    fb.q_ref = qexp(np.array([0.0, 0.0, 1.0]) * angle)
+    fb._turn_alpha, fb._coupled_rate, fb._turn_limit, fb._coupled_speed_ref = 0.05, 0.35, 10**6, 0.05
+    u = fb.step(np.r_[0, 0, 0, 0, 0, 0, 1, -0.05, 0, 0, 0, 0, 0.2])
+    assert fb.phase == "turn"
+    f_against = float(np.array(vehicle.allocation)[0] @ u)  # body +x: against the velocity
+    assert (f_against > 0.5) if brakes else (abs(f_against) < 1e-6)
 
 
 def test_a_clean_turn_that_makes_no_progress_is_planned_anew(vehicle):
