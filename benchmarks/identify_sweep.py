@@ -30,8 +30,8 @@ def run(mission, kind, j, fail_at, max_time, monitor, scale=0.5):
     log = []
     orig = health.ThrusterHealthEstimator.update
 
-    def update(self, x_prev, u_prev, x, pred=None):
-        failed = orig(self, x_prev, u_prev, x, pred=pred)
+    def update(self, x_prev, u_prev, x, pred=None, **kw):  # (kw: the step's dt since the estimator took one)
+        failed = orig(self, x_prev, u_prev, x, pred=pred, **kw)
         log.append((self.fault_estimate(), np.flatnonzero(failed).tolist()))
         return failed
 
