@@ -403,11 +403,13 @@ def test_the_monitor_isolator_and_the_controller_estimate_agree_on_stuck_off(ref
     assert monitor == controller == {i: "off" for i in dead}
 
 
-@pytest.mark.slow
 @pytest.mark.parametrize("j, canceller", [(7, 5), (0, 2), (3, 1)])
 def test_mujoco_stuck_on_the_issue_12_cases(reference_mission, j, canceller):
     """Issue 12's measured cases (T7 on -> T5 declared off; T0 -> T2; T3 -> T1), on the MuJoCo
-    plant: the stuck-on thruster is identified "on" within 1 s and nothing is declared failed."""
+    plant: the stuck-on thruster is identified "on" within 1 s and nothing is declared failed.
+    Through benchmarks/identify_sweep.py, so CI also keeps that script working (2 s a flight; it
+    was marked slow, deselected by default, and the script raised unnoticed once the estimator
+    took a ``dt``)."""
     import importlib.util
     from pathlib import Path
 
