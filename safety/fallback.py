@@ -55,7 +55,7 @@ aimed at the velocity they will leave; a turn that starts above ``COUPLED_REAIM_
 re-aimed at the velocity every step while it stays above (never again once below), asking
 for braking force at the low weight there (below it, the force its couples give is mostly across
 the slow velocity and turns it with the body, so it is asked for only once the body faces the
-velocity: where the brake's torque-free fit gives at least ``COUPLED_SLOW_PUSH_FIT`` of its
+velocity: where the brake's torque-free fit gives at least ``TORQUE_FREE_FIT`` of its
 demand, over the turn's last ``COUPLED_SLOW_PUSH_END_RAD``). With it about two principal axes only (e.g. 3, 8,
 9, 11 off), an **axis-pair turn** (:func:`safety.reach.axis_pair_turn`), only after a stalled brake: a leg
 about the first axis, then one about the second, re-aimed at the velocity every step (its own
@@ -142,9 +142,10 @@ COUPLED_AIM_PASSES = 3  #: fixed-point passes aiming a coupled turn where its pu
 COUPLED_MISS_S = 10.0
 #: [m/s] above this a coupled turn's target follows the velocity and the turn asks for braking force
 COUPLED_REAIM_SPEED_MPS = 0.1
-#: under COUPLED_REAIM_SPEED_MPS a coupled turn asks for braking force only where the thrusters give
-#: at least this fraction of it without torque in the current attitude (the brake's own test)
-COUPLED_SLOW_PUSH_FIT = 0.5
+#: of a force demand, what the torque-free fit (the allocation's stage 1) must give along it for
+#: the demand to count as given without torque: below it the brake turns or accepts a rotation;
+#: under COUPLED_REAIM_SPEED_MPS a coupled turn asks for braking force only at or above it
+TORQUE_FREE_FIT = 0.5
 COUPLED_SLOW_PUSH_END_RAD = 0.3  #: [rad] and only over the turn's last this much (see StopAndHold._step)
 #: a coupled turn ends when the speed exceeds this factor of its speed at the start (of the larger
 #: of that and the speed its own planned pushes take it to, for a turn started under
@@ -529,7 +530,7 @@ class StopAndHold:
                 # the RK4 model with 6 and 8 off the turn circled for a minute at 0.07 to
                 # 0.1 m/s (benchmarks/fallback_stops.py, 13 of 20 states stopped; 20 of 20
                 # without that force below this speed, the same speed the turn stops re-aiming at)
-                F_turn = R.T @ (-m * min(cap.best[1], speed / self.dt) * (v / speed))
+                F_turn = self._brake_demand(R, v, speed, cap)
             elif self._coupled and self._pair_free is None:
                 # Slow, but the body has turned a push against the velocity already: where the
                 # brake's own test passes (its torque-free fit gives at least half of its demand,
@@ -602,10 +603,8 @@ class StopAndHold:
         # Stage 2: that force first, then what is left for the attitude torque. A force that
         # would need torque (coupled thruster pairs after failures) is so not bought with a spin
         # that the remaining thrusters might be unable to stop.
-        u0 = self.allocate(np.concatenate([F_B, np.zeros(3)]), force_first=False)
-        F_ok = self.M[:3] @ u0 + self._stuck_wrench[:3]
-        need = float(np.linalg.norm(F_B))
-        if need > FORCED_MIN_N and float(F_ok @ F_B) < 0.5 * need * need:
+        u0, F_ok, need, along = self._torque_free_fit(F_B)
+        if need > FORCED_MIN_N and along < TORQUE_FREE_FIT * need * need:
             # Less than half of the demand can be given without torque.
             if self.phase == "brake" and cap.clean_torque_axes and self._replans < MAX_REPLANS:
                 self._replans += 1  # a clean turn may point a better direction against v
@@ -621,15 +620,24 @@ class StopAndHold:
             u = u0  # the attitude part would add rotational energy: give the force alone
         return u
 
-    def _aligned_brake(self, R: np.ndarray, v: np.ndarray, speed: float, cap) -> np.ndarray:
-        """The brake's body force demand against ``v`` when the thrusters give at least
-        ``COUPLED_SLOW_PUSH_FIT`` of it without torque in the current attitude (the brake's own
-        test), else zero."""
-        F_B = R.T @ (-self.vehicle.mass * min(cap.best[1], speed / self.dt) * (v / speed))
+    def _brake_demand(self, R: np.ndarray, v: np.ndarray, speed: float, cap) -> np.ndarray:
+        """The body force that brakes ``v`` at the best zero-torque deceleration (dead-beat on the
+        last step), as a coupled turn asks for it."""
+        return R.T @ (-self.vehicle.mass * min(cap.best[1], speed / self.dt) * (v / speed))
+
+    def _torque_free_fit(self, F_B: np.ndarray) -> tuple[np.ndarray, np.ndarray, float, float]:
+        """Stage 1 of the allocation for the body force ``F_B``: ``(u0, F_ok, |F_B|, F_ok . F_B)``,
+        the command closest to it that needs no torque (torque rows dominate) and its force."""
         u0 = self.allocate(np.concatenate([F_B, np.zeros(3)]), force_first=False)
         F_ok = self.M[:3] @ u0 + self._stuck_wrench[:3]
-        need = float(np.linalg.norm(F_B))
-        if need > 0.0 and float(F_ok @ F_B) >= COUPLED_SLOW_PUSH_FIT * need * need:
+        return u0, F_ok, float(np.linalg.norm(F_B)), float(F_ok @ F_B)
+
+    def _aligned_brake(self, R: np.ndarray, v: np.ndarray, speed: float, cap) -> np.ndarray:
+        """The braking demand against ``v`` when the thrusters give at least ``TORQUE_FREE_FIT``
+        of it without torque in the current attitude (the brake's own test), else zero."""
+        F_B = self._brake_demand(R, v, speed, cap)
+        _, _, need, along = self._torque_free_fit(F_B)
+        if need > 0.0 and along >= TORQUE_FREE_FIT * need * need:
             return F_B
         return np.zeros(3)
 
