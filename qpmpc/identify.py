@@ -103,6 +103,11 @@ class Estimate:
     value: float
     confidence: float
 
+    def label(self) -> str:
+        """The contract's ``fault_estimate`` value of a thruster estimate: ``"off"``, ``"on"`` or
+        ``"scale:<F>"``."""
+        return f"scale:{self.value:.3g}" if self.kind == "scale" else self.kind
+
 
 def _positive(name, v):
     v = float(v)
@@ -670,7 +675,7 @@ class FaultIdentifier:
         """The contract's ``fault_estimate``: ``{"3": "off" | "on" | "scale:<F>"}``."""
         out = {}
         for j, e in sorted(self.estimate().items()):
-            out[str(j)] = f"scale:{e.value:.3g}" if e.kind == "scale" else e.kind
+            out[str(j)] = e.label()
         return out
 
     def needs_excitation(self) -> np.ndarray:

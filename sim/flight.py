@@ -482,8 +482,7 @@ class _IdentificationRecord:
             text, conf = "", ""
         else:
             named = {int(j): e.kind for j, e in est.items()}
-            text = ";".join(f"{j}:scale:{e.value:.3g}" if e.kind == "scale" else f"{j}:{e.kind}"
-                            for j, e in sorted(est.items()))
+            text = ";".join(f"{j}:{e.label()}" for j, e in sorted(est.items()))
             vals = list(confs.values())
             conf = float("nan") if any(math.isnan(c) for c in vals) else float(min(vals))
         faulty = t >= self.fail_at - 1e-9
