@@ -165,6 +165,26 @@ BINGO_HOLD_THRUST_N = 0.02
 #: [-] margin kept on top, as a fraction of the tank (the estimate's own error).
 BINGO_MARGIN_FRACTION = 0.05
 
+# ---- propellant: the tank gauge (safety/tank.py) ----------------------------------------------
+# The plant's tank gauge (``sim.plant.Plant.tank_reading_kg``) against the monitor's count: an
+# opposite pair stuck on burns 1 N that no residual sees (safety/tank.py).
+
+#: [s] readings averaged for one judgement (the window's mean is compared with the baseline's).
+GAUGE_WINDOW_S = 2.0
+#: [s] readings the unexplained flow's slope is fitted over.
+GAUGE_RATE_WINDOW_S = 10.0
+#: [-] standard deviations of the difference of two window means that raise
+#: ``propellant_unaccounted`` (one-sided; a flight has a few thousand overlapping windows, 6 sigma
+#: keeps the false alarms below 1e-5 per flight).
+GAUGE_ALARM_SIGMAS = 6.0
+#: [kg] added to that threshold: what the count and the tank may differ by on a healthy flight
+#: (the count integrates the sent command over the check interval, the plant each physics step;
+#: ~1e-12 kg on the reference flights; 1 g is 0.39 N s at the default vehicle's Isp of 40 s).
+GAUGE_COUNT_MARGIN_KG = 0.001
+#: [-] standard deviations of the gauge's error (bias and window noise) taken off its reading for
+#: the propellant the tank holds at least.
+GAUGE_LOWER_SIGMAS = 3.0
+
 # ---- recovery (safety/recovery.py) ----------------------------------------------------------
 
 #: [-] Resumes after monitor triggers, at most, in one flight: a vehicle that keeps tripping the

@@ -36,6 +36,12 @@ Each :meth:`Monitor.check` runs, in order of severity (the first failing one is 
 ``qp_failures``        ``MAX_CONSECUTIVE_QP_FAILURES`` consecutive unsolved QPs
 ``deadline``           ``MAX_CONSECUTIVE_DEADLINE_MISSES`` consecutive steps over
                        ``DEADLINE_FACTOR`` periods
+``bingo``              the propellant left (the count's, or the tank gauge's lower bound when
+                       less) is down to a stop from the current speed, a hold and a margin
+``propellant_unaccounted`` the tank gauge says more propellant is gone than the vehicle
+                       counted, beyond its noise (:mod:`safety.tank`: an opposite pair stuck
+                       on, a leak); the flow is then budgeted in the bingo reserve and, at a
+                       resume, counted
 ``monitor_error: ..``  a check raised: counted as a trigger, never propagated
 =====================  ===================================================================
 
@@ -61,6 +67,7 @@ from qpmpc.vehicle import G0, Vehicle
 from . import margins as mg
 from .fallback import StopAndHold
 from .reach import Braking, _lp_max, _norm, braking, capability, health_masks, thrust_cost
+from .tank import PropellantBalance
 from .world import FclWorld
 
 
@@ -500,10 +507,13 @@ class Monitor:
         nav_noise: the navigation's stated noise sigmas ``(position m, velocity m/s, attitude
             rad, rate rad/s)``, white per axis; the residual thresholds grow with it
             (:meth:`FaultIsolator.thresholds`). ``None``: an exact state.
+        tank_gauge: the tank gauge's stated error sigmas ``(bias, noise)``, as fractions of the
+            full tank, when the vehicle reads its tank (:meth:`check`'s ``tank_kg``; :mod:`safety.tank`); ``None``: no gauge
+            (readings are then ignored). Needs a modelled tank (``vehicle.propellant_mass``).
     """
 
     def __init__(self, station: Station, vehicle: Vehicle, dt: float, *, keep_in=None, healthy_mask=None,
-                 world: FclWorld | None = None, check_deadline: bool = True, nav_noise=None):
+                 world: FclWorld | None = None, check_deadline: bool = True, nav_noise=None, tank_gauge=None):
         if not isinstance(vehicle, Vehicle):
             raise TypeError(f"vehicle: expected a qpmpc Vehicle, got {type(vehicle).__name__}")
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
@@ -530,6 +540,17 @@ class Monitor:
         self.impulse_used_Ns = 0.0
         #: time of the first check [s] (the propellant count's start)
         self.t_first: float | None = None
+        #: the tank gauge against the count (None: no gauge or no tank)
+        self.balance: PropellantBalance | None = None
+        if tank_gauge is not None and vehicle.propellant_mass is not None:
+            g = np.asarray(tank_gauge, dtype=float)
+            if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(g < 0):
+                raise ValueError(f"tank_gauge: expected two finite sigmas >= 0 (bias, noise; fractions of the tank), "
+                                 f"got {tank_gauge!r}")
+            tank = float(vehicle.propellant_mass)
+            self.balance = PropellantBalance(tank, float(g[0]) * tank, float(g[1]) * tank, self.dt)
+        #: [N] the unexplained flow accepted at the resumes (counted as burnt from then on)
+        self.leak_accepted_N = 0.0
         #: the certified body-rate limit after a resume (stops judged after a turn from it)
         self.rate_limit: float | None = None
         self.reset()
@@ -589,17 +610,40 @@ class Monitor:
     # ---- propellant -------------------------------------------------------------------------------
     @property
     def propellant_left_kg(self) -> float | None:
-        """The vehicle's own estimate of the propellant left [kg] (tank minus
-        :attr:`impulse_used_Ns` over ``isp g0``); ``None`` when the tank is not modelled."""
+        """The vehicle's own estimate of the propellant left [kg]: the tank minus
+        :attr:`impulse_used_Ns` over ``isp g0``, or, when the tank gauge says less, what the
+        gauge says the tank holds at least (:attr:`safety.tank.PropellantBalance.lower_left_kg`);
+        ``None`` when the tank is not modelled."""
         tank = self.vehicle.propellant_mass
         if tank is None:
             return None
-        return float(tank - self.impulse_used_Ns / (self.vehicle.isp * G0))
+        left = float(tank - self.impulse_used_Ns / (self.vehicle.isp * G0))
+        low = self.balance.lower_left_kg if self.balance is not None else None
+        return left if low is None else min(left, low)
+
+    @property
+    def impulse_used_est_Ns(self) -> float:
+        """The thrust used so far [N s]: :attr:`impulse_used_Ns`, or what the tank gauge says is
+        gone when that is more (an unexplained burn)."""
+        used = self.impulse_used_Ns
+        if self.balance is not None and self.balance.reading_kg is not None:
+            used = max(used, (self.balance.tank_kg - self.balance.reading_kg) * self.vehicle.isp * G0)
+        return float(used)
+
+    @property
+    def leak_N(self) -> float:
+        """The unexplained flow the tank gauge measures now, as thrust [N] (0 without a gauge):
+        the flow the count misses, on top of :attr:`leak_accepted_N` (already counted)."""
+        if self.balance is None:
+            return 0.0
+        return float(self.balance.rate_kg_s * self.vehicle.isp * G0)
 
     def propellant_reserve_kg(self, speed: float) -> float:
         """What a stop from ``speed`` [m/s] and a hold must keep in the tank [kg] (the bingo
-        level) with the health assumed now: :func:`propellant_reserve_kg`."""
-        return propellant_reserve_kg(self.vehicle, self.healthy_mask, self.stuck_on_mask, speed)
+        level) with the health assumed now: :func:`propellant_reserve_kg`, with the unexplained
+        flow (:attr:`leak_N`, :attr:`leak_accepted_N`) burning through the hold."""
+        return propellant_reserve_kg(self.vehicle, self.healthy_mask, self.stuck_on_mask, speed,
+                                     leak_N=self.leak_N + self.leak_accepted_N)
 
     @property
     def base_healthy(self) -> np.ndarray:
@@ -612,7 +656,10 @@ class Monitor:
         for i in np.flatnonzero(on):
             kind, value = self.known.get(int(i), ("on", float(self.vehicle.f_max[i])))
             burn += float(value) if kind == "on" else float(self.vehicle.f_max[i])
-        self.impulse_used_Ns += burn * h
+        for i, (kind, value) in self.known.items():  # a thruster known to give F times its command burns that
+            if kind == "scale" and not on[i]:
+                burn += (float(value) - 1.0) * float(min(max(u_sent[i], 0.0), self.vehicle.f_max[i]))
+        self.impulse_used_Ns += (burn + self.leak_accepted_N) * h
 
     def effective_command(self, u: np.ndarray) -> np.ndarray:
         """What the thrusters give for the command ``u`` under the known faults (off 0, stuck on
@@ -662,6 +709,10 @@ class Monitor:
         self.fallback.set_health(self.healthy_mask, self.stuck_on_mask)
         self._guard_seen = self.fallback.guard_trips
         self.fallback.reset()
+        if self.balance is not None:
+            # the flow the gauge measured while held is the vehicle's now: count it, judge anew
+            self.leak_accepted_N += self.leak_N
+            self.balance.rebaseline()
         self.resumes.append(float(t))
 
     @property
@@ -680,11 +731,12 @@ class Monitor:
 
     # ---- the check -------------------------------------------------------------------------------
     def check(self, t: float, x, plan: Plan | None = None, info: StepInfo | None = None,
-              u_applied_prev=None) -> Verdict:
+              u_applied_prev=None, tank_kg: float | None = None) -> Verdict:
         """Run every check for the step at time ``t`` [s] with measured state ``x``, the plan and
         step record the controller produced (or ``None``), and the command applied over the
         previous period (what was *sent*, not the faulty plant's actual forces; ``None`` at the
-        first step). Never raises.
+        first step); ``tank_kg``: the tank gauge's reading now [kg] (``None``: none this step).
+        Never raises.
 
         Returns:
             the verdict of this step; while latched always ``ok=False`` with the latched reason
@@ -694,7 +746,7 @@ class Monitor:
         if self.t_first is None and isinstance(t, (int, float)) and math.isfinite(t):
             self.t_first = float(t)
         try:
-            reasons, figures = self._check(t, x, plan, info, u_applied_prev)
+            reasons, figures = self._check(t, x, plan, info, u_applied_prev, tank_kg)
         except Exception as exc:  # noqa: BLE001 - the monitor must never take the loop down
             self.errors += 1
             reasons, figures = [f"monitor_error: {type(exc).__name__}: {exc}"], {}
@@ -759,7 +811,7 @@ class Monitor:
         self.fallback.set_health(healthy, self.stuck_on_mask, relax_mask=relax)
         self._guard_seen = self.fallback.guard_trips
 
-    def _check(self, t, x, plan, info, u_prev) -> tuple[list[str], dict]:
+    def _check(self, t, x, plan, info, u_prev, tank_kg=None) -> tuple[list[str], dict]:
         reasons: list[str] = []
         fig: dict = {}
         n = self.vehicle.n_thrusters
@@ -940,6 +992,17 @@ class Monitor:
         fig["suspected"] = dict(self.suspected)
         self._x_prev, self._t_prev = xs, tf
 
+        # -- propellant: the tank gauge against the count (safety/tank.py) ----------------------
+        if self.balance is not None and tank_kg is not None:
+            reading = float(tank_kg) if isinstance(tank_kg, (int, float, np.floating)) else float("nan")
+            self.balance.update(tf, reading, self.impulse_used_Ns / (self.vehicle.isp * G0))
+            fig["tank_gauge_kg"] = reading
+            un = self.balance.unaccounted_kg
+            if un is not None:
+                fig["propellant_unaccounted_kg"], fig["leak_N"] = un, self.leak_N
+                if self.balance.alarm:
+                    reasons.append("propellant_unaccounted")
+
         # -- propellant: bingo (the vehicle's own estimate down to a stop, a hold and a margin) ---
         left = self.propellant_left_kg
         if left is not None:
@@ -1004,7 +1067,8 @@ class Monitor:
 
 _ORDER = ["non_finite_state", "invalid_attitude", "non_finite_input", "input_out_of_bounds", "non_finite_plan",
           "clearance", "reachability", "cannot_stop", "plan_clearance", "slack_keep_out", "slack_keep_in", "keep_in",
-          "plan_keep_in", "residual", "qp_invalid", "qp_failures", "deadline", "bingo"]
+          "plan_keep_in", "residual", "qp_invalid", "qp_failures", "deadline", "bingo",
+          "propellant_unaccounted"]
 
 #: QP outcomes that mean the solver's answer is unusable (qpmpc.plan.SolveStatus values), as opposed
 #: to a solve stopped by its budget (max_iter, time_limit, solved_inaccurate), which only counts
@@ -1014,16 +1078,18 @@ _INVALID_QP = frozenset({"non_finite", "constraint_violation", "error", "primal_
 _BUDGET_QP = frozenset({"max_iter", "time_limit", "solved_inaccurate"})
 
 
-def propellant_reserve_kg(vehicle: Vehicle, healthy, stuck_on, speed: float) -> float:
+def propellant_reserve_kg(vehicle: Vehicle, healthy, stuck_on, speed: float, *, leak_N: float = 0.0) -> float:
     """The bingo reserve [kg]: ``m |v| c`` (``c`` :attr:`~safety.reach.ThrustCost.per_impulse`
     of this health: thrust per unit of braking impulse in the costliest direction) plus
-    ``(hold thrust + BINGO_HOLD_THRUST_N) BINGO_HOLD_S`` (a stuck-on thruster and its canceller
-    burn at rest), over ``isp g0``, plus ``BINGO_MARGIN_FRACTION`` of the tank (0 when the tank
-    is not modelled)."""
+    ``(hold thrust + BINGO_HOLD_THRUST_N + leak_N) BINGO_HOLD_S`` (a stuck-on thruster and its
+    canceller burn at rest, and so does a flow the tank gauge measures and nothing explains),
+    over ``isp g0``, plus ``BINGO_MARGIN_FRACTION`` of the tank (0 when the tank is not
+    modelled)."""
     tank = vehicle.propellant_mass or 0.0
     c = thrust_cost(vehicle, healthy, stuck_on)
     stop = vehicle.mass * max(float(speed), 0.0) * (c.per_impulse if math.isfinite(c.per_impulse) else 0.0)
     hold_n = (c.hold_thrust if math.isfinite(c.hold_thrust) else float(np.sum(vehicle.f_max))) + mg.BINGO_HOLD_THRUST_N
+    hold_n += max(float(leak_N), 0.0) if math.isfinite(leak_N) else float(np.sum(vehicle.f_max))
     return float((stop + hold_n * mg.BINGO_HOLD_S) / (vehicle.isp * G0) + mg.BINGO_MARGIN_FRACTION * tank)
 
 

@@ -39,9 +39,12 @@ Certification (all must hold, else the vehicle stays held; every outcome is an e
   narrowest radius plus ``TUBE_TOLERANCE_M`` less ``RECOVERY_LATERAL_ALLOWANCE_M``, the room the
   monitor's ``cannot_stop`` check allows; at least ``RECOVERY_MIN_SPEED_MPS``;
 * propellant (when the tank is modelled): the vehicle's own estimate
-  (:attr:`safety.monitor.Monitor.propellant_left_kg`, from the commands it sent) less the bingo
-  reserve covers the rest of the route: the larger of :func:`route_impulse` and the vehicle's
-  own mean thrust so far times the time the rest takes.
+  (:attr:`safety.monitor.Monitor.propellant_left_kg`, from the commands it sent, or the tank
+  gauge's lower bound when that is less) less the bingo reserve covers the rest of the route:
+  the larger of :func:`route_impulse` plus the unexplained flow the gauge measures
+  (:attr:`~safety.monitor.Monitor.leak_N`, and what earlier resumes accepted) over the time the
+  rest takes, and the vehicle's own mean thrust so far (the gauge's when it says more went)
+  times that time. The reserve budgets the same flow through its hold.
 
 **Rest-of-route impulse** (:func:`route_impulse`, conservative): every remaining leg (the one the
 vehicle is on counts whole) is flown as a start from rest to ``v_max`` and a stop, in the
@@ -579,15 +582,18 @@ class RecoverySupervisor:
         # what the vehicle has really been burning: its own mean thrust so far, over the time the
         # rest takes (a degraded vehicle's attitude and coupling corrections burn all along)
         elapsed = t - mon.t_first if mon.t_first is not None else 0.0
-        rate = mon.impulse_used_Ns / elapsed if elapsed > 0 else 0.0
+        rate = mon.impulse_used_est_Ns / elapsed if elapsed > 0 else 0.0
         measured = rate * route["time_s"]
-        need_Ns = max(route["impulse_Ns"], measured)
+        # a flow the tank gauge measures and no identified fault explains (an opposite pair stuck
+        # on has no signature in the motion; safety/tank.py) burns through the rest of the route
+        leak = mon.leak_N + mon.leak_accepted_N
+        need_Ns = max(route["impulse_Ns"] + leak * route["time_s"], measured)
         fig.update({"route_impulse_Ns": need_Ns, "route_model_Ns": route["impulse_Ns"], "route_measured_Ns": measured,
-                    "mean_thrust_N": rate, "route_time_s": route["time_s"], "route_legs": route["legs"],
+                    "mean_thrust_N": rate, "leak_N": leak, "route_time_s": route["time_s"], "route_legs": route["legs"],
                     "route_length_m": route["length_m"]})
         left = mon.propellant_left_kg
         if left is not None:
-            reserve = propellant_reserve_kg(veh, healthy, stuck, v_max)
+            reserve = propellant_reserve_kg(veh, healthy, stuck, v_max, leak_N=leak)
             need = need_Ns / (veh.isp * G0)
             fig.update({"propellant_left_est_kg": left, "reserve_kg": reserve, "route_propellant_kg": need})
             if not left - reserve >= need:

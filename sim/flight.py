@@ -56,7 +56,7 @@ from qpmpc.mission import Mission, Mode
 from qpmpc.mpc import LingerMPC, MPCSettings
 
 from . import dispersion, metrics
-from .plant import FaultSpec, Plant, PlantDiverged
+from .plant import DEFAULT_TANK_GAUGE, FaultSpec, Plant, PlantDiverged
 
 HOLD_END_S = 20.0  #: a latched hold at rest this long ends the run [s]
 FAIL_KINDS = ("off", "on", "scale")
@@ -103,6 +103,10 @@ class FlightConfig:
     nav_noise: tuple = ()        # 4 white-noise sigmas on the state the controller and monitor see: r, v, attitude, w
     nav_bias: tuple = ()         # 12: constant bias on r, v (S), attitude (B rotation vector), w (B)
     nav_seed: int = 0            # seed of the navigation noise
+    # the tank gauge's error sigmas (bias, noise) as fractions of the tank, the plant's and as
+    # stated to the monitor
+    # (sim/plant.py, safety/tank.py); its errors are drawn from `seed`
+    tank_gauge: tuple = DEFAULT_TANK_GAUGE
 
 
 @dataclass
@@ -137,7 +141,8 @@ def make_monitor(mission: Mission, cfg: FlightConfig):
     # the navigation's stated noise: the residual thresholds grow with it (the bias is constant
     # and cancels in a one-step residual)
     return Monitor(mission.station, mission.vehicle, 1.0 / cfg.rate_hz, keep_in=keep_in,
-                   check_deadline=cfg.wall_clock_deadline, nav_noise=tuple(cfg.nav_noise) or None)
+                   check_deadline=cfg.wall_clock_deadline, nav_noise=tuple(cfg.nav_noise) or None,
+                   tank_gauge=tuple(cfg.tank_gauge))
 
 
 def make_supervisor(mission: Mission, cfg: FlightConfig, monitor, controller):
@@ -209,7 +214,8 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
             faults = (FaultSpec(tuple(cfg.fail), cfg.fail_at, cfg.fail_kind),)
     told = not (cfg.tell_controller and cfg.fail)  # the controller still has to be told
     plant = Plant(veh, mission.station, control_rate_hz=cfg.rate_hz, faults=faults, seed=cfg.seed,
-                  plant_vehicle=dispersion.plant_vehicle(veh, cfg.mass_scale, cfg.inertia_scale))
+                  plant_vehicle=dispersion.plant_vehicle(veh, cfg.mass_scale, cfg.inertia_scale),
+                  gauge=tuple(cfg.tank_gauge))
     p0 = mission.points[0]
     x0 = dispersion.initial_state(p0.r, p0.q, cfg.x0_offset)
     nav = dispersion.Navigation(cfg.nav_noise, cfg.nav_bias, cfg.nav_seed)
@@ -277,7 +283,8 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
                 if info.used_previous_plan:
                     state_label = "degraded"
             if monitor is not None:
-                verdict = monitor.check(t, xm, None if latched else plan, None if latched else info, u_prev)
+                verdict = monitor.check(t, xm, None if latched else plan, None if latched else info, u_prev,
+                                        tank_kg=plant.tank_reading_kg())
                 if monitor.latched:
                     if not latched:
                         trig = trig or (t, verdict)  # the summary's trigger is the first

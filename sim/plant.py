@@ -34,6 +34,14 @@ never runs dry): each physics step burns ``sum(f) h / (isp g0)``; the vehicle bo
 is set to the dry mass plus what is left (the tank is taken at the centre of mass: the inertia
 tensor and the centre of mass stay); a step that would burn more than is left gives its thrust
 in proportion, and an empty tank gives no thrust at all.
+
+Tank gauge (:meth:`Plant.tank_reading_kg`): what a cold-gas vehicle's pressure and temperature
+sensors say is left, ``left + b + w``: ``b`` a constant error drawn once per flight (one standard
+deviation ``gauge[0]`` times the full tank: a transducer's accuracy is a fraction of its full
+scale), ``w`` white noise per reading (``gauge[1]`` times the tank), both from the plant's seed
+(a stream of its own: the rest of the plant is deterministic). :data:`DEFAULT_TANK_GAUGE` is a
+0.5 % bias and 0.2 % noise (2.5 g and 1 g of the reference 0.5 kg tank). The monitor compares it with its own
+count of the propellant used (:mod:`safety.tank`).
 """
 
 from __future__ import annotations
@@ -243,6 +251,11 @@ def build_mjcf(vehicle: Vehicle, station: Station, physics_dt: float) -> str:
 # Plant
 # --------------------------------------------------------------------------------------------
 
+#: the tank gauge's error, one standard deviation each, as fractions of the full tank:
+#: ``(constant bias, white noise per reading)``
+DEFAULT_TANK_GAUGE = (0.005, 0.002)
+
+
 @dataclass
 class _ActiveFault:
     spec: FaultSpec
@@ -261,8 +274,10 @@ class Plant:
         plant_vehicle: the vehicle actually simulated (other mass, inertia, thruster geometry)
             for model-mismatch studies; it must have the same number of thrusters. Default:
             ``vehicle``.
-        seed: seeds :attr:`rng`, reserved for stochastic plant effects; the plant is currently
-            deterministic.
+        seed: seeds :attr:`rng`, reserved for stochastic plant effects, and the tank gauge's
+            errors (a stream of their own); the dynamics are deterministic.
+        gauge: the tank gauge's error sigmas ``(bias, noise)`` as fractions of the full tank
+            (:meth:`tank_reading_kg`); ``(0, 0)``: an exact gauge.
         faults: a :class:`FaultSpec` or several, injected at construction.
 
     Attributes:
@@ -275,7 +290,7 @@ class Plant:
 
     def __init__(self, vehicle: Vehicle, station: Station, *, control_rate_hz: float = 10.0,
                  physics_dt: float = 0.005, plant_vehicle: Vehicle | None = None, seed: int = 0,
-                 faults: FaultSpec | Iterable[FaultSpec] = ()):
+                 faults: FaultSpec | Iterable[FaultSpec] = (), gauge=DEFAULT_TANK_GAUGE):
         if not isinstance(vehicle, Vehicle):
             raise TypeError(f"vehicle: expected a qpmpc.Vehicle, got {type(vehicle).__name__}")
         if not isinstance(station, Station):
@@ -318,6 +333,11 @@ class Plant:
         self._left = self._tank
         self._burn_per_Ns = 1.0 / (float(pv.isp) * G0)  # kg of propellant per N s
         self.empty_at_s: float | None = None  #: sim time the tank ran dry [s] (None: not yet / not modelled)
+        g = np.asarray(gauge, dtype=float)
+        if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(g < 0):
+            raise ValueError(f"gauge: expected two finite sigmas >= 0 (bias, noise; fractions of the tank), got {gauge!r}")
+        self.gauge = (float(g[0]), float(g[1]))
+        self._gauge_kg = tuple(v * (self._tank or 0.0) for v in self.gauge)  # the sigmas in kg
         for f in (faults,) if isinstance(faults, FaultSpec) else tuple(faults):
             self.inject(f)
         self.reset(np.r_[np.zeros(3), 0.0, 0.0, 0.0, 1.0, np.zeros(6)])
@@ -362,6 +382,13 @@ class Plant:
         """Propellant left in the tank [kg]; ``None`` when the vehicle does not model it."""
         return None if self._left is None else max(self._left, 0.0)
 
+    def tank_reading_kg(self) -> float | None:
+        """The tank gauge now [kg]: what is left plus the gauge's bias and a fresh draw of its
+        noise (module docstring); ``None`` when the vehicle does not model the tank."""
+        if self._left is None:
+            return None
+        return float(max(self._left, 0.0) + self._gauge_bias + self._gauge_kg[1] * self._gauge_rng.standard_normal())
+
     @property
     def mass_kg(self) -> float:
         """The vehicle's mass now [kg] (falls as propellant burns)."""
@@ -396,6 +423,9 @@ class Plant:
         self._impulse = 0.0
         self._left = self._tank
         self.empty_at_s = None
+        # the gauge's errors start over with the flight (same seed, same readings)
+        self._gauge_rng = np.random.default_rng(np.random.SeedSequence([0 if self.seed is None else int(self.seed), 0x7a4c]))
+        self._gauge_bias = self._gauge_kg[0] * float(self._gauge_rng.standard_normal())
         self.model.body_mass[self._body] = self._mass_full
         self.n_nonfinite_commands = 0
         self.n_clipped_commands = 0
