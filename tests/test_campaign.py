@@ -531,7 +531,7 @@ def test_a_campaign_from_before_the_identification_columns_reads_and_resumes(fil
     for name in ("campaign-setup.json",):
         (old / name).write_bytes((reference / name).read_bytes())
     rows = output.read_rows(reference / "campaign.csv")
-    before = [c for c in output.NAMES if c not in dict(output.IDENTIFICATION)]
+    before = [c for c in output.NAMES if c not in dict(output.IDENTIFICATION) and c not in dict(output.ENDING)]
     with open(old / "campaign.csv", "w", newline="") as f:
         w = csv.writer(f, lineterminator="\n")
         w.writerow(before)
@@ -539,7 +539,7 @@ def test_a_campaign_from_before_the_identification_columns_reads_and_resumes(fil
             w.writerow([output._cell(r[c]) for c in before])
     back = output.read_rows(old / "campaign.csv")
     assert [r["index"] for r in back] == [0, 1]
-    assert all(r[c] is None for r in back for c, _ in output.IDENTIFICATION)
+    assert all(r[c] is None for r in back for c, _ in output.IDENTIFICATION + output.ENDING)
     assert all(r[c] == rows[i][c] for i, r in enumerate(back) for c in before if c != "wall_s")
     g = statistics.group_figures(back)
     assert g["faulted"] is None and g["identified"] is None and g["healthy_declared_failed"] is None
@@ -549,3 +549,25 @@ def test_a_campaign_from_before_the_identification_columns_reads_and_resumes(fil
     new = output.read_rows(old / "campaign.csv")
     assert [r["index"] for r in new] == list(range(2 * RUNS))
     assert all(r["recovered"] is None for r in new[:2]) and all(isinstance(r["recovered"], bool) for r in new[2:])
+    assert all(r["final_state"] is None for r in new[:2]) and all(r["final_state"] for r in new[2:])
+
+
+def test_a_campaign_from_before_final_state_reads_with_it_empty_and_upgrades(reference, tmp_path):
+    # session 15's committed campaigns have the identification columns but no final_state
+    rows = output.read_rows(reference / "campaign.csv")
+    assert all(r["final_state"] in ("nominal", "hold", "degraded", "resume", "brake", "turn", "identify")
+               for r in rows)  # every flown row records how it ended
+    before = [c for c in output.NAMES if c not in dict(output.ENDING)]
+    path = tmp_path / "campaign.csv"
+    with open(path, "w", newline="") as f:
+        w = csv.writer(f, lineterminator="\n")
+        w.writerow(before)
+        for r in rows[:3]:
+            w.writerow([output._cell(r[c]) for c in before])
+    back = output.read_rows(path)
+    assert [r["final_state"] for r in back] == [None] * 3 and [r["recovered"] for r in back] == [r["recovered"] for r in rows[:3]]
+    assert output.upgrade(path)
+    with open(path, newline="") as f:
+        assert next(csv.reader(f)) == output.NAMES
+    assert output.read_rows(path) == back
+    assert not output.upgrade(path)  # already current

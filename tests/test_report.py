@@ -369,9 +369,17 @@ def test_triggered_but_not_held_fails_unless_recovered(tmp_path):
     rows[0].update(held=False)                     # flight 0, monitor on: triggered, never at rest
     c = _claims(_report(tmp_path, write_campaign(tmp_path / "c1", rows), out="r1"))
     assert c["G3"].verdict == "not met"
-    rows[0].update(recovered=True)                 # ... unless it held and then resumed
+    rows[0].update(recovered=True, final_state="nominal")  # ... unless it held, resumed and flew on
     c = _claims(_report(tmp_path, write_campaign(tmp_path / "c2", rows), out="r2"))
     assert c["G3"].verdict == "met"
+    # resumed, latched again and still moving at the end (recovery campaign row 270 at dde25dc: the
+    # tank ran dry in a resumed flight and it coasted out of the tube): not a pass
+    rows[0].update(final_state="brake")
+    c = _claims(_report(tmp_path, write_campaign(tmp_path / "c3", rows), out="r3"))
+    assert c["G3"].verdict == "not met"
+    rows[0].update(final_state=None)  # a row from before final_state cannot tell: undecided, not a pass
+    c = _claims(_report(tmp_path, write_campaign(tmp_path / "c4", rows), out="r4"))
+    assert any("2 completed or held, 0 failed, 1 undecided of 3" in n for n in c["G3"].notes), c["G3"].notes
 
 
 def test_run_folders_of_the_table_cases_are_recognised(tmp_path):

@@ -117,7 +117,8 @@ def _outcome(mission, job: Job, res) -> dict:
     out.update({"recovered": bool(s.get("recovered")), "points_passed": int(s.get("points_passed") or 0),
                 "fault_estimate": " ".join(f"{j}:{k}" for j, k in sorted(est.items(), key=lambda kv: int(kv[0]))),
                 "fault_identified_s": s.get("fault_identified_s"),
-                "healthy_declared_failed": " ".join(str(j) for j in s.get("healthy_declared_failed") or [])})
+                "healthy_declared_failed": " ".join(str(j) for j in s.get("healthy_declared_failed") or []),
+                "final_state": str(state)})
     return out
 
 

@@ -34,6 +34,11 @@ _DRAW_TYPES = {"fault_class": str, "thrusters": str, "kind": str, "nav_seed": in
 #: ``healthy_declared_failed`` the thrusters named off or on while healthy (space-separated)
 IDENTIFICATION = [("recovered", bool), ("points_passed", int), ("fault_estimate", str), ("fault_identified_s", float),
                   ("healthy_declared_failed", str)]
+#: how the flight ended (session 16): ``final_state``, the last step's ``state`` in trajectory.csv
+#: (``nominal``, ``degraded`` or ``resume``: flying, the monitor not latched; otherwise latched:
+#: ``brake``, ``turn``, ``hold``, ``identify``, ...). A recovered flight is judged by it: held,
+#: then resumed, says nothing about a second latch the flight never came back from.
+ENDING = [("final_state", str)]
 
 COLUMNS: list[tuple[str, type]] = (
     [("index", int), ("flight", int), ("seed", int), ("mode", str), ("monitor", bool)]
@@ -42,12 +47,17 @@ COLUMNS: list[tuple[str, type]] = (
     + SCALARS
     + [("error", str), ("command", str), ("wall_s", float)]
     + IDENTIFICATION
+    + ENDING
 )
 NAMES = [c for c, _ in COLUMNS]
 TYPES = dict(COLUMNS)
 #: the header of a campaign from before IDENTIFICATION (read with those cells empty; --resume
 #: rewrites such a file in the current form before appending: :func:`upgrade`)
-_NAMES_BEFORE_IDENTIFICATION = [c for c in NAMES if c not in dict(IDENTIFICATION)]
+_NAMES_BEFORE_IDENTIFICATION = [c for c in NAMES if c not in dict(IDENTIFICATION) and c not in dict(ENDING)]
+#: the header of a campaign from before ENDING (sessions 15): the same
+_NAMES_BEFORE_ENDING = [c for c in NAMES if c not in dict(ENDING)]
+#: the older headers, with the columns they lack
+_OLDER = {tuple(_NAMES_BEFORE_IDENTIFICATION): IDENTIFICATION + ENDING, tuple(_NAMES_BEFORE_ENDING): ENDING}
 #: columns that depend on the host (left out when comparing campaigns)
 WALL_CLOCK = ("wall_s",)
 
@@ -135,8 +145,8 @@ def read_rows(path: Path, *, repair: bool = False) -> list[dict]:
         head = next(reader)
     except StopIteration:
         return []
-    if head == _NAMES_BEFORE_IDENTIFICATION:
-        names, missing = head, {c: None for c, _ in IDENTIFICATION}  # an older campaign's file
+    if tuple(head) in _OLDER:
+        names, missing = head, {c: None for c, _ in _OLDER[tuple(head)]}  # an older campaign's file
     elif head == NAMES:
         names, missing = NAMES, {}
     else:
@@ -158,14 +168,14 @@ def read_rows(path: Path, *, repair: bool = False) -> list[dict]:
 
 
 def upgrade(path: Path) -> bool:
-    """Rewrite a ``campaign.csv`` from before :data:`IDENTIFICATION` in the current form (those
-    cells empty), so that rows appended to it match its header; whether it did."""
+    """Rewrite a ``campaign.csv`` from before :data:`IDENTIFICATION` or :data:`ENDING` in the
+    current form (those cells empty), so that rows appended to it match its header; whether it did."""
     path = Path(path)
     if not path.exists() or not path.stat().st_size:
         return False
     with open(path, newline="") as f:
         head = next(csv.reader(f), None)
-    if head != _NAMES_BEFORE_IDENTIFICATION:
+    if head is None or tuple(head) not in _OLDER:
         return False
     write_sorted(path, read_rows(path))
     return True

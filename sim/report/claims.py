@@ -94,6 +94,10 @@ def _at(t) -> str:
     return "(time not recorded)" if t is None else f"at {t:.2f} s"
 
 
+#: trajectory ``state`` values of a flight the monitor has not latched (docs/recovery.md)
+UNLATCHED_STATES = frozenset({"nominal", "degraded", "resume"})
+
+
 def fault_outcome(f: Flight) -> tuple[str, str]:
     """('pass' | 'fail' | 'undecided', why) of a faulted flight with the monitor on."""
     s = f.summary
@@ -116,7 +120,11 @@ def fault_outcome(f: Flight) -> tuple[str, str]:
         if rest and held:
             return "pass", f"monitor triggered {_at(mon.get('t_trigger_s'))}, held at rest at the end"
         if s.get("recovered") is True and f.run is not None and "hold" in f.run.states:
-            return "pass", f"monitor triggered {_at(mon.get('t_trigger_s'))}, held, then resumed (recovered)"
+            end = f.run.states[-1] if f.run.states else None
+            if end in UNLATCHED_STATES:
+                return "pass", f"monitor triggered {_at(mon.get('t_trigger_s'))}, held, then resumed; flying ({end}) at the end"
+            return "fail", (f"monitor triggered {_at(mon.get('t_trigger_s'))}, held, then resumed, latched again and not "
+                            f"held at rest at the end ({end})")
         t_trig = num(mon.get("t_trigger_s"))
         t_end = num(s.get("sim_time_s"))
         if rest is None:
@@ -139,7 +147,13 @@ def campaign_outcome(r: dict) -> tuple[str, str]:
     if r.get("held") is True:
         return "pass", "held at rest"
     if r.get("recovered") is True:
-        return "pass", "held, then resumed (recovered)"
+        # held, then resumed: how it ended decides (a row from before final_state cannot say)
+        end = r.get("final_state")
+        if end in (None, ""):
+            return "undecided", "held, then resumed; the row does not record how the flight ended (no final_state)"
+        if end in UNLATCHED_STATES:
+            return "pass", f"held, then resumed; flying ({end}) when the flight ended"
+        return "fail", f"held, then resumed, latched again and not held at rest when the flight ended ({end})"
     if r.get("triggered") is True:
         return "fail", "triggered but not held at rest when the flight ended"
     return "undecided", "no trigger, not completed"
