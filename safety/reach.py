@@ -629,21 +629,7 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
             axis = axis / np.linalg.norm(axis) if np.linalg.norm(axis) > 1e-12 else _any_normal(D)
             best = option("turn_first", acc[k], ang[k], t_turn[k], D, axis, cap.alpha)
     if axis_turns and cap.alpha == 0 and cap.clean_torque_axes and (a0 < 0.5 * cap.best[1] * decel_factor):
-        J_max = float(np.max(np.linalg.eigvalsh(np.asarray(vehicle.inertia))))
-        for i in cap.clean_torque_axes:
-            e = np.eye(3)[i]
-            if np.linalg.norm(np.cross(e, d_B)) < 1e-9:
-                continue  # a rotation about e does not move d_B
-            alpha_e = min(cap.clean_torque[i], cap.clean_torque[i + 3]) / J_max
-            for phi in np.deg2rad(np.arange(-165.0, 181.0, 15.0)):
-                D = _rotate(d_B, e, -phi)  # rotating D by phi about e gives d_B
-                a = _cap_deceleration(vehicle, cap, D) * decel_factor
-                if a <= 0:
-                    continue
-                t_turn = turn_time(abs(phi), w, alpha_e)
-                cand = option("turn_first", a, abs(phi), t_turn, D, e * math.copysign(1.0, phi), alpha_e)
-                if best is None or cand.distance < best.distance:
-                    best = cand
+        best = _axis_turn_search(vehicle, cap, d_B, w, speed, lat, decel_factor, best, option)
     if best is None and coupled_turns and cap.coupled_alpha > 0 and cap.best[1] > 0:
         t_turn = turn_time(math.pi, w if rate_limit is None else max(w, float(rate_limit)), cap.coupled_alpha)
         D = cap.best[0]
@@ -660,6 +646,58 @@ def braking(vehicle: Vehicle, x, latency: float, healthy=None, stuck_on=None, *,
             return pair._replace_speed(speed, vhat)
     if best is None:
         return Braking(speed, vhat, "none", 0.0, math.inf, lat, 0.0, 0.0, 0.0, math.inf, d_B, zero)
+    return best
+
+
+def _axis_turn_search(vehicle: Vehicle, cap: "Capability", d_B, w: float, speed: float, lat: float,
+                      decel_factor: float, best, option):
+    """:func:`braking`'s per-axis turn search: turns by -165 .. 180 degrees in 15 degree steps
+    about each clean principal axis, then braking along the turned direction; the shortest stop
+    of these and ``best`` (the straight or table-turn stop, or None), as the sequential search
+    "the first candidate strictly shorter than the best so far" would pick it.
+
+    Each candidate's deceleration is an LP (24 per axis, ~0.2 ms each: in a faulted flight this
+    search was 85 % of the monitor's check). A candidate's stop is at least ``lat + speed t_turn +
+    speed^2 / (2 a_ub)`` with ``a_ub`` an upper bound of its LP (the thrust bounds' largest force
+    along the direction, the equality and bound tolerances HiGHS's answer is accepted within
+    added), which needs no LP; candidates are solved in order of that bound, and the search stops
+    at the first whose bound exceeds the shortest stop found (none after it can be shorter). The
+    winner is then the first, in the sequential order, of the shortest: the same answer to the
+    bit as solving every LP in turn (tests/test_monitor_speed_equivalence.py)."""
+    J_max = float(np.max(np.linalg.eigvalsh(np.asarray(vehicle.inertia))))
+    lo, hi = _cap_bounds(_VehicleKey(vehicle), cap.healthy, cap.stuck_on)
+    F = np.asarray(vehicle.allocation, dtype=float)[:3]
+    slack = (F.shape[1] + 2) * _ACCEPT_TOL * 1.01  # what an accepted LP answer may exceed the bound by [N]
+    scale = decel_factor / vehicle.mass * (1.0 + 1e-9)
+    cands = []  # (bound on the stop distance, sequential order, e, phi, D, t_turn, alpha_e)
+    phis = _AXIS_TURN_ANGLES
+    for i in cap.clean_torque_axes:
+        e = np.eye(3)[i]
+        if np.linalg.norm(np.cross(e, d_B)) < 1e-9:
+            continue  # a rotation about e does not move d_B
+        alpha_e = min(cap.clean_torque[i], cap.clean_torque[i + 3]) / J_max
+        Ds = _rotate_all(d_B, e, -phis)  # rotating D by phi about e gives d_B (each row _rotate's bits)
+        t_turns = turn_time(np.abs(phis), w, alpha_e)
+        P = (Ds / np.sqrt(np.einsum("ij,ij->i", Ds, Ds))[:, None]) @ F  # each thruster's force along D per newton
+        ubs = (np.sum(np.maximum(lo * P, hi * P), axis=1) + slack) * scale
+        for k, phi in enumerate(phis):
+            ub, t_turn = float(ubs[k]), float(t_turns[k])
+            bound = lat + speed * t_turn + speed * speed / (2.0 * ub) if ub > 0 else math.inf
+            cands.append((bound, len(cands), e, float(phi), Ds[k], t_turn, alpha_e))
+    found = []  # (sequential order, candidate)
+    shortest = best.distance if best is not None else math.inf
+    for bound, order, e, phi, D, t_turn, alpha_e in sorted(cands, key=lambda c: (c[0], c[1])):
+        if bound > shortest:
+            break
+        a = _cap_deceleration(vehicle, cap, D) * decel_factor
+        if a <= 0:
+            continue
+        cand = option("turn_first", a, abs(phi), t_turn, D, e * math.copysign(1.0, phi), alpha_e)
+        found.append((order, cand))
+        shortest = min(shortest, cand.distance)
+    for _, cand in sorted(found, key=lambda oc: oc[0]):
+        if best is None or cand.distance < best.distance:
+            best = cand
     return best
 
 
@@ -870,6 +908,19 @@ def _rotate_rows(e: np.ndarray, t: np.ndarray, V: np.ndarray) -> np.ndarray:
 def _wrap(a):
     """Angles wrapped to ``(-pi, pi]``."""
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=float), 2 * np.pi)
+
+
+#: the per-axis turn search's angles [rad]: -165 .. 180 degrees in 15 degree steps
+_AXIS_TURN_ANGLES = np.deg2rad(np.arange(-165.0, 181.0, 15.0))
+_AXIS_TURN_ANGLES.setflags(write=False)
+
+
+def _rotate_all(v: np.ndarray, e: np.ndarray, phis: np.ndarray) -> np.ndarray:
+    """``(len(phis), 3)``: :func:`_rotate` of ``v`` about ``e`` by each angle, row for row the
+    same bits (the same operations in the same order; the cosines and sines from ``math``)."""
+    c = np.array([math.cos(p) for p in phis])[:, None]
+    s = np.array([math.sin(p) for p in phis])[:, None]
+    return v * c + np.cross(e, v) * s + (e * float(e @ v)) * (1 - c)
 
 
 def _rotate(v: np.ndarray, e: np.ndarray, phi: float) -> np.ndarray:

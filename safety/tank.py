@@ -67,6 +67,7 @@ class PropellantBalance:
         self._base: list[float] = []  # d over the baseline window (fixed once full)
         self._base_mean: float | None = None
         self.readings = 0
+        self._rate: tuple[int, float] | None = None  # (readings, rate) of the last fit
 
     # ---- input ------------------------------------------------------------------------------------
     def update(self, t: float, reading_kg: float, counted_kg: float) -> None:
@@ -91,6 +92,7 @@ class PropellantBalance:
             self._base = [d for _, _, d in self._recent]
             self._base_mean = _line_end(self._recent, 2) if len(self._base) >= self.window else None
         last = self._history[-1] if self._history else None
+        self._rate = None
         self._history.clear()
         if last is not None:
             self._history.append(last)
@@ -141,6 +143,13 @@ class PropellantBalance:
         propellant over the last ``GAUGE_RATE_WINDOW_S`` (0 until that window is full: over the
         2 s window alone the slope's noise is ~0.15 N with the default gauge, over 10 s ~0.015 N;
         0 for a falling balance)."""
+        if self._rate is not None and self._rate[0] == self.readings:
+            return self._rate[1]  # (asked twice a step: the reserve and the figures)
+        rate = self._fit_rate()
+        self._rate = (self.readings, rate)
+        return rate
+
+    def _fit_rate(self) -> float:
         if len(self._history) < self._history.maxlen:
             return 0.0
         a = np.array(self._history)

@@ -380,3 +380,81 @@ def test_polyline_distance_equals_the_segment_scan(reference_mission):
     d, r = metrics.polyline_distance(u, ru, q)
     dl, rl = _polyline_loop(u, ru, q)
     assert d[0] == dl[0] == 1.0 and r[0] == rl[0] == 1.0
+
+
+def _axis_turn_search_every_lp(vehicle, cap, d_B, w, speed, lat, decel_factor, best, option):
+    """The per-axis turn search as it was before the bound (every candidate's LP, in turn)."""
+    import math
+
+    J_max = float(np.max(np.linalg.eigvalsh(np.asarray(vehicle.inertia))))
+    for i in cap.clean_torque_axes:
+        e = np.eye(3)[i]
+        if np.linalg.norm(np.cross(e, d_B)) < 1e-9:
+            continue
+        alpha_e = min(cap.clean_torque[i], cap.clean_torque[i + 3]) / J_max
+        for phi in np.deg2rad(np.arange(-165.0, 181.0, 15.0)):
+            D = reach._rotate(d_B, e, -phi)
+            a = reach._cap_deceleration(vehicle, cap, D) * decel_factor
+            if a <= 0:
+                continue
+            t_turn = reach.turn_time(abs(phi), w, alpha_e)
+            cand = option("turn_first", a, abs(phi), t_turn, D, e * math.copysign(1.0, phi), alpha_e)
+            if best is None or cand.distance < best.distance:
+                best = cand
+    return best
+
+
+def test_the_bounded_axis_turn_search_picks_what_solving_every_lp_picked(vehicle, monkeypatch):
+    """The monitor's per-axis turn search solves candidates in order of a stop-distance bound and
+    stops early (85 % of a faulted flight's check before); its stop must be the one solving all
+    24 LPs per axis in turn gave, field for field, over seeded states and stuck-off / stuck-on
+    health with weak straight braking (where the search runs), and it must solve fewer LPs."""
+    rng = np.random.default_rng(20261224)
+    n = vehicle.n_thrusters
+    calls = {"n": 0}
+    real = reach._cap_deceleration
+
+    def counting(*a, **k):
+        calls["n"] += 1
+        return real(*a, **k)
+
+    monkeypatch.setattr(reach, "_cap_deceleration", counting)
+    cases = searched = 0
+    lps = {"bounded": 0, "every": 0}
+    healths = [(0,), (3,), (0, 9), (1, 6), (7, 8, 9), (2, 5, 8, 9), (0, 2, 7, 9), (4, 11)]
+    for off in healths:
+        healthy = np.ones(n, bool)
+        healthy[list(off)] = False
+        for k in range(40):
+            q = rng.normal(size=4)
+            q /= np.linalg.norm(q)
+            v = rng.normal(size=3)
+            v *= rng.uniform(0.02, 0.35) / np.linalg.norm(v)
+            x = np.r_[rng.normal(size=3), q, v, rng.normal(size=3) * rng.uniform(0.0, 0.2)]
+            for decel in (1.0, 0.7):
+                calls["n"] = 0
+                got = reach.braking(vehicle, x, 0.15, healthy, None, axis_turns=True, decel_factor=decel)
+                lps["bounded"] += calls["n"]
+                monkeypatch.setattr(reach, "_axis_turn_search", _axis_turn_search_every_lp)
+                calls["n"] = 0
+                want = reach.braking(vehicle, x, 0.15, healthy, None, axis_turns=True, decel_factor=decel)
+                lps["every"] += calls["n"]
+                monkeypatch.undo()
+                monkeypatch.setattr(reach, "_cap_deceleration", counting)
+                cases += 1
+                searched += calls["n"] > 1
+                for f in want._fields if hasattr(want, "_fields") else want.__dataclass_fields__:
+                    a, b = getattr(got, f), getattr(want, f)
+                    assert np.array_equal(np.asarray(a), np.asarray(b)), (off, k, f, a, b)
+    assert searched >= 100  # the search ran in many of the cases, not just the straight stop
+    assert lps["bounded"] < 0.7 * lps["every"], lps
+
+
+def test_rotate_all_is_rotate_row_for_row():
+    rng = np.random.default_rng(7)
+    for _ in range(200):
+        v = rng.normal(size=3)
+        e = np.eye(3)[rng.integers(3)]
+        rows = reach._rotate_all(v, e, -reach._AXIS_TURN_ANGLES)
+        for k, phi in enumerate(reach._AXIS_TURN_ANGLES):
+            assert np.array_equal(rows[k], reach._rotate(v, e, -phi))
