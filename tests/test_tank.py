@@ -196,3 +196,28 @@ def test_an_opposite_pair_stuck_on_in_flight_is_stopped_and_held_with_propellant
     assert s["propellant_empty_at_s"] is None and s["propellant_left_kg"] > 0.1
     held = [e for e in res.events if e.get("reason") == "recovery_held"]
     assert held and held[0]["figures"]["leak_N"] == pytest.approx(1.0, rel=0.1)
+
+
+def test_a_leak_hidden_under_an_over_count_still_reaches_bingo(veh, station):
+    """The fault that fools the balance: a thruster commanded but dead is counted as burnt (0.5 N
+    over) while 0.4 N leaks, so the count's excess hides the leak from the alarm. The two fail
+    apart: a count that hides a leak says more went than did, so the estimate (the smaller of the
+    count's and the gauge's lower bound) is never above what the tank holds, and bingo fires with
+    propellant left."""
+    small = dataclasses.replace(veh, propellant_mass=0.05)
+    mon = Monitor(station, small, DT, tank_gauge=(0.005, 0.002))
+    rng = np.random.default_rng(9)
+    bias = 0.005 * 0.05 * rng.standard_normal()
+    u = np.zeros(12)
+    u[4] = 0.5  # sent, never given (thruster 4 is dead in this plant)
+    left, fired, seen = 0.05, None, set()
+    for k in range(800):
+        reading = left + bias + 0.002 * 0.05 * rng.standard_normal()
+        v = mon.check(k * DT, X_REST, None, None, None if k == 0 else u, tank_kg=reading)
+        seen |= set(v.figures.get("reasons", []))
+        assert mon.propellant_left_kg <= left + 1e-9  # never more than the tank holds
+        if "bingo" in v.figures.get("reasons", []) and fired is None:
+            fired = left
+        left = max(left - 0.4 * DT * KG_PER_NS, 0.0)
+    assert "propellant_unaccounted" not in seen  # the alarm was fooled ...
+    assert fired is not None and fired > 0.0  # ... bingo was not: it fired with propellant left
