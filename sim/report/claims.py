@@ -294,8 +294,8 @@ def claim_keepin(inputs: Inputs) -> Claim:
 
 def claim_monitor(inputs: Inputs) -> Claim:
     c = Claim("G3", "The monitor detects faults in time and the fallback stops the vehicle", "G0",
-              "every judged flight with a fault (stop physically possible) ends completed or held at rest, "
-              "with no contact and outside every keep-out")
+              "every judged flight with a fault (stop physically possible) ends completed or held at rest "
+              "(or, held and resumed, flying unlatched), with no contact and outside every keep-out")
     fails = passes = undecided = 0
     lat = []
     for f in _judged(inputs):
