@@ -24,8 +24,9 @@ module compares that measurement with the count:
   ``GAUGE_RATE_WINDOW_S``): the unexplained flow, which the bingo reserve and the recovery's
   certification then budget for, and which a resume accepts into the count.
 * :attr:`PropellantBalance.lower_left_kg`: what the tank holds at least, by the gauge (the
-  window's mean less ``GAUGE_LOWER_SIGMAS`` of its error, bias included). The monitor's
-  propellant estimate is the smaller of this and the count's.
+  least-squares line through the last window's readings at the latest one, less
+  ``GAUGE_LOWER_SIGMAS`` of its error, bias included). The monitor's propellant estimate is the
+  smaller of this and the count's.
 
 Independent evidence: the gauge is the plant's measurement (``sim.plant.Plant.tank_reading_kg``),
 the count is the monitor's own; neither comes from the MPC.
