@@ -67,7 +67,7 @@ from qpmpc.vehicle import G0, Vehicle
 from . import margins as mg
 from .fallback import StopAndHold
 from .reach import Braking, _lp_max, _norm, braking, capability, health_masks, thrust_cost
-from .tank import PropellantBalance
+from .tank import PropellantBalance, gauge_sigmas
 from .world import FclWorld
 
 
@@ -543,12 +543,9 @@ class Monitor:
         #: the tank gauge against the count (None: no gauge or no tank)
         self.balance: PropellantBalance | None = None
         if tank_gauge is not None and vehicle.propellant_mass is not None:
-            g = np.asarray(tank_gauge, dtype=float)
-            if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(g < 0):
-                raise ValueError(f"tank_gauge: expected two finite sigmas >= 0 (bias, noise; fractions of the tank), "
-                                 f"got {tank_gauge!r}")
+            bias, noise = gauge_sigmas(tank_gauge, "tank_gauge")
             tank = float(vehicle.propellant_mass)
-            self.balance = PropellantBalance(tank, float(g[0]) * tank, float(g[1]) * tank, self.dt)
+            self.balance = PropellantBalance(tank, bias * tank, noise * tank, self.dt)
         #: [N] the unexplained flow accepted at the resumes (counted as burnt from then on)
         self.leak_accepted_N = 0.0
         #: the certified body-rate limit after a resume (stops judged after a turn from it)

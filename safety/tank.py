@@ -42,6 +42,15 @@ import numpy as np
 from . import margins as mg
 
 
+def gauge_sigmas(value, name: str) -> tuple[float, float]:
+    """A tank gauge's stated error ``(bias, noise)``, one standard deviation each as fractions of
+    the full tank, checked: two finite numbers >= 0 (``ValueError`` naming ``name`` otherwise)."""
+    g = np.asarray(value, dtype=float)
+    if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(g < 0):
+        raise ValueError(f"{name}: expected two finite sigmas >= 0 (bias, noise; fractions of the tank), got {value!r}")
+    return float(g[0]), float(g[1])
+
+
 class PropellantBalance:
     """Compare tank gauge readings with the propellant the vehicle counted.
 
@@ -65,7 +74,8 @@ class PropellantBalance:
         self.window = max(1, int(round(mg.GAUGE_WINDOW_S / self.dt)))
         self._recent: deque = deque(maxlen=self.window)  # (t, reading, d)
         self._history: deque = deque(maxlen=max(2, int(round(mg.GAUGE_RATE_WINDOW_S / self.dt))))  # (t, d)
-        self._base: list[float] = []  # d over the baseline window (fixed once full)
+        #: the balance the change is judged from: the mean of ``d`` over the first full window
+        #: (or its line's end at the last :meth:`rebaseline`); None until there is one
         self._base_mean: float | None = None
         self.readings = 0
         self._rate: tuple[int, float] | None = None  # (readings, rate) of the last fit
@@ -80,18 +90,15 @@ class PropellantBalance:
         self._recent.append((float(t), float(reading_kg), d))
         self._history.append((float(t), d))
         self.readings += 1
-        if self._base_mean is None:
-            self._base.append(d)
-            if len(self._base) >= self.window:
-                self._base_mean = float(np.mean(self._base))
+        if self._base_mean is None and len(self._recent) == self.window:
+            self._base_mean = float(np.mean([d for _, _, d in self._recent]))
 
     def rebaseline(self) -> None:
         """Accept what is unaccounted so far (a resume accepted the flow into the count): the
         current window becomes the baseline, and the slope starts over."""
         if self._recent:
             # the balance now (a line's end, as reading_kg: a flow was raising it), not the window's mean
-            self._base = [d for _, _, d in self._recent]
-            self._base_mean = _line_end(self._recent, 2) if len(self._base) >= self.window else None
+            self._base_mean = _line_end(self._recent, 2) if len(self._recent) >= self.window else None
         last = self._history[-1] if self._history else None
         self._rate = None
         self._history.clear()

@@ -104,8 +104,7 @@ class FlightConfig:
     nav_bias: tuple = ()         # 12: constant bias on r, v (S), attitude (B rotation vector), w (B)
     nav_seed: int = 0            # seed of the navigation noise
     # the tank gauge's error sigmas (bias, noise) as fractions of the tank, the plant's and as
-    # stated to the monitor
-    # (sim/plant.py, safety/tank.py); its errors are drawn from `seed`
+    # stated to the monitor (sim/plant.py, safety/tank.py); its errors are drawn from `seed`
     tank_gauge: tuple = DEFAULT_TANK_GAUGE
 
 

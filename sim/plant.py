@@ -58,6 +58,7 @@ import numpy as np
 
 from qpmpc.station import Box, Capsule, Cylinder, Sphere, Station
 from qpmpc.vehicle import G0, Vehicle
+from safety.tank import gauge_sigmas
 
 from .quat import from_mujoco, to_mujoco
 
@@ -333,10 +334,7 @@ class Plant:
         self._left = self._tank
         self._burn_per_Ns = 1.0 / (float(pv.isp) * G0)  # kg of propellant per N s
         self.empty_at_s: float | None = None  #: sim time the tank ran dry [s] (None: not yet / not modelled)
-        g = np.asarray(gauge, dtype=float)
-        if g.shape != (2,) or not np.all(np.isfinite(g)) or np.any(g < 0):
-            raise ValueError(f"gauge: expected two finite sigmas >= 0 (bias, noise; fractions of the tank), got {gauge!r}")
-        self.gauge = (float(g[0]), float(g[1]))
+        self.gauge = gauge_sigmas(gauge, "gauge")
         self._gauge_kg = tuple(v * (self._tank or 0.0) for v in self.gauge)  # the sigmas in kg
         for f in (faults,) if isinstance(faults, FaultSpec) else tuple(faults):
             self.inject(f)
