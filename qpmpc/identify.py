@@ -318,8 +318,10 @@ class FaultIdentifier:
 
     def _cost(self, h: int) -> float:
         pen = math.log(max(self.rows, 2))
+        if h < self.n:
+            return pen + self.stuck_extra  # off
         if h < 2 * self.n:
-            return pen + self.stuck_extra  # off, or on with its stuck force
+            return 2.0 * pen + self.stuck_extra  # on, and its stuck force
         return 2.0 * pen  # a fault and its parameter
 
     def _fit(self, S, Y, E):
@@ -477,7 +479,8 @@ class FaultIdentifier:
     def _costs(self) -> np.ndarray:
         pen = math.log(max(self.rows, 2))
         c = np.full(self.H, 2.0 * pen)
-        c[:2 * self.n] = pen + self.stuck_extra
+        c[:self.n] = pen + self.stuck_extra
+        c[self.n:2 * self.n] = 2.0 * pen + self.stuck_extra
         return c
 
     def _fresh(self, Y, E, allowed):
@@ -557,11 +560,25 @@ class FaultIdentifier:
         judged = tuple(h for h in self.held if allowed[h] or (self.n <= h < 2 * self.n))
         carried = tuple(h for h in self.held if h not in judged)
         fresh, s_fresh = self._fresh(Y, E, allowed)
+        if lone and fresh != judged:
+            # only stuck-on hypotheses are open here; one the same step's off explanation fits
+            # as well is not taken from it (the first step commanding a dead thruster named its
+            # opposite stuck on: recovery campaign row 62, 0 and 9 off, "2 on"; a healthy
+            # thruster doubted, then certified off because nothing could cancel its pulse). The
+            # next step, with every hypothesis open, decides.
+            off_ok = self._allowed()
+            off_ok[self.n:] = False
+            off_fresh, s_off = self._fresh(Y, E, off_ok)
+            if off_fresh and s_off <= s_fresh:
+                fresh, s_fresh = judged, -math.inf
         s_held, _, _ = self._score(list(judged), Y, E)
         # a held factor (thrust scale, mass, inertia) paid its parameter's cost when adopted: it
         # goes when the window speaks against it, not when the window merely says little (a
         # scaled thruster the plan stops using would otherwise be dropped, then found again)
         s_held -= sum(self._cost(h) for h in judged if h >= 2 * self.n)
+        # so did a held stuck-on force: the canceller case (after the onset the plan commands the
+        # canceller to F_j - u_j, and "j on" and "canceller off" fit alike) keeps the held "on"
+        s_held -= sum(math.log(max(self.rows, 2)) for h in judged if self.n <= h < 2 * self.n)
         hyst = math.log(max(self.rows, 2))
         if s_held <= s_fresh + hyst or fresh == judged:
             self._cand, self._cand_count = None, 0
@@ -628,6 +645,8 @@ class FaultIdentifier:
                 if math.isfinite(best) and best > 0:
                     alt = min(alt, alt - best)
                 d = alt - base
+                if self.n <= h < 2 * self.n:
+                    d += math.log(max(self.rows, 2))  # a held force is credited its cost (_select)
                 out[h] = float(1.0 / (1.0 + math.exp(-min(max(d, -700.0), 700.0) / 2.0)))
         self._conf_cache = out
         return out

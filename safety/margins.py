@@ -218,6 +218,20 @@ RECOVERY_PULSE_STEPS = 2
 RECOVERY_QUIET_STEPS = 3
 #: [m] excite only this far (sphere clearance) from every body.
 RECOVERY_EXCITE_CLEARANCE_M = 0.5
+#: [N] a pulse for a thruster whose wrench the others cannot cancel (thruster 2 once 0 is dead:
+#: nothing else gives +x with +y torque). It is one control step long, the others take out what
+#: they can of its wrench (least squares), and the rest is a disturbance the fallback's hold
+#: takes out again: on the reference vehicle 0.15 N for 0.1 s is 1.5 mm/s and 0.01 rad/s, ~7
+#: noise units of the identifier in velocity and ~10 in rate. Without it such a thruster, once
+#: called failed, could never be shown working and was certified off (recovery row 62: 0 and 9
+#: off, 2 certified off too).
+RECOVERY_UNCANCELLED_PULSE_N = 0.15
+#: [m/s], [rad/s] an uncancelled pulse only from this close to rest.
+RECOVERY_UNCANCELLED_MAX_SPEED_MPS = 0.01
+RECOVERY_UNCANCELLED_MAX_RATE_RADPS = 0.02
+#: [s] certification waits for such a pulse (for the hold to settle) this long into the
+#: identification at most; after that the thruster stays unverified (counted off, as before).
+RECOVERY_UNCANCELLED_WAIT_S = 30.0
 #: [m] a resumed flight's stopping distance in every direction must fit within the tube's
 #: narrowest radius plus TUBE_TOLERANCE_M less this allowance for the lateral deviation it flies
 #: with (0.1 m measured at most on the reference flyby, doubled).

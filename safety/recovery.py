@@ -360,21 +360,33 @@ class RecoverySupervisor:
         want = [int(j) for j in np.flatnonzero(self._needs_excitation()) if int(j) not in self._pulsed]
         failed = self._failed_now()
         want += [j for j in sorted(self._doubted) if j not in failed and j not in self._pulsed and j not in want]
+        waiting = False
         if want:
             far = self.monitor.world.clearance(x[0:3], self.vehicle.radius).distance >= mg.RECOVERY_EXCITE_CLEARANCE_M
-            j = want[0]
-            self._pulsed.add(j)
-            pulse = self._pulse_for(j) if far else None
-            if pulse is not None:
+            still = self._still(x)
+            patient = t - self._t_identify < mg.RECOVERY_UNCANCELLED_WAIT_S
+            for j in want:
+                pulse = self._pulse_for(j) if far else None
+                steps, extra = mg.RECOVERY_PULSE_STEPS, {}
+                if pulse is None and far:
+                    if not still and patient:
+                        waiting = True  # an uncancelled pulse waits for the hold to settle
+                        continue
+                    got = self._uncancelled_pulse_for(j, x) if still else None
+                    if got is not None:
+                        pulse, extra = got
+                        steps = 1
+                self._pulsed.add(j)
+                if pulse is None:
+                    return u
                 self._verified.add(j)
-                self._pulse, self._pulse_left = pulse, mg.RECOVERY_PULSE_STEPS - 1
-                self._event(t, "recovery_excite", "identify", {"thruster": j, "pulse_N": mg.RECOVERY_PULSE_N,
+                self._pulse, self._pulse_left = pulse, steps - 1
+                self._event(t, "recovery_excite", "identify", {"thruster": j, "pulse_N": float(pulse[j]),
                                                                "cancel": {str(i): float(v) for i, v in enumerate(pulse)
-                                                                          if i != j and v > 1e-6}})
+                                                                          if i != j and v > 1e-6}, **extra})
                 if self._pulse_left == 0:
                     self._quiet_left = mg.RECOVERY_QUIET_STEPS
                 return np.clip(u_fb + pulse, 0.0, self.vehicle.f_max)
-            return u
         waited = t - self._t_identify
         w_lim = self._rate_limit()
         rate = float(np.linalg.norm(x[10:13]))
@@ -390,7 +402,7 @@ class RecoverySupervisor:
             self._hold_for_good(t, f"identification did not settle within {mg.RECOVERY_IDENTIFY_TIMEOUT_S:g} s",
                                 {"estimate": dict(key)})
             return u
-        if waited >= mg.RECOVERY_IDENTIFY_MIN_S and t - self._t_est >= mg.RECOVERY_STABLE_S:
+        if waited >= mg.RECOVERY_IDENTIFY_MIN_S and t - self._t_est >= mg.RECOVERY_STABLE_S and not waiting:
             self.state = "certify"
             self._label = "certify"
             cert = self.certify(t, x)
@@ -483,6 +495,51 @@ class RecoverySupervisor:
             if getattr(e, "kind", None) in ("off", "on"):
                 usable[int(i)] = False
         return cancelled_pulse(self.vehicle.allocation, usable, j, mg.RECOVERY_PULSE_N, 0.5 * self.vehicle.f_max)
+
+    def _still(self, x: np.ndarray) -> bool:
+        """Near rest: slower than ``RECOVERY_UNCANCELLED_MAX_SPEED_MPS`` and turning slower than
+        ``RECOVERY_UNCANCELLED_MAX_RATE_RADPS`` (an uncancelled pulse is only given from here)."""
+        return bool(np.all(np.isfinite(x))
+                    and float(np.linalg.norm(x[7:10])) < mg.RECOVERY_UNCANCELLED_MAX_SPEED_MPS
+                    and float(np.linalg.norm(x[10:13])) < mg.RECOVERY_UNCANCELLED_MAX_RATE_RADPS)
+
+    def _uncancelled_pulse_for(self, j: int, x: np.ndarray) -> tuple[np.ndarray, dict] | None:
+        """For a thruster whose wrench the believed-healthy others cannot cancel exactly:
+        ``RECOVERY_UNCANCELLED_PULSE_N`` on ``j`` for one step, plus the others' least-squares
+        answer (at most half their force, with the fallback's pull toward low thrust) to the
+        opposite of its wrench, and the figures of what is left (the disturbance the hold then
+        takes out: ``residual_dv_mps``, ``residual_dw_radps`` over the step). None when even
+        that is not possible (no force at all on ``j``, a non-finite answer) or when the
+        disturbance would exceed twice the pulse's own (then the cancel made it worse)."""
+        veh = self.vehicle
+        if not (0 <= j < veh.n_thrusters) or float(veh.f_max[j]) <= 0.0:
+            return None
+        usable = self.monitor.healthy_mask.copy()
+        for i, e in self._estimate().items():
+            if getattr(e, "kind", None) in ("off", "on"):
+                usable[int(i)] = False
+        usable[j] = False
+        M = np.asarray(veh.allocation, dtype=float)
+        f = min(mg.RECOVERY_UNCANCELLED_PULSE_N, float(veh.f_max[j]))
+        w_j = M[:, j] * f
+        D = np.r_[np.ones(3), np.full(3, 1.0 / 0.12)]  # N against N m through a 0.12 m arm
+        p = np.zeros(veh.n_thrusters)
+        p[j] = f
+        cols = np.flatnonzero(usable)
+        if cols.size:
+            A = np.vstack([D[:, None] * M[:, cols], math.sqrt(_REG) * np.eye(cols.size)])
+            sol = lsq_linear(A, np.r_[-D * w_j, np.zeros(cols.size)], bounds=(0.0, 0.5 * veh.f_max[cols]))
+            if sol.success and np.all(np.isfinite(sol.x)):
+                c = np.clip(sol.x, 0.0, 0.5 * veh.f_max[cols])
+                p[cols] = np.where(c >= 1e-4, c, 0.0)  # the regularized answer's dust is not a command
+        net = M @ p
+        if not np.all(np.isfinite(net)) or float(np.linalg.norm(D * net)) > 2.0 * float(np.linalg.norm(D * w_j)):
+            return None
+        dt = float(self.dt)
+        J = np.asarray(veh.inertia, dtype=float)
+        dv = float(np.linalg.norm(net[0:3])) * dt / float(veh.mass)
+        dw = float(np.linalg.norm(np.linalg.solve(J, net[3:6]))) * dt
+        return p, {"uncancelled": True, "residual_dv_mps": dv, "residual_dw_radps": dw}
 
     # ---- certification ------------------------------------------------------------------------
     def certify(self, t: float, x) -> Certificate:

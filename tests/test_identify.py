@@ -283,6 +283,55 @@ def test_a_thruster_held_off_is_not_renamed_on_when_another_one_is_found_dead(mo
     assert hist[-1][0] == {"0": "off", "2": "off"}
 
 
+@pytest.mark.parametrize("dead", [0, 5, 9])
+def test_a_dead_thruster_first_commanded_does_not_name_its_opposite_stuck_on(model, dead):
+    """Recovery campaign row 62 (0 and 9 off, the controller not told): the first step that
+    commanded dead thruster 0 in earnest was an onset, and that lone step, where only stuck-on
+    hypotheses are open, named its opposite "2 on" (the same residual). Thruster 2 was then
+    doubted, no pulse could be cancelled with 0 dead, and it was certified off with the vehicle.
+    The dead one must be named within two steps, its opposite never (the opposite idle
+    throughout, as in that flight)."""
+    M = np.asarray(model.allocation)
+    opp = _canceller(M, dead)
+    rng = np.random.default_rng(40 + dead)
+    U = _commands(rng, 12, 0.5, 40)
+    U[:, opp] = 0.0
+    U[:20, dead] = 0.0
+    U[20:, dead] = rng.uniform(0.2, 0.5, 20)
+
+    def off(u):
+        v = u.copy()
+        v[dead] = 0.0
+        return v
+
+    _, hist = _fly(model, U, off)
+    assert all(fe == {} for fe, _ in hist[:20])
+    assert all(str(opp) not in fe for fe, _ in hist), [fe for fe, _ in hist if str(opp) in fe]
+    first = next(k for k, (fe, _) in enumerate(hist) if fe.get(str(dead)) == "off")
+    assert first <= 21, first
+    assert all(fe == {str(dead): "off"} for fe, _ in hist[first:]), hist[first:]
+
+
+def test_a_stuck_on_onset_while_its_opposite_works_is_still_named_on(model):
+    """The other side of the rule above: 3 stuck on from step 20 while its opposite (1) has been
+    commanded all along and kept working. Nothing about 1 is new at the onset, so the lone step
+    names "3 on" at once."""
+    rng = np.random.default_rng(8)
+    U = _commands(rng, 12, 0.5, 30)
+    U[:, 1] = rng.uniform(0.1, 0.3, 30)
+    U[:, 3] = 0.0
+
+    def stuck(u):
+        v = u.copy()
+        v[3] = 0.5
+        return v
+
+    _, hist = _fly(model, U, stuck, onset=20)
+    assert all(fe == {} for fe, _ in hist[:20])
+    assert hist[20][0] == {"3": "on"}, hist[20][0]
+    assert all(fe == {"3": "on"} for fe, _ in hist[20:]), hist[20:]
+
+
 def test_reset_forgets(model):
     U = np.full((10, 12), 0.0)
     est, _ = _fly(model, U, lambda u: np.where(np.arange(12) == 1, 0.5, u))

@@ -352,9 +352,10 @@ class _ForgetfulController(Controller):
     onset step once made the real identification do: the table's four-failure flight certified
     dead thruster 0 healthy) and names it again only when a pulse on it is not seen."""
 
-    def __init__(self, drop):
+    def __init__(self, drop, seen_above: float = 0.1):
         super().__init__({drop: "off", 2: "off"})
         self.drop = drop
+        self.seen_above = seen_above
         self.pulsed = 0
         self.told_healthy = None
 
@@ -362,7 +363,7 @@ class _ForgetfulController(Controller):
         super().observe(x, t, u_sent)
         if len(self.observed) == 3:
             self._faults.pop(self.drop, None)
-        if np.asarray(u_sent)[self.drop] > 0.2:  # commanded and (in this plant) dead: the residual shows it
+        if np.asarray(u_sent)[self.drop] > self.seen_above:  # commanded and (in this plant) dead: the residual shows it
             self.pulsed += 1
             self._faults[self.drop] = "off"
 
@@ -380,12 +381,44 @@ def test_a_thruster_called_failed_since_the_latch_is_pulsed_before_it_is_certifi
     assert labels[-1] == "resume" and ctrl.told_healthy is None
 
 
-def test_a_dropped_belief_that_no_pulse_can_check_is_certified_off_and_told(vehicle, station):
-    """Thruster 0's pulse cannot be cancelled with 2 off (2 is its opposite): without positive
-    evidence it stays off in the certificate, for the monitor and for the plan."""
+def test_a_doubted_thruster_whose_wrench_nothing_cancels_gets_one_uncancelled_pulse(vehicle, station):
+    """Thruster 0's pulse cannot be cancelled with 2 off (2 is its opposite: nothing else gives
+    -x force with -y torque). It gets one step of RECOVERY_UNCANCELLED_PULSE_N, the others taking
+    out what they can, and the identification sees that it does not fire: certified off as
+    identified, not as unverified."""
     ctrl = _ForgetfulController(0)
     sup, mon, labels = _supervised(vehicle, station, ctrl, plant_off=(0, 2))
     assert sup._pulse_for(0) is None
+    ex = [e for e in mon.events if e.reason == "recovery_excite"]
+    assert [e.figures["thruster"] for e in ex] == [0] and ex[0].figures["uncancelled"] is True
+    f = ex[0].figures
+    assert f["pulse_N"] == pytest.approx(margins.RECOVERY_UNCANCELLED_PULSE_N)
+    # what is left over the step, on 10 kg and the 0.12 m arm: 1.5 mm/s and ~0.01 rad/s
+    assert f["residual_dv_mps"] == pytest.approx(0.15 * DT / vehicle.mass, rel=1e-6)
+    assert 0.0 < f["residual_dw_radps"] < 0.02
+    assert ctrl.pulsed == 1  # one step long
+    cert = sup.certificates[-1]
+    assert cert.ok and cert.unverified == () and cert.faults == {"0": "off", "2": "off"}
+    assert labels[-1] == "resume"
+
+
+def test_an_uncancelled_pulse_on_a_healthy_thruster_certifies_it(vehicle, station):
+    """The same doubt, the thruster healthy in the plant (the controller sees it fire): counted
+    healthy, nothing told."""
+    ctrl = _ForgetfulController(0, seen_above=10.0)  # never names it again: it fired
+    sup, mon, labels = _supervised(vehicle, station, ctrl, plant_off=(2,))
+    assert [e.figures["thruster"] for e in mon.events if e.reason == "recovery_excite"] == [0]
+    cert = sup.certificates[-1]
+    assert cert.ok and cert.unverified == () and cert.faults == {"2": "off"}
+    assert 0 in cert.figures["healthy"]
+
+
+def test_a_dropped_belief_that_no_pulse_can_check_is_certified_off_and_told(vehicle, station, monkeypatch):
+    """No pulse at all (here: every body nearer than the excitation clearance): without positive
+    evidence the dropped thruster stays off in the certificate, for the monitor and for the plan."""
+    monkeypatch.setattr(margins, "RECOVERY_EXCITE_CLEARANCE_M", 1e6)
+    ctrl = _ForgetfulController(0)
+    sup, mon, labels = _supervised(vehicle, station, ctrl, plant_off=(0, 2))
     assert not [e for e in mon.events if e.reason == "recovery_excite"]
     cert = sup.certificates[-1]
     assert cert.ok and cert.unverified == (0,) and cert.faults == {"0": "off", "2": "off"}
