@@ -26,9 +26,10 @@ Rows are normalized by the residual's noise scale (an absolute floor plus a rela
 on the commanded acceleration), and the last ``window`` steps are stacked. A *hypothesis set*
 (at most one fault per thruster, optionally the mass and inertia factors) is scored by a BIC-like
 penalized misfit, ``RSS + sum of costs``: ``ln(rows)`` per fault and ``ln(rows)`` more per
-fitted parameter, except that a *stuck* thruster (off, or on with its fitted force) costs
-``ln(rows) + stuck_extra``: it changes what the plan may use, and charging off and on alike keeps
-a window that cannot tell "j on" from "its canceller off" from preferring either. The set is found by forward selection (each step adds the hypothesis
+fitted parameter, plus ``stuck_extra`` for a *stuck* thruster (off, or on with its fitted force):
+it changes what the plan may use. So "j on" (a force fitted) costs ``ln(rows)`` more than "i off"
+(none), and where the two fit alike (the opposite of a dead thruster, while that one alone is
+commanded) the dead one is named. A held stuck-on force is credited its cost (below). The set is found by forward selection (each step adds the hypothesis
 that lowers the score most) followed by backward elimination (a member whose removal lowers the
 score goes); a step may also add two thrusters off together, searched exhaustively (an opposite
 pair both off leaves a residual neither explains alone). Parameters must stay physical (a stuck
@@ -46,7 +47,10 @@ start were never named.) The fault began somewhere inside the onset step, so the
 ``phi`` times its signature, ``phi`` in [0, 1] fitted per set; alone in the window the onset step
 is fitted for stuck-on thrusters only (over a partial step an off or scaled thruster is
 confounded with the fraction, a stuck-on one only in its force, refitted at the next step; waiting
-a step for these too put a stuck-on flight 0.1 m past its hold point). Fitted at the full amount, a stuck-on thruster's
+a step for these too put a stuck-on flight 0.1 m past its hold point), and a stuck-on name that
+the same step's off explanation fits as well is not taken from it (the first step commanding a
+dead thruster in earnest is an onset, and its opposite "on" is the same residual: the next step
+decides). Fitted at the full amount, a stuck-on thruster's
 partial first step made "its canceller off" the better explanation and the controller planned
 without the thruster it needed; the onset step is also the one step before the controller answers
 the fault, which tells "j on" from "its canceller off or scaled" by direction.
@@ -55,7 +59,7 @@ the fault, which tells "j on" from "its canceller off or scaled" by direction.
 held one by more than ``hysteresis`` for ``confirm`` consecutive steps. The held set is kept while
 it explains the window about as well (after a stuck-on onset the controller starts commanding
 the canceller, and from then on "j on" and "canceller off" can fit the window equally; the onset
-already told them apart). A held member that the window holds no evidence about (an off thruster
+already told them apart, and the held force is not charged its parameter again). A held member that the window holds no evidence about (an off thruster
 the controller no longer commands) is carried over.
 
 **Excitation.** A thruster that is not commanded cannot show as off or scaled: its off/scale

@@ -245,6 +245,7 @@ class _Programs(threading.local):
     def __init__(self):
         self.pid = os.getpid()
         self.decel: OrderedDict = OrderedDict()
+        self.hulls: OrderedDict = OrderedDict()
 
 
 _PROGRAMS = _Programs()
@@ -255,6 +256,7 @@ def _decel_program(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Program:
     store = _PROGRAMS
     if store.pid != os.getpid():
         store.decel.clear()
+        store.hulls.clear()
         store.pid = os.getpid()
     M = np.asarray(M, dtype=float)
     lo = np.asarray(lo, dtype=float)
@@ -277,8 +279,127 @@ def _decel_program(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Program:
     return prog
 
 
+#: [-] a facet whose unit normal has at most this component along the (unit) direction counts as
+#: parallel to it (the LP's HiGHS drops matrix entries below 1e-9: a rotated body axis with
+#: 1e-12 of another component is that axis there, and so it is here)
+_HULL_TANGENT = 1e-9
+_HULLS_KEPT = 64  #: zero-torque force sets kept (one per allocation and health seen lately)
+
+
+class _ForceHull:
+    """The zero-torque force set ``Z = {M_F u : M_tau u = 0, 0 <= u <= hi}`` as its facets
+    ``A f <= b`` (unit normals; ``Z`` contains the origin, so ``b >= 0``), for bounds without a
+    stuck-on thruster. Then the deceleration LP's optimum along a unit ``d`` is where the ray
+    leaves ``Z``: ``min b_k / (a_k . d)`` over the facets with ``a_k . d > 0``, a few
+    microseconds against ~0.25 ms for the LP (the monitor solves 10 to 20 a step with a
+    thruster off, for its per-axis turn search).
+
+    ``Z`` is the projection of the polytope ``P = {u in box : M_tau u = 0}``, so it is the convex
+    hull of the projected vertices of ``P``; a vertex of ``P`` has every coordinate at a bound
+    but at most ``rank(M_tau)`` (3): enumerated over the triples of thrusters and the bound
+    patterns of the others. :func:`_force_hull` returns None where this does not apply (a
+    stuck-on thruster: there the LP is kept, whose "no equilibrium within HiGHS's tolerances" is
+    the conservative answer the monitor relies on; fewer than 3 torque directions; a flat ``Z``)
+    and the LP answers."""
+
+    __slots__ = ("A", "b")
+
+    def __init__(self, A: np.ndarray, b: np.ndarray):
+        self.A, self.b = A, b
+
+    def alpha(self, d: np.ndarray) -> float | None:
+        ad = self.A @ d
+        out = ad > _HULL_TANGENT
+        if not out.any():
+            return None
+        return float(np.min(self.b[out] / ad[out]))
+
+
+def _force_hull_of(M: np.ndarray, hi: np.ndarray) -> _ForceHull | None:
+    from itertools import combinations
+
+    from scipy.spatial import ConvexHull, QhullError
+
+    free = np.flatnonzero(hi > 0)
+    m = free.size
+    if m < 4:
+        return None
+    Mt, MF, h = M[3:, free], M[:3, free], hi[free]
+    if np.linalg.matrix_rank(Mt) < 3:
+        return None
+    pts = [np.zeros((1, 3))]
+    k = m - 3
+    bits = ((np.arange(2 ** k)[:, None] >> np.arange(k)[None, :]) & 1).astype(float)  # (2^k, k)
+    for tri in combinations(range(m), 3):
+        tri = list(tri)
+        B = Mt[:, tri]
+        if abs(np.linalg.det(B)) < 1e-12:
+            continue
+        oth = [i for i in range(m) if i not in tri]
+        Uo = bits * h[oth]
+        ub = np.linalg.solve(B, -(Mt[:, oth] @ Uo.T)).T  # (2^k, 3)
+        tol = 1e-12 * max(1.0, float(h.max()))
+        ok = np.all(ub >= -tol, axis=1) & np.all(ub <= h[tri] + tol, axis=1)
+        if ok.any():
+            u = np.zeros((int(ok.sum()), m))
+            u[:, oth] = Uo[ok]
+            u[:, tri] = np.clip(ub[ok], 0.0, h[tri])
+            pts.append(u @ MF.T)
+    P = np.unique(np.vstack(pts), axis=0)
+    if len(P) < 4:
+        return None
+    try:
+        hull = ConvexHull(P)
+    except (QhullError, ValueError):
+        return None  # flat (no push along some direction at all): the LP answers
+    eq = hull.equations
+    A, b = eq[:, :3].copy(), -eq[:, 3].copy()
+    if not np.all(np.isfinite(A)) or not np.all(np.isfinite(b)) or np.any(b < -1e-9):
+        return None
+    b = np.maximum(b, 0.0)  # the origin is in Z: an offset below 0 is rounding
+    A.setflags(write=False)
+    b.setflags(write=False)
+    return _ForceHull(A, b)
+
+
+def _force_hull(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _ForceHull | None:
+    """The kept :class:`_ForceHull` of these bounds, or None (see there)."""
+    if np.any(lo != 0.0):
+        return None
+    store = _PROGRAMS
+    if store.pid != os.getpid():
+        store.decel.clear()
+        store.hulls.clear()
+        store.pid = os.getpid()
+    key = (M.shape, M.tobytes(), hi.tobytes())
+    if key in store.hulls:
+        store.hulls.move_to_end(key)
+        return store.hulls[key]
+    hull = _force_hull_of(M, hi)
+    store.hulls[key] = hull
+    while len(store.hulls) > _HULLS_KEPT:
+        store.hulls.popitem(last=False)
+    return hull
+
+
 def _decel_lp(M: np.ndarray, lo, hi, d: np.ndarray) -> float | None:
-    """Largest ``alpha`` with ``M_F u = alpha d, M_tau u = 0``; ``None`` if no equilibrium."""
+    """Largest ``alpha`` with ``M_F u = alpha d, M_tau u = 0``; ``None`` if no equilibrium.
+    Through the kept zero-torque force set where there is one (:class:`_ForceHull`), else the
+    LP (:func:`_decel_lp_highs`)."""
+    M = np.asarray(M, dtype=float)
+    lo = np.asarray(lo, dtype=float)
+    hi = np.asarray(hi, dtype=float)
+    hull = _force_hull(M, lo, hi)
+    if hull is not None:
+        d = np.asarray(d, dtype=float)
+        v = hull.alpha(d / math.sqrt(d.dot(d)))
+        if v is not None:
+            return v / math.sqrt(d.dot(d))
+    return _decel_lp_highs(M, lo, hi, d)
+
+
+def _decel_lp_highs(M: np.ndarray, lo, hi, d: np.ndarray) -> float | None:
+    """:func:`_decel_lp` by the LP itself (scipy's HiGHS, as linprog)."""
     prog = _decel_program(M, lo, hi)
     col = np.zeros(6)
     col[:3] = -np.asarray(d, dtype=float)

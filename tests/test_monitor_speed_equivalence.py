@@ -45,11 +45,22 @@ def _same(a, b, tol=1e-12):
     return abs(a - b) <= tol * max(1.0, abs(b))
 
 
+def _same_decel(hull, ref, tol=1e-12):
+    """The zero-torque force set's answer against the LP's: the same optimum to rounding, and
+    where the LP's optimum is zero within its tolerances (it returns e.g. -1.6e-8 N) the exact
+    answer is zero too: both at most ``_EPS_FORCE``, the monitor's "no deceleration"."""
+    if hull is None or ref is None:
+        return hull is None and ref is None
+    if ref <= reach._EPS_FORCE or hull <= reach._EPS_FORCE:
+        return ref <= reach._EPS_FORCE and hull <= reach._EPS_FORCE
+    return abs(hull - ref) <= tol * max(1.0, abs(ref))
+
+
 def test_deceleration_lp_equals_linprog(vehicle):
     rng = np.random.default_rng(20261223)
     M = vehicle.allocation
     n = M.shape[1]
-    n_cases = n_none = n_pos = 0
+    n_cases = n_none = n_pos = n_hull = 0
     for healthy, stuck in _health_cases(n, rng, 60):
         lo, hi = reach.thrust_bounds(vehicle, healthy, stuck)
         # random, table and axis directions, and axes with tiny components (a rotated body axis:
@@ -59,9 +70,12 @@ def test_deceleration_lp_equals_linprog(vehicle):
                           np.eye(3), -np.eye(3), tiny, -tiny])
         for d in dirs:
             d = d / np.linalg.norm(d)
-            new = reach._decel_lp(M, lo, hi, d)
+            new = reach._decel_lp_highs(M, lo, hi, d)
             ref = reach._decel_lp_linprog(M, lo, hi, d)
             assert _same(new, ref), (healthy.tolist(), stuck.tolist(), d.tolist(), new, ref)
+            fast = reach._decel_lp(M, lo, hi, d)  # the zero-torque force set where it applies
+            assert _same_decel(fast, ref), (healthy.tolist(), stuck.tolist(), d.tolist(), fast, ref)
+            n_hull += reach._force_hull(M, lo, hi) is not None
             # and the public figure, with its "0 when none or tiny" rule
             a = reach.max_deceleration(vehicle, d, healthy, stuck)
             want = 0.0 if ref is None or ref < reach._EPS_FORCE else ref / vehicle.mass
@@ -69,8 +83,10 @@ def test_deceleration_lp_equals_linprog(vehicle):
             n_cases += 1
             n_none += ref is None
             n_pos += ref is not None and ref > reach._EPS_FORCE
-    # the comparison covered LPs without an equilibrium (None), zero and positive optima
+    # the comparison covered LPs without an equilibrium (None), zero and positive optima, and
+    # both paths of _decel_lp
     assert n_none > 0 and n_pos > 0 and n_cases - n_none - n_pos > 0
+    assert 0 < n_hull < n_cases
 
 
 def test_deceleration_lp_is_independent_of_earlier_solves(vehicle):
@@ -80,11 +96,13 @@ def test_deceleration_lp_is_independent_of_earlier_solves(vehicle):
     lo, hi = reach.thrust_bounds(vehicle, np.r_[np.zeros(2, bool), np.ones(10, bool)])
     d = np.array([0.3, -0.8, 0.52])
     d /= np.linalg.norm(d)
-    first = reach._decel_lp(M, lo, hi, d)
+    first = reach._decel_lp_highs(M, lo, hi, d)
     for e in rng.normal(size=(20, 3)):
-        reach._decel_lp(M, lo, hi, e / np.linalg.norm(e))
-    assert reach._decel_lp(M, lo, hi, d) == first
+        reach._decel_lp_highs(M, lo, hi, e / np.linalg.norm(e))
+    assert reach._decel_lp_highs(M, lo, hi, d) == first
     assert first == reach._decel_lp_linprog(M, lo, hi, d)
+    fast = reach._decel_lp(M, lo, hi, d)
+    assert reach._force_hull(M, lo, hi) is not None and _same_decel(fast, first)
 
 
 @pytest.mark.parametrize("kind", ["equilibrium", "force_support", "torque_support", "clean_torque"])
@@ -236,8 +254,37 @@ def test_tiny_direction_components_sweep_equals_linprog(vehicle):
         axes = np.eye(3)[rng.integers(0, 3, 6)] * rng.choice([-1, 1], (6, 1))
         dirs = axes + rng.normal(size=(6, 3)) * 10.0 ** rng.uniform(-17, -8, (6, 1))
         for d in dirs / np.linalg.norm(dirs, axis=1, keepdims=True):
-            new, ref = reach._decel_lp(M, lo, hi, d), reach._decel_lp_linprog(M, lo, hi, d)
+            new, ref = reach._decel_lp_highs(M, lo, hi, d), reach._decel_lp_linprog(M, lo, hi, d)
             assert _same(new, ref, tol=0.0), (healthy.tolist(), stuck.tolist(), d.tolist(), new, ref)
+            fast = reach._decel_lp(M, lo, hi, d)
+            assert _same_decel(fast, ref), (healthy.tolist(), stuck.tolist(), d.tolist(), fast, ref)
+
+
+def test_the_zero_torque_force_set_is_in_use_and_falls_back_where_it_cannot_apply(vehicle):
+    """Without a stuck-on thruster the deceleration comes from the kept zero-torque force set
+    (about 10x faster than the LP); with a stuck-on thruster (the LP's infeasibility within
+    tolerance is the conservative answer) and where the set is flat (0 and 2 off: no zero-torque
+    push along body x at all) the LP answers, to the bit."""
+    M = vehicle.allocation
+    one_off = np.r_[False, np.ones(11, bool)]
+    lo, hi = reach.thrust_bounds(vehicle, one_off)
+    assert reach._force_hull(M, lo, hi) is not None
+    rng = np.random.default_rng(11)
+    for d in rng.normal(size=(50, 3)):
+        d /= np.linalg.norm(d)
+        assert _same_decel(reach._decel_lp(M, lo, hi, d), reach._decel_lp_linprog(M, lo, hi, d))
+    flat = np.ones(12, bool)
+    flat[[0, 2]] = False
+    lo, hi = reach.thrust_bounds(vehicle, flat)
+    assert reach._force_hull(M, lo, hi) is None
+    stuck = np.zeros(12, bool)
+    stuck[3] = True
+    lo_s, hi_s = reach.thrust_bounds(vehicle, None, stuck)
+    assert reach._force_hull(M, lo_s, hi_s) is None
+    for d in rng.normal(size=(20, 3)):
+        d /= np.linalg.norm(d)
+        assert reach._decel_lp(M, lo, hi, d) == reach._decel_lp_linprog(M, lo, hi, d)
+        assert reach._decel_lp(M, lo_s, hi_s, d) == reach._decel_lp_linprog(M, lo_s, hi_s, d)
 
 
 def test_without_scipy_s_binding_the_lps_go_through_linprog(vehicle, monkeypatch):
