@@ -284,6 +284,9 @@ def _decel_program(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Program:
 #: 1e-12 of another component is that axis there, and so it is here)
 _HULL_TANGENT = 1e-9
 _HULLS_KEPT = 64  #: zero-torque force sets kept (one per allocation and health seen lately)
+#: thrusters (usable) beyond which the vertex enumeration (C(m, 3) 2^(m-3) candidates: 1.1e5 at
+#: 12, 4.6e6 at 16) is not done: the LP answers
+_HULL_MAX_THRUSTERS = 16
 
 
 class _ForceHull:
@@ -322,7 +325,7 @@ def _force_hull_of(M: np.ndarray, hi: np.ndarray) -> _ForceHull | None:
 
     free = np.flatnonzero(hi > 0)
     m = free.size
-    if m < 4:
+    if m < 4 or m > _HULL_MAX_THRUSTERS:
         return None
     Mt, MF, h = M[3:, free], M[:3, free], hi[free]
     if np.linalg.matrix_rank(Mt) < 3:

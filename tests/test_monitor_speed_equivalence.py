@@ -287,6 +287,17 @@ def test_the_zero_torque_force_set_is_in_use_and_falls_back_where_it_cannot_appl
         assert reach._decel_lp(M, lo_s, hi_s, d) == reach._decel_lp_linprog(M, lo_s, hi_s, d)
 
 
+def test_no_force_set_is_enumerated_for_many_thrusters():
+    """The vertex enumeration grows as C(m, 3) 2^(m-3): beyond _HULL_MAX_THRUSTERS usable
+    thrusters the LP answers (a 24-thruster vehicle would need 2e9 candidates)."""
+    rng = np.random.default_rng(2)
+    M = rng.normal(size=(6, reach._HULL_MAX_THRUSTERS + 2))
+    assert reach._force_hull(M, np.zeros(M.shape[1]), np.ones(M.shape[1])) is None
+    d = np.array([1.0, 0.0, 0.0])
+    assert reach._decel_lp(M, np.zeros(M.shape[1]), np.ones(M.shape[1]), d) == \
+        reach._decel_lp_linprog(M, np.zeros(M.shape[1]), np.ones(M.shape[1]), d)
+
+
 def test_without_scipy_s_binding_the_lps_go_through_linprog(vehicle, monkeypatch):
     monkeypatch.setattr(reach, "_HIGHS", None)
     rng = np.random.default_rng(23)
