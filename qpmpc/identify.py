@@ -582,8 +582,9 @@ class FaultIdentifier:
         s_held -= sum(self._cost(h) for h in judged if h >= 2 * self.n)
         # so did a held stuck-on force: the canceller case (after the onset the plan commands the
         # canceller to F_j - u_j, and "j on" and "canceller off" fit alike) keeps the held "on"
-        s_held -= sum(math.log(max(self.rows, 2)) for h in judged if self.n <= h < 2 * self.n)
-        hyst = math.log(max(self.rows, 2))
+        pen = math.log(max(self.rows, 2))
+        s_held -= pen * sum(1 for h in judged if self.n <= h < 2 * self.n)
+        hyst = pen
         if s_held <= s_fresh + hyst or fresh == judged:
             self._cand, self._cand_count = None, 0
             chosen = judged

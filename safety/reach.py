@@ -252,12 +252,18 @@ _PROGRAMS = _Programs()
 _DECEL_MODELS = 64  #: deceleration models kept (one per allocation and health seen lately)
 
 
-def _decel_program(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Program:
+def _store() -> _Programs:
+    """This thread's kept models, emptied in a forked child (not carried across a fork)."""
     store = _PROGRAMS
     if store.pid != os.getpid():
         store.decel.clear()
         store.hulls.clear()
         store.pid = os.getpid()
+    return store
+
+
+def _decel_program(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _Program:
+    store = _store()
     M = np.asarray(M, dtype=float)
     lo = np.asarray(lo, dtype=float)
     hi = np.asarray(hi, dtype=float)
@@ -369,11 +375,7 @@ def _force_hull(M: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> _ForceHull | N
     """The kept :class:`_ForceHull` of these bounds, or None (see there)."""
     if np.any(lo != 0.0):
         return None
-    store = _PROGRAMS
-    if store.pid != os.getpid():
-        store.decel.clear()
-        store.hulls.clear()
-        store.pid = os.getpid()
+    store = _store()
     key = (M.shape, M.tobytes(), hi.tobytes())
     if key in store.hulls:
         store.hulls.move_to_end(key)
@@ -395,9 +397,10 @@ def _decel_lp(M: np.ndarray, lo, hi, d: np.ndarray) -> float | None:
     hull = _force_hull(M, lo, hi)
     if hull is not None:
         d = np.asarray(d, dtype=float)
-        v = hull.alpha(d / math.sqrt(d.dot(d)))
+        nd = math.sqrt(d.dot(d))
+        v = hull.alpha(d / nd)
         if v is not None:
-            return v / math.sqrt(d.dot(d))
+            return v / nd
     return _decel_lp_highs(M, lo, hi, d)
 
 

@@ -490,11 +490,17 @@ class RecoverySupervisor:
         """``RECOVERY_PULSE_N`` on thruster ``j`` plus the thrust of the others (believed
         healthy, at most half their force) that cancels its wrench exactly with the least thrust
         (an LP); None when it cannot be cancelled."""
+        return cancelled_pulse(self.vehicle.allocation, self._pulse_usable(), j, mg.RECOVERY_PULSE_N,
+                               0.5 * self.vehicle.f_max)
+
+    def _pulse_usable(self) -> np.ndarray:
+        """Thrusters a pulse's cancel may use: the monitor's healthy ones less what the estimate
+        calls off or on."""
         usable = self.monitor.healthy_mask.copy()
         for i, e in self._estimate().items():
             if getattr(e, "kind", None) in ("off", "on"):
                 usable[int(i)] = False
-        return cancelled_pulse(self.vehicle.allocation, usable, j, mg.RECOVERY_PULSE_N, 0.5 * self.vehicle.f_max)
+        return usable
 
     def _still(self, x: np.ndarray) -> bool:
         """Near rest: slower than ``RECOVERY_UNCANCELLED_MAX_SPEED_MPS`` and turning slower than
@@ -514,10 +520,7 @@ class RecoverySupervisor:
         veh = self.vehicle
         if not (0 <= j < veh.n_thrusters) or float(veh.f_max[j]) <= 0.0:
             return None
-        usable = self.monitor.healthy_mask.copy()
-        for i, e in self._estimate().items():
-            if getattr(e, "kind", None) in ("off", "on"):
-                usable[int(i)] = False
+        usable = self._pulse_usable()
         usable[j] = False
         M = np.asarray(veh.allocation, dtype=float)
         f = min(mg.RECOVERY_UNCANCELLED_PULSE_N, float(veh.f_max[j]))
