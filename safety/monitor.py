@@ -17,11 +17,12 @@ Each :meth:`Monitor.check` runs, in order of severity (the first failing one is 
 ``reachability``       the braking path (stop from here with the healthy thrusters) comes
                        closer than ``MONITOR_CLEARANCE_M``
 ``cannot_stop``        braking from here with the thrusters believed healthy (neither suspected
-                       by the monitor nor believed failed by the controller) would leave the
-                       keep-in tube, or stop past the last inspection point, by more than
-                       ``TUBE_TOLERANCE_M``; with no straight brake and no clean turn, the stop
-                       a turn with coupled thrusters gives is judged, and when there is none
-                       either (no stop known at all) it triggers at once (``no_stop``)
+                       by the monitor nor believed failed by the controller) would come closer
+                       than ``STOP_INSIDE_M`` to the keep-in tube's edge, or stop past the last
+                       inspection point by more than ``TUBE_TOLERANCE_M``; with no straight
+                       brake and no clean turn, the stop a turn with coupled thrusters gives is
+                       judged, and when there is none either (no stop known at all) it
+                       triggers at once (``no_stop``)
 ``plan_clearance``     the plan's predicted sweep comes closer than ``PLAN_CLEARANCE_M``
 ``slack_keep_out``,    a flown plan (solved, or stopped by its budget and passed by the
 ``slack_keep_in``      controller's re-check) used more than ``SLACK_TOL`` of slack on a safety group
@@ -885,7 +886,11 @@ class Monitor:
                 # the controller's plan gets the benefit of the doubt: only when its own end
                 # state cannot stop where it must either (it coasts on, or brakes too late) is
                 # it a plan that cannot stop; a plan that turns a corner or brakes in time is
-                # judged by the other checks
+                # judged by the other checks. Its end is judged by the tube's tolerance, not by
+                # STOP_INSIDE_M: the margin is for the stop the fallback flies from *here*, and
+                # the plan's end is where the controller means to be (with the margin there too,
+                # recovery draw 0 of seed 2026, 7 off, latched passing WP3, stopped 0.82 m into
+                # its end ball and never resumed; it completed before)
                 xe = np.asarray(plan.states, float)[-1].copy()
                 qe = float(np.linalg.norm(xe[3:7]))
                 if qe > 0:
@@ -894,7 +899,7 @@ class Monitor:
                                  self.stuck_on_mask, axis_turns=True, coupled_turns=bs is not b or bool(self.resumes),
                                  rate_limit=self.rate_limit)
                     fig["plan_stop_distance_m"] = be.distance
-                    if be.strategy != "none" and self._stop_outside(xe[0:3], be) is None:
+                    if be.strategy != "none" and self._stop_outside(xe[0:3], be, inside=-mg.TUBE_TOLERANCE_M) is None:
                         where = None
             if where is not None:
                 fig["cannot_stop"] = where
@@ -1014,10 +1019,10 @@ class Monitor:
             reasons.append("deadline")
         return _ordered(reasons), fig
 
-    def _stop_outside(self, r: np.ndarray, b: Braking) -> str | None:
+    def _stop_outside(self, r: np.ndarray, b: Braking, inside: float = mg.STOP_INSIDE_M) -> str | None:
         """Where a stop from ``r`` along braking ``b`` ends up unacceptably: ``"keep_in"`` (the
-        braking path leaves the tube by more than ``TUBE_TOLERANCE_M``), ``"last_point"`` (on the
-        last leg, the stop lies more than ``TUBE_TOLERANCE_M`` past the last inspection point,
+        braking path comes closer than ``inside`` to the tube's edge; ``inside < 0``: leaves it
+        by more than ``-inside``), ``"last_point"`` (on the last leg, the stop lies more than ``TUBE_TOLERANCE_M`` past the last inspection point,
         along that leg), or ``None``. ``b`` with no stop (``strategy == "none"``) has no path
         to judge here: the caller first tries the coupled-turn stop and calls a vehicle with
         none either ``no_stop`` (it used to give no verdict, and only the coasting path's sweep
@@ -1026,7 +1031,7 @@ class Monitor:
             return None
         path = b.path(r)
         pts = _resample(path, 0.05)
-        if float(np.max(self.keep_in.violation(pts))) > mg.TUBE_TOLERANCE_M:
+        if float(np.max(self.keep_in.violation(pts))) > -inside:
             return "keep_in"
         P = self.keep_in.positions
         if len(P) >= 2:

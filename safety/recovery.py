@@ -36,7 +36,7 @@ Certification (all must hold, else the vehicle stays held; every outcome is an e
 * degraded limits: ``w_max`` no more than what the turn capability stops within
   ``RECOVERY_RATE_STOP_RAD``; ``v_max`` the largest speed (at most the mission's) whose stop in
   every direction (:func:`safety.reach.stop_models`, turns included) fits within the tube's
-  narrowest radius plus ``TUBE_TOLERANCE_M`` less ``RECOVERY_LATERAL_ALLOWANCE_M``, the room the
+  narrowest radius less ``STOP_INSIDE_M`` and ``RECOVERY_LATERAL_ALLOWANCE_M``, the room the
   monitor's ``cannot_stop`` check allows; at least ``RECOVERY_MIN_SPEED_MPS``;
 * propellant (when the tank is modelled): the vehicle's own estimate
   (:attr:`safety.monitor.Monitor.propellant_left_kg`, from the commands it sent, or the tank
@@ -628,7 +628,7 @@ class RecoverySupervisor:
         if models is None:
             return Certificate(False, "no stop in some direction (stop model)", faults=faults, figures=fig)
         room = float(np.min(mon.keep_in.radii)) if mon.keep_in is not None else 1.0
-        room = room + mg.TUBE_TOLERANCE_M - mg.RECOVERY_LATERAL_ALLOWANCE_M
+        room = room - mg.STOP_INSIDE_M - mg.RECOVERY_LATERAL_ALLOWANCE_M
         latency = self.dt + mg.REACH_EXTRA_LATENCY_S
         v_stop = min(m.speed_for(room, latency) for m in models)
         v_max = min(self.v_max0, v_stop)

@@ -172,13 +172,21 @@ def test_file_of_exactly_the_cap_is_read(tmp_path):
     assert load_vehicle(str(p)).n_thrusters == 12
 
 
-def test_a_1_mib_dense_file_answers_within_seconds(capsys, tmp_path):
+def test_a_1_mib_dense_file_is_rejected_for_little_more_than_reading_it(capsys, tmp_path):
+    """10 000 points in 1 MiB: the count is refused without validating them one by one. Judged
+    against the time reading the same file takes in this run (a ratio, not a wall-clock limit: a
+    loaded CI machine made a 5 s limit fail)."""
+    from sim.files._load import read_yaml
+
     head = "name: m\nstation: gateway\nvehicle: default\nmode: flyby\ninspection_points:\n"
     row = "  - {r: [1.0, 30.0, 0.5], q: [0, 0, 0, 1], r_in: 1.0}\n"
     p = write(tmp_path, "dense.yaml", head + row * ((files.MAX_FILE_BYTES - len(head)) // len(row)))
     t0 = time.perf_counter()
+    assert len(read_yaml(p)["inspection_points"]) > 10 * files.MAX_POINTS
+    t_read = time.perf_counter() - t0
+    t0 = time.perf_counter()
     assert_rejected(capsys, p, "inspection_points", "at most 500")
-    assert time.perf_counter() - t0 < 5.0
+    assert time.perf_counter() - t0 < 3.0 * t_read + 0.5
 
 
 def test_syntax_error(capsys, tmp_path):

@@ -612,8 +612,9 @@ def test_a_vehicle_that_cannot_stop_before_the_last_point_triggers_at_once(vehic
 
 
 def test_a_vehicle_that_would_brake_out_of_the_tube_triggers(vehicle, station):
-    """Drifting toward the tube's wall (+z, 0.8 m off the axis) with the -z thrusters believed failed."""
-    x = _state([3.0, 0.5, 0.8], v=(0.0, 0.0, 0.116))
+    """Drifting toward the tube's wall (+z, 0.65 m off the axis) with the -z thrusters believed
+    failed (with them the straight stop, 0.1 m, ends more than ``STOP_INSIDE_M`` inside)."""
+    x = _state([3.0, 0.5, 0.65], v=(0.0, 0.0, 0.116))
     mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
     assert mon.check(0.0, x, None, _believing(), None).ok
     mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
@@ -625,6 +626,48 @@ def test_a_vehicle_that_would_brake_out_of_the_tube_triggers(vehicle, station):
     mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
     v = mon.check(0.0, _state([3.0, 0.5, 0.0], v=(0.0, 0.05, 0.0)), None, _believing(*range(12)), None)
     assert v.figures["stop_strategy"] == "none" and v.reason == "cannot_stop" and v.figures["cannot_stop"] == "no_stop"
+
+
+def test_the_judged_stop_must_end_the_margin_inside_the_tube(vehicle, station):
+    """``cannot_stop`` fires once the judged stop comes closer than ``STOP_INSIDE_M`` to the tube's
+    edge, not only once it leaves the tube by the tolerance: the fallback's real stop goes further
+    (linger census row 208). Sampled on both sides of the boundary, and where the old rule would
+    still have said ok (the stop inside the tube, and outside it within the tolerance)."""
+    from safety.reach import braking
+
+    v = (0.0, 0.0, 0.116)  # toward the wall (+z), every thruster healthy: a straight stop
+    probe = braking(vehicle, _state([3.0, 0.5, 0.0], v=v), DT)
+    assert probe.strategy == "straight" and probe.distance > 0.01
+    edge = 1.0 - probe.distance  # the start from which the stop ends exactly at the wall
+
+    def verdict(end_inside):  # the stop ends ``end_inside`` m inside the wall (< 0: outside)
+        mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+        return mon.check(0.0, _state([3.0, 0.5, edge - end_inside], v=v), None, _believing(), None)
+
+    for end_inside in (margins.STOP_INSIDE_M + 0.01, 0.5):
+        assert verdict(end_inside).ok
+    for end_inside in (margins.STOP_INSIDE_M - 0.01, 0.1, 0.0, -0.05, -margins.TUBE_TOLERANCE_M + 0.01):
+        out = verdict(end_inside)
+        assert out.reason == "cannot_stop" and out.figures["cannot_stop"] == "keep_in", end_inside
+        assert out.figures["stop_strategy"] == "straight"
+
+    # the plan's end keeps the benefit of the doubt by the tolerance, not by the margin (recovery
+    # draw 0 of seed 2026 latched passing a corner with the margin there too): a plan ending where
+    # its stop ends inside the tube, or outside within the tolerance, lets the state within the
+    # margin fly on; one whose stop leaves by more does not
+    x = _state([3.0, 0.5, edge - 0.1], v=v)
+
+    def with_plan(end_inside):
+        xe = _state([3.0, 0.5, edge - end_inside], v=v)
+        plan = Plan(0.0, DT, np.repeat(xe[None], 21, axis=0), np.zeros((20, 12)))
+        mon = Monitor(station, vehicle, DT, keep_in=_coasting_keep_in())
+        return mon.check(0.0, x, plan, _believing(), None)
+
+    for end_inside in (0.1, 0.0, -margins.TUBE_TOLERANCE_M + 0.01):
+        assert with_plan(end_inside).ok, end_inside
+    for end_inside in (-margins.TUBE_TOLERANCE_M - 0.01, -0.3):
+        out = with_plan(end_inside)
+        assert out.reason == "cannot_stop" and out.figures["cannot_stop"] == "keep_in", end_inside
 
 
 def _straight_plan(x0, v_end, stop_at=None, n=20):

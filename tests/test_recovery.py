@@ -343,7 +343,7 @@ def test_supervisor_identifies_excites_certifies_and_resumes(vehicle, station):
     cert = sup.certificates[-1]
     assert cert.ok and cert.faults == {"0": "off", "2": "off", "7": "off", "9": "off"}
     assert 0.03 < v_max < 0.3 and w_max <= 0.15  # degraded: the stops must fit the tube's room
-    assert cert.figures["stop_room_m"] == pytest.approx(1.0 + margins.TUBE_TOLERANCE_M - margins.RECOVERY_LATERAL_ALLOWANCE_M)
+    assert cert.figures["stop_room_m"] == pytest.approx(1.0 - margins.STOP_INSIDE_M - margins.RECOVERY_LATERAL_ALLOWANCE_M)
     assert not mon.healthy_mask[[0, 2, 7, 9]].any() and mon.resumes == [sup.resumes[0]]
 
 
