@@ -584,8 +584,7 @@ class FaultIdentifier:
         # canceller to F_j - u_j, and "j on" and "canceller off" fit alike) keeps the held "on"
         pen = math.log(max(self.rows, 2))
         s_held -= pen * sum(1 for h in judged if self.n <= h < 2 * self.n)
-        hyst = pen
-        if s_held <= s_fresh + hyst or fresh == judged:
+        if s_held <= s_fresh + pen or fresh == judged:  # hysteresis: one parameter's cost
             self._cand, self._cand_count = None, 0
             chosen = judged
         else:

@@ -49,16 +49,15 @@ MIN_MPC_KEEP_OUT_MARGIN_M = PLAN_CLEARANCE_M
 #: is a departure from the approved corridor, not a collision by itself.
 TUBE_TOLERANCE_M = 0.10
 
-#: [m] The stop the monitor judges (``cannot_stop``) must end at least this far *inside* the tube
-#: (and the stop a recovery certifies must fit within the narrowest radius less this). The
-#: fallback's real stop goes further than the judged one, and the judged one grows in steps: in
-#: the linger census (seed 2028) row 208 (5 off) it grew from 0.02 m inside the tube to 0.10 m
-#: outside in 0.2 s and 0.83 m outside in the next step, while the stop actually flown from the
-#: latch ended 0.22 m outside. Latching when the judged stop left the tube by more than
-#: ``TUBE_TOLERANCE_M`` (until session 17) let the 16 census rows that session 17 made worse end
-#: up to 0.95 m outside; with the stop kept 0.2 m inside, 9 of them end inside the tolerance
-#: (docs/campaign.md, the census at the stop margin; 0.1 m inside still let rows 612 and 1638
-#: leave by 0.23 and 0.12 m, 0 m by 0.11 to 1.65 m).
+#: [m] The stop the monitor judges (``cannot_stop``) from the current state must end at least this
+#: far *inside* the tube (and the stop a recovery certifies must fit within the narrowest radius
+#: less this). The fallback's real stop goes further than the judged one, and the judged one
+#: grows in steps: in the linger census (seed 2028) row 208 (5 off) its end went from 0.03 m
+#: inside the tube to 0.10 m and then 0.83 m outside in consecutive checks, and the stop flown
+#: from the latch ended 0.22 m outside. Of the 17 census rows session 17 had made worse, 11 ended
+#: beyond ``TUBE_TOLERANCE_M`` with the old rule (latch once the stop leaves the tube by it); 8
+#: with the stop at the edge, 7 with it 0.1 m inside, 6 with it 0.2 m inside, none worse
+#: (docs/safety.md, "The stop margin").
 STOP_INSIDE_M = 0.20
 
 # ---- reachability ----------------------------------------------------------------------------

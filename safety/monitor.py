@@ -1022,8 +1022,8 @@ class Monitor:
     def _stop_outside(self, r: np.ndarray, b: Braking, inside: float = mg.STOP_INSIDE_M) -> str | None:
         """Where a stop from ``r`` along braking ``b`` ends up unacceptably: ``"keep_in"`` (the
         braking path comes closer than ``inside`` to the tube's edge; ``inside < 0``: leaves it
-        by more than ``-inside``), ``"last_point"`` (on the last leg, the stop lies more than ``TUBE_TOLERANCE_M`` past the last inspection point,
-        along that leg), or ``None``. ``b`` with no stop (``strategy == "none"``) has no path
+        by more than ``-inside``), ``"last_point"`` (on the last leg, the stop lies more than
+        ``TUBE_TOLERANCE_M`` past the last inspection point, along that leg), or ``None``. ``b`` with no stop (``strategy == "none"``) has no path
         to judge here: the caller first tries the coupled-turn stop and calls a vehicle with
         none either ``no_stop`` (it used to give no verdict, and only the coasting path's sweep
         for clearance judged it: too late, see tests/test_no_clean_stop.py)."""

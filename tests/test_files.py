@@ -176,13 +176,11 @@ def test_a_1_mib_dense_file_is_rejected_for_little_more_than_reading_it(capsys, 
     """10 000 points in 1 MiB: the count is refused without validating them one by one. Judged
     against the time reading the same file takes in this run (a ratio, not a wall-clock limit: a
     loaded CI machine made a 5 s limit fail)."""
-    from sim.files._load import read_yaml
-
     head = "name: m\nstation: gateway\nvehicle: default\nmode: flyby\ninspection_points:\n"
     row = "  - {r: [1.0, 30.0, 0.5], q: [0, 0, 0, 1], r_in: 1.0}\n"
     p = write(tmp_path, "dense.yaml", head + row * ((files.MAX_FILE_BYTES - len(head)) // len(row)))
     t0 = time.perf_counter()
-    assert len(read_yaml(p)["inspection_points"]) > 10 * files.MAX_POINTS
+    assert len(files.read_yaml(p)["inspection_points"]) > 10 * files.MAX_POINTS
     t_read = time.perf_counter() - t0
     t0 = time.perf_counter()
     assert_rejected(capsys, p, "inspection_points", "at most 500")
