@@ -147,6 +147,11 @@ class FlybyMPC(SequentialMPC):
         self._nominal_capability = None
         #: the departure turn of the last resume (TurnedPath.departure), kept across path rebuilds
         self._departure = None
+        #: set_stop_speeds: the progress speed's cap [m/s], and the end approach as a velocity box
+        #: the progress speed is capped by ``(distances short of the end [m], per-component
+        #: limits [m/s])``; None where unset
+        self._stop_cruise: float | None = None
+        self._end_box: tuple | None = None
         self._path_dirty = False
         self._path_built_at: float | None = None
         super().__init__(mission, control_rate_hz, settings, **kw)
@@ -172,6 +177,10 @@ class FlybyMPC(SequentialMPC):
         body-fixed stuck wrench is best kept where the plan cancels it, so the attitude is not
         freed for it.)"""
         kw = self._path_kw(self.mission, self.settings, self.v_max, self.w_max)
+        if self._stop_cruise is not None:
+            kw["v_cruise"] = min(kw["v_cruise"], self._stop_cruise)
+        if self._end_box is not None:
+            kw["end_box"] = self._end_box
         if np.any(~self.health):
             from .turning import TurnedPath
 
@@ -260,6 +269,57 @@ class FlybyMPC(SequentialMPC):
         self._departure = self._departure_turn(self._s_resume) if self.settings.departure_turns else None
         if hasattr(self.bpath, "departure"):  # a TurnedPath (thrusters believed failed off)
             self.bpath.departure = self._departure
+
+    def set_stop_speeds(self, cruise=None, distances=None, speeds=None) -> None:
+        """Speeds a degraded vehicle's stop was certified for, as norms of the velocity (the
+        velocity box of :meth:`set_limits` bounds each component, so along a diagonal it lets the
+        speed reach sqrt(3) times its limit, and a stop judged at the limit comes out too short).
+        ``cruise`` [m/s] caps the progress speed everywhere. ``distances``, ``speeds``: at
+        ``distances[i]`` [m] short of the path's end the speed at most ``speeds[i]`` [m/s]
+        (interpolated; no cap from them beyond the last distance): the progress speed there is
+        capped to what a velocity box of ``speeds / sqrt(3)`` per component allows along the path
+        (every velocity in that box, whatever its direction, is within the speed), which leaves
+        the plan's lateral and attitude corrections room below the speed. The velocity box itself
+        is not tightened: on recovery draws 4 and 78 of seed 2026 (2 thrusters off) a box at the
+        profile made OSQP stop at its iteration budget on consecutive steps near the end (held on
+        ``qp_failures``), where the progress cap alone brought both in. A recovery supervisor
+        passes the speeds whose stop by its own stop models fits (safety/recovery.py): the
+        profile's braking at ``a_brake`` alone brings a vehicle whose stop needs a turn first in
+        too fast for that stop. All None removes the caps. Raises
+        :class:`~qpmpc.errors.InvalidArgumentError` unless ``cruise`` is None or a number > 0,
+        and the profile is None or two finite sequences of one length >= 2, the distances
+        increasing from >= 0 and the speeds >= 0."""
+        from ._checks import argument_number
+
+        c = None if cruise is None else argument_number("cruise", cruise, low=0.0, low_open=True)
+        box = None
+        if distances is not None or speeds is not None:
+            try:
+                d = np.asarray(distances, dtype=float).reshape(-1)
+                v = np.asarray(speeds, dtype=float).reshape(-1)
+            except (TypeError, ValueError):
+                raise InvalidArgumentError("distances, speeds", "expected two sequences of numbers") from None
+            if d.shape != v.shape or d.size < 2:
+                raise InvalidArgumentError("distances, speeds",
+                                           f"expected two sequences of one length >= 2, got {d.size} and {v.size}")
+            if not (np.all(np.isfinite(d)) and np.all(np.isfinite(v))) or d[0] < 0 or np.any(np.diff(d) <= 0) \
+                    or np.any(v < 0):
+                raise InvalidArgumentError("distances, speeds",
+                                           "distances must be finite and increasing from >= 0, speeds finite and >= 0")
+            box = (d.copy(), v / np.sqrt(3.0))
+        same_box = (box is None and self._end_box is None) or (
+            box is not None and self._end_box is not None and all(np.array_equal(a, b) for a, b in zip(box, self._end_box)))
+        if c == self._stop_cruise and same_box:
+            return
+        self._stop_cruise, self._end_box = c, box
+        self._limits_changed()
+
+    @property
+    def stop_speeds(self):
+        """What :meth:`set_stop_speeds` set: ``(cruise, distances, speeds)`` (None where unset)."""
+        if self._end_box is None:
+            return self._stop_cruise, None, None
+        return self._stop_cruise, self._end_box[0].copy(), self._end_box[1] * np.sqrt(3.0)
 
     def _limits_changed(self):
         """The progress-speed profile with the new limits (same geometry: the blends do not depend on them)."""

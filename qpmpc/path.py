@@ -17,7 +17,10 @@ Along the path ``s`` in ``[0, L]`` [m]:
 * ``speed_limit(s)``: the largest progress speed the vehicle can hold there: the per-component
   velocity box along the tangent, an optional cruise speed ``v_cruise`` (an even speed costs the
   least impulse for a given time), the lateral acceleration on the blends, and the braking
-  distance to every slower place ahead (including rest at the end), all from ``a_brake``.
+  distance to every slower place ahead (including rest at the end), all from ``a_brake``, and
+  an optional ``end_box``: ``(distances, limits)``, a velocity box per component [m/s] at each
+  distance [m] short of the end (interpolated; none beyond the last distance), which caps the
+  progress speed as the velocity box does (``FlybyMPC.set_stop_speeds``).
 
 Boundary effects: queries are clipped to ``[0, L]``; beyond ``L`` the path does not extend.
 """
@@ -33,7 +36,7 @@ class BlendedPath:
     def __init__(self, points: np.ndarray, quats: np.ndarray, radii: np.ndarray, *, max_cut: float = 0.03,
                  v_max: float = 0.3, w_max: float = 0.15, a_brake: float = 0.07, a_lat: float = 0.05,
                  speed_factor: float = 0.95, rate_factor: float = 0.8, v_cruise: float = np.inf,
-                 a_accel: float | None = None, v_start: float = 0.03, ds: float = 0.01):
+                 a_accel: float | None = None, v_start: float = 0.03, ds: float = 0.01, end_box=None):
         P = np.asarray(points, dtype=float)
         self.points = P
         self.quats = np.asarray(quats, dtype=float)
@@ -90,7 +93,11 @@ class BlendedPath:
         self.ds = ds
         grid = np.linspace(0.0, s, max(int(np.ceil(s / ds)) + 1, 2))
         t = self.tangent(grid)
-        cap = np.minimum(speed_factor * v_max / np.max(np.abs(t), axis=1), v_cruise)
+        tmax = np.max(np.abs(t), axis=1)
+        cap = np.minimum(speed_factor * v_max / tmax, v_cruise)
+        if end_box is not None:
+            d_end, b_end = end_box
+            cap = np.minimum(cap, speed_factor * np.interp(s - grid, d_end, b_end, right=np.inf) / tmax)
         kappa = self.curvature(grid)
         with np.errstate(divide="ignore"):
             cap = np.minimum(cap, np.where(kappa > 0, np.sqrt(a_lat / np.maximum(kappa, 1e-12)), np.inf))

@@ -256,6 +256,9 @@ RECOVERY_RATE_STOP_RAD = 0.1
 #: every remaining point at the degraded speed limit in the costliest direction: on the nominal
 #: reference flyby it gives ~118 N s against 30 N s flown.
 RECOVERY_ROUTE_FACTOR = 2.0
+#: [-] points of the certificate's end-approach profile (distances short of the route's end,
+#: spaced quadratically: the speed whose stop fits grows like a square root there)
+RECOVERY_END_PROFILE_POINTS = 25
 #: [-] a thruster identified with a thrust factor below this counts as off for certification.
 RECOVERY_SCALE_AS_OFF = 0.5
 #: trigger reasons after which a flight is never resumed (the propellant is the reserve)

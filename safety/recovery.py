@@ -89,6 +89,13 @@ class Certificate:
             has shown working (none could be cancelled, or the vehicle was too near a body):
             counted off here, in ``faults`` and, at the resume, told to the controller
             (``set_health``) so that the plan, the monitor and the certificate agree.
+        end_profile: ``(distances, speeds)``: at each distance [m] short of the route's end the
+            largest speed [m/s] whose stop by every one of the certificate's stop models (turns
+            first included) ends there, out to where it reaches ``sqrt(3) v_max``; handed with
+            ``v_max`` to a flyby controller at the resume (``set_stop_speeds``), so that it holds
+            the speed itself (not only each velocity component) to ``v_max`` and comes in to the
+            last point slowly enough for the monitor's ``cannot_stop`` check there (the stop
+            may end at most ``TUBE_TOLERANCE_M`` past it, which is then the margin).
     """
 
     ok: bool
@@ -98,6 +105,7 @@ class Certificate:
     faults: dict = field(default_factory=dict)
     figures: dict = field(default_factory=dict)
     unverified: tuple = ()
+    end_profile: tuple | None = None
 
 
 def route_impulse(vehicle, points, r, v_max: float, w_max: float, healthy, stuck_on, *,
@@ -204,6 +212,9 @@ class RecoverySupervisor:
                 # forms no residual of its own
                 self.controller.observe(np.asarray(x, dtype=float), float(t), np.asarray(u_sent_prev, dtype=float))
             self.controller.set_limits(v_max=cert.v_max, w_max=cert.w_max)
+            if hasattr(self.controller, "set_stop_speeds"):  # a flyby controller: the speed itself
+                d, v = cert.end_profile if cert.end_profile is not None else (None, None)
+                self.controller.set_stop_speeds(cert.v_max, d, v)
             if cert.unverified:
                 told = getattr(self.controller, "told_healthy", None)
                 told = np.ones(self.vehicle.n_thrusters, dtype=bool) if told is None else np.array(told, dtype=bool)
@@ -632,6 +643,13 @@ class RecoverySupervisor:
         latency = self.dt + mg.REACH_EXTRA_LATENCY_S
         v_stop = min(m.speed_for(room, latency) for m in models)
         v_max = min(self.v_max0, v_stop)
+        # the end approach: the speed whose stop fits the distance left, out to where the
+        # velocity box (sqrt(3) v_max at most along a diagonal) is the tighter limit; spaced
+        # quadratically (the speed grows like a square root of the distance near the end)
+        far = max(m.distance(math.sqrt(3.0) * v_max, latency) for m in models)
+        dist = far * np.linspace(0.0, 1.0, mg.RECOVERY_END_PROFILE_POINTS) ** 2
+        end_profile = (dist, np.array([min(m.speed_for(float(r), latency) for m in models) for r in dist]))
+        fig["end_profile_m"] = far
         fig.update({"stop_room_m": room, "v_stop_mps": v_stop, "stop_strategies": sorted({m.strategy for m in models}),
                     "turn_alpha_radps2": alpha})
         if v_max < mg.RECOVERY_MIN_SPEED_MPS:
@@ -659,4 +677,4 @@ class RecoverySupervisor:
             if not left - reserve >= need:
                 return Certificate(False, f"propellant: {left:.4g} kg left (estimate), the rest of the route needs "
                                    f"{need:.4g} kg plus a {reserve:.4g} kg reserve", v_max, w_max, faults, fig)
-        return Certificate(True, "certified", float(v_max), float(w_max), faults, fig, unverified)
+        return Certificate(True, "certified", float(v_max), float(w_max), faults, fig, unverified, end_profile)

@@ -198,6 +198,85 @@ def test_set_limits_bounds_the_boxes_and_the_flyby_progress_speed(three_points):
     assert np.all(v <= 0.06) and np.all(w == 0.05)
 
 
+@pytest.fixture(scope="module")
+def diagonal(ref_vehicle):
+    """One leg of 1.41 m along the y-z diagonal: the velocity box of set_limits (per component)
+    lets the speed along it reach sqrt(2) times its limit."""
+    return ball_mission(ref_vehicle, [(0.0, 0.0, [3.0, 0.0, 0.0]), (40.0, 0.0, [3.0, 1.0, 1.0])], name="diag",
+                        mode=Mode.FLYBY)
+
+
+def _fly(mission, ctrl, seconds):
+    plant = _plant(mission)
+    x = start_state(mission)
+    xs = []
+    for k in range(int(round(seconds / DT))):
+        out = ctrl.step(x, DT * k)
+        x = plant.step(x, out.u)
+        xs.append(x)
+    return np.array(xs)
+
+
+def test_set_stop_speeds_holds_the_speed_itself_where_set_limits_holds_its_components(diagonal):
+    """A recovery certifies a speed (its stops are judged at |v|); set_limits bounds each velocity
+    component, so on a diagonal the flown speed exceeds it. The cruise of set_stop_speeds holds
+    the speed itself."""
+    loose = FlybyMPC(diagonal, 10.0, FlybySettings(horizon=10))
+    loose.set_limits(v_max=0.06)
+    speed = np.linalg.norm(_fly(diagonal, loose, 20.0)[:, 7:10], axis=1)
+    assert speed.max() > 0.07                                   # the box allows ~0.081 along (0, 1, 1)/sqrt(2)
+    held = FlybyMPC(diagonal, 10.0, FlybySettings(horizon=10))
+    held.set_limits(v_max=0.06)
+    held.set_stop_speeds(0.06)
+    assert held.stop_speeds == (0.06, None, None)
+    assert held.bpath.speed_limit(np.linspace(0, held.path_length, 300)).max() <= 0.06 + 1e-12
+    speed = np.linalg.norm(_fly(diagonal, held, 20.0)[:, 7:10], axis=1)
+    assert 0.05 < speed.max() <= 0.06 + 0.003
+    held.set_stop_speeds()                                      # all None: the caps go
+    assert held.stop_speeds == (None, None, None)
+    assert held.bpath.speed_limit(np.linspace(0, held.path_length, 300)).max() > 0.07
+
+
+def test_the_end_profile_brings_the_vehicle_in_within_its_speeds(diagonal):
+    """With an end approach (the speed at most d / 8 at d short of the end, as a stop needing a
+    turn first asks), the progress speed is capped to what a box of speeds / sqrt(3) allows along
+    the path, and the vehicle flies within the profile all the way in, and arrives."""
+    ctrl = FlybyMPC(diagonal, 10.0, FlybySettings(horizon=10))
+    ctrl.set_limits(v_max=0.06)
+    dist = 1.0 * np.linspace(0.0, 1.0, 25) ** 2
+    speeds = dist / 8.0
+    ctrl.set_stop_speeds(0.06, dist, speeds)
+    _, d_got, v_got = ctrl.stop_speeds
+    assert np.array_equal(d_got, dist) and np.allclose(v_got, speeds)
+    bp = ctrl.bpath
+    s = np.linspace(0.0, ctrl.path_length, 500)
+    tmax = np.max(np.abs(bp.tangent(s)), axis=1)
+    allowed = np.interp(ctrl.path_length - s, dist, speeds / np.sqrt(3.0), right=np.inf) / tmax
+    assert np.all(bp.speed_limit(s) <= allowed + 1e-12)
+    xs = _fly(diagonal, ctrl, 60.0)
+    left = np.linalg.norm(xs[:, 0:3] - diagonal.points[-1].r, axis=1)
+    speed = np.linalg.norm(xs[:, 7:10], axis=1)
+    assert np.all(speed <= np.interp(left, dist, speeds, right=np.inf) + 0.002)
+    assert left[-1] < 0.05
+
+
+@pytest.mark.parametrize("kw, field", [({"cruise": 0.0}, "cruise"), ({"cruise": float("nan")}, "cruise"),
+                                       ({"distances": [0.0, 1.0]}, "distances"),
+                                       ({"distances": [0.0, 1.0], "speeds": [0.0]}, "distances"),
+                                       ({"distances": [0.5, 0.2], "speeds": [0.0, 0.1]}, "distances"),
+                                       ({"distances": [-0.1, 0.2], "speeds": [0.0, 0.1]}, "distances"),
+                                       ({"distances": [0.0, 0.2], "speeds": [0.0, -0.1]}, "distances"),
+                                       ({"distances": [0.0, 0.2], "speeds": [0.0, float("inf")]}, "distances"),
+                                       ({"distances": "ab", "speeds": "cd"}, "distances")])
+def test_set_stop_speeds_refuses_bad_values(diagonal, kw, field):
+    ctrl = FlybyMPC(diagonal, 10.0, FlybySettings(horizon=10))
+    before = ctrl.bpath.speed_limit(np.linspace(0, ctrl.path_length, 50))
+    with pytest.raises(InvalidArgumentError, match=field):
+        ctrl.set_stop_speeds(**kw)
+    assert ctrl.stop_speeds == (None, None, None)
+    assert np.array_equal(ctrl.bpath.speed_limit(np.linspace(0, ctrl.path_length, 50)), before)
+
+
 # ---------------------------------------------------------------------------------------------
 # resume
 # ---------------------------------------------------------------------------------------------

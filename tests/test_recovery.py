@@ -347,6 +347,39 @@ def test_supervisor_identifies_excites_certifies_and_resumes(vehicle, station):
     assert not mon.healthy_mask[[0, 2, 7, 9]].any() and mon.resumes == [sup.resumes[0]]
 
 
+class _FlybyController(Controller):
+    """The stand-in with a flyby controller's ``set_stop_speeds``."""
+
+    stop_speeds = None
+
+    def set_stop_speeds(self, cruise=None, distances=None, speeds=None):
+        self.stop_speeds = (cruise, distances, speeds)
+
+
+def test_the_certificate_hands_a_flyby_controller_the_speeds_its_stops_fit(vehicle, station):
+    """The certified v_max is a speed (the stop models are judged at |v|), while set_limits bounds
+    each velocity component: a flyby controller also gets v_max as its cruise speed, and an end
+    approach whose every speed's stop, by every one of the certificate's stop models, ends
+    within its distance short of the last point, out to where the speed is sqrt(3) v_max (there
+    the velocity box is the tighter limit)."""
+    ctrl = _FlybyController({0: "off", 2: "off", 7: "off", 9: "off"}, unseen=(3, 6))
+    sup, mon, labels = _supervised(vehicle, station, ctrl, plant_off=(0, 2, 7, 9))
+    assert labels[-1] == "resume"
+    cert = sup.certificates[-1]
+    cruise, dist, speeds = ctrl.stop_speeds
+    assert cruise == cert.v_max == ctrl.limits[0]
+    assert (dist, speeds) == cert.end_profile
+    assert dist[0] == 0.0 and np.all(np.diff(dist) > 0) and np.all(np.diff(speeds) >= 0)
+    assert speeds[-1] == pytest.approx(math.sqrt(3.0) * cert.v_max, rel=1e-6)
+    models = stop_models(vehicle, mon.healthy_mask, mon.stuck_on_mask, rate=cert.w_max)
+    latency = DT + margins.REACH_EXTRA_LATENCY_S
+    for d, v in zip(dist, speeds):
+        worst = max(m.distance(float(v), latency) for m in models)
+        assert worst <= d + 1e-9
+        # and it is the largest such speed: 1 % more and some model's stop no longer fits
+        assert d == 0.0 or max(m.distance(1.01 * float(v), latency) for m in models) > d
+
+
 class _ForgetfulController(Controller):
     """Names ``drop`` and 2 off at the latch, drops ``drop`` after a few held steps (as a partial
     onset step once made the real identification do: the table's four-failure flight certified
