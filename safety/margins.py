@@ -220,6 +220,17 @@ RECOVERY_DESPIN_VEL_TIME_S = 2.0
 RECOVERY_DESPIN_FORCE_WEIGHT = 1.5
 RECOVERY_DESPIN_MAX_SPEED_MPS = 0.05
 RECOVERY_DESPIN_MAX_DRIFT_M = 0.5
+#: A spin about an axis whose stopping torque sign no live thruster gives (both thrusters of it
+#: dead) is moved onto the other two axes through Euler's equations (safety/recovery.py,
+#: ``_transfer_target``): their momentum is held at their inertia times this rate [rad/s] with
+#: the signs whose product turns the blocked one toward zero, until the blocked rate is below
+#: this fraction of the resume limit [-] (then the plain despin takes out the rest). An axis is
+#: blocked one way when its torque that way (force allowed, nothing on the other axes) is below
+#: this fraction of the largest such torque the vehicle has [-]. On the reference vehicle (J = 0.199, 0.185, 0.210 kg m^2) with 8
+#: and 11 off, 0.3 rad/s turns 0.452 rad/s about x at ~0.011 rad/s per s (recovery row 286).
+RECOVERY_TRANSFER_RATE_RADPS = 0.3
+RECOVERY_TRANSFER_EXIT = 0.1
+RECOVERY_BLOCKED_TORQUE_FRACTION = 0.05
 #: [N] excitation pulse of a thruster not yet judged, and its length and the quiet time after it
 #: (control steps). 0.25 N on 10 kg through a 0.12 m arm is ~12 noise units of the identifier per
 #: step in velocity and ~15 in rate, enough in one step; the cancelling thrusters make the net

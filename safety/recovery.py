@@ -62,7 +62,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import lsq_linear
+from scipy.optimize import linprog, lsq_linear
 
 from qpmpc.health import cancelled_pulse
 from qpmpc.vehicle import G0
@@ -183,6 +183,8 @@ class RecoverySupervisor:
         self._label = "nominal"
         self._pending: Certificate | None = None
         self._doubted: set[int] = set()  #: thrusters called failed since the latch (see _note_doubts)
+        self._reach_cache: dict[tuple, np.ndarray] = {}  #: _torque_reach per usable mask
+        self._transfer_axis: int | None = None  #: the axis the last despin moved momentum off (None: plain)
         self._reset_identify()
 
     # ---- log --------------------------------------------------------------------------------
@@ -406,7 +408,8 @@ class RecoverySupervisor:
             if ud is not None:
                 if not self._despinning:
                     self._despinning = True
-                    self._event(t, "recovery_despin", "identify", {"rate_radps": rate, "rate_limit_radps": w_lim})
+                    self._event(t, "recovery_despin", "identify", {"rate_radps": rate, "rate_limit_radps": w_lim,
+                                                                   "blocked_axis": self._transfer_axis})
                 return ud
             return u
         if waited >= mg.RECOVERY_IDENTIFY_TIMEOUT_S:
@@ -483,6 +486,12 @@ class RecoverySupervisor:
         J = np.asarray(veh.inertia, dtype=float)
         F_B = R.T @ (-veh.mass * v / mg.RECOVERY_DESPIN_VEL_TIME_S)
         tau = -J @ w / mg.RECOVERY_DESPIN_TIME_S + np.cross(w, J @ w)
+        transfer = self._transfer_target(w, J, usable)
+        self._transfer_axis = None if transfer is None else transfer[0]
+        if transfer is not None:
+            i, H_star = transfer
+            tau = -(J @ w - H_star) / mg.RECOVERY_DESPIN_TIME_S + np.cross(w, J @ w)
+            tau[i] = 0.0  # the blocked axis: its momentum goes through the gyroscopic term alone
         demand = np.r_[F_B, tau] - M[:, stuck] @ force[stuck]
         D = np.r_[np.full(3, mg.RECOVERY_DESPIN_FORCE_WEIGHT), np.full(3, 1.0 / 0.12)]
         # with the fallback's small pull toward low thrust: without it the least-squares answer is
@@ -496,6 +505,73 @@ class RecoverySupervisor:
         u = np.zeros(veh.n_thrusters)
         u[cols] = np.clip(sol.x, 0.0, veh.f_max[cols])
         return u
+
+    def _torque_reach(self, usable: np.ndarray) -> np.ndarray:
+        """``(3, 2)``: the largest torque the ``usable`` thrusters give along ``-e_i`` and ``+e_i``
+        of the body with none on the other two axes [N m], force allowed (as the plain despin
+        allows it: 0 off still gives +y torque, through 3 and its -x push); LPs, cached per mask."""
+        key = tuple(bool(b) for b in usable)
+        got = self._reach_cache.get(key)
+        if got is not None:
+            return got
+        veh = self.vehicle
+        M = np.asarray(veh.allocation, dtype=float)
+        cols = np.flatnonzero(usable)
+        out = np.zeros((3, 2))
+        if cols.size:
+            for i in range(3):
+                others = [3 + r for r in range(3) if r != i]
+                for k, sgn in enumerate((-1.0, 1.0)):
+                    res = linprog(-sgn * M[3 + i, cols], A_eq=M[others][:, cols], b_eq=np.zeros(2),
+                                  bounds=list(zip(np.zeros(cols.size), veh.f_max[cols])), method="highs")
+                    out[i, k] = max(0.0, -float(res.fun)) if res.status == 0 else 0.0
+        self._reach_cache[key] = out
+        return out
+
+    def _transfer_target(self, w: np.ndarray, J: np.ndarray, usable: np.ndarray) -> tuple[int, np.ndarray] | None:
+        """A spin about a body axis ``i`` whose stopping torque sign nothing gives (both
+        thrusters of it dead: 8 and 11 for +x) cannot be damped by torque. Euler's equations
+        still move it: ``dH_i/dt = tau_i + (H x J^-1 H)_i``, for a diagonal inertia
+        ``H_j H_k (1/J_k - 1/J_j)``. The answer ``(i, H*)``: the body momentum to hold, the
+        blocked axis's own plus ``J_jj`` and ``J_kk`` times ``RECOVERY_TRANSFER_RATE_RADPS`` on
+        the other two axes, the signs whose gyroscopic term takes ``H_i`` toward zero fastest
+        (ties to the present signs). Only when exactly one spinning axis is blocked, the other
+        two have torque both ways, and the term is not negligible (``J_jj`` != ``J_kk``);
+        until the blocked rate is below ``RECOVERY_TRANSFER_EXIT`` of the resume limit or
+        changes sign, and only where the term would take ``H_i`` to zero within
+        ``RECOVERY_IDENTIFY_TIMEOUT_S``. "Free" and "blocked" count torque with force allowed
+        (:meth:`_torque_reach`): where the plain despin can stop the spin at all it is left to.
+        None otherwise (the plain despin)."""
+        reach = self._torque_reach(usable)
+        top = float(reach.max())
+        if top <= 0.0:
+            return None
+        w_lim = self._rate_limit()
+        open_ = reach > mg.RECOVERY_BLOCKED_TORQUE_FRACTION * top
+        blocked = [i for i in range(3) if abs(w[i]) > mg.RECOVERY_TRANSFER_EXIT * w_lim
+                   and not open_[i, 0 if w[i] > 0 else 1]]
+        if len(blocked) != 1:
+            return None
+        i = blocked[0]
+        j, k = (i + 1) % 3, (i + 2) % 3
+        if not (open_[j].all() and open_[k].all()):
+            return None
+        H = J @ w
+        Jinv = np.linalg.inv(J)
+        best, best_rate = None, 0.0
+        for sj in (1.0, -1.0):
+            for sk in (1.0, -1.0):
+                Hs = H.copy()
+                Hs[j] = sj * J[j, j] * mg.RECOVERY_TRANSFER_RATE_RADPS
+                Hs[k] = sk * J[k, k] * mg.RECOVERY_TRANSFER_RATE_RADPS
+                rate = -math.copysign(1.0, H[i]) * float(np.cross(Hs, Jinv @ Hs)[i])
+                # ties to the signs the vehicle has now (no reversal of a transfer under way)
+                rate_key = rate + 1e-12 * (sj * H[j] + sk * H[k])
+                if rate_key > best_rate:
+                    best, best_rate = Hs, rate_key
+        if best is None or best_rate * mg.RECOVERY_IDENTIFY_TIMEOUT_S < abs(H[i]):
+            return None  # it would not be done within the identification's time
+        return i, best
 
     def _pulse_for(self, j: int) -> np.ndarray | None:
         """``RECOVERY_PULSE_N`` on thruster ``j`` plus the thrust of the others (believed

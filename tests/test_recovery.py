@@ -523,3 +523,50 @@ def test_certification_counts_the_vehicles_own_burn_rate(station):
     left_Ns = (f["propellant_left_est_kg"] - f["reserve_kg"]) * veh.isp * G0
     assert f["route_model_Ns"] < left_Ns < f["route_measured_Ns"]  # the model alone would have certified it
     assert not bad.ok and bad.reason.startswith("propellant")
+
+
+@pytest.mark.parametrize("off, w0", [((8, 11), (-0.452, 0.0, 0.0)),   # recovery row 286: no +x torque, x intermediate
+                                     ((4, 7), (0.0, 0.0, -0.2))])      # row 318: no +z torque, z the major axis
+def test_a_spin_about_an_axis_without_the_torque_to_stop_it_is_moved_onto_the_others(vehicle, station, off, w0):
+    """With both thrusters of one torque sign dead (8 and 11 give all of +x torque) a spin the
+    wrong way about that axis cannot be damped by torque: the despin builds momentum on the
+    other two axes, whose product turns it through Euler's equations (J_y != J_z), and damps the
+    rest. Without this the vehicle spun on at 0.452 rad/s until the identification's timeout
+    (row 286: 'did not settle within 90 s'); with it the certificate judges the despun vehicle
+    (and holds it: the attitude cannot be controlled both ways about that axis)."""
+    ctrl = Controller({j: "off" for j in off})
+    x0 = _state(r=(1.0, 0.0, 0.0), w=w0)
+    sup, mon, labels = _supervised(vehicle, station, ctrl, plant_off=off, x0=x0, seconds=110.0)
+    ev = [e for e in mon.events if e.state is not None]
+    despin = [e for e in ev if e.reason == "recovery_despin"]
+    assert len(despin) == 1 and despin[0].figures["blocked_axis"] == int(np.argmax(np.abs(w0)))
+    held = [e for e in ev if e.reason == "recovery_held"]
+    assert len(held) == 1 and "attitude cannot be controlled" in held[0].figures["why"]
+    f = held[0].figures
+    assert f["rate_radps"] < despin[0].figures["rate_limit_radps"] and f["speed_mps"] < 0.01
+    assert held[0].t - despin[0].t < margins.RECOVERY_IDENTIFY_TIMEOUT_S - 20.0  # well within the time
+
+
+def test_the_momentum_transfer_only_where_a_spin_axis_is_blocked(vehicle, station):
+    """The plain despin stands where torque can stop the spin (nothing dead, the dead pair gives
+    the other sign, or one of the pair is left: it gives the torque with a push), and where two
+    axes are blocked at once; the transfer's signs turn the blocked momentum toward zero."""
+    J = np.asarray(vehicle.inertia)
+    w = np.array([-0.452, 0.0, 0.0])
+    for off, w_, axis in [((), w, None), ((8, 11), -w, None), ((9, 10), w, None), ((8, 11), w, 0),
+                          ((8, 11, 4, 7), np.array([-0.4, 0.0, -0.4]), None),
+                          ((0,), np.array([0.0, -0.3, 0.0]), None),    # +y torque through 3 and its push
+                          ((0, 3), np.array([0.0, -0.3, 0.0]), 1)]:
+        sup = RecoverySupervisor(_monitor(vehicle, station), Controller({j: "off" for j in off}), _mission())
+        got = sup._transfer_target(w_, J, _mask(*off))
+        assert (None if got is None else got[0]) == axis, off
+        if got is not None:
+            i, Hs = got
+            g = np.cross(Hs, np.linalg.solve(J, Hs))[i]
+            assert g * w_[i] < 0 and Hs[i] == pytest.approx(J[i, i] * w_[i])
+            j = (i + 1) % 3
+            assert abs(Hs[j]) == pytest.approx(J[j, j] * margins.RECOVERY_TRANSFER_RATE_RADPS)
+    # a symmetric vehicle (J_y == J_z) has no gyroscopic term to use: the plain despin
+    Jsym = np.diag([0.2, 0.2, 0.2])
+    sup = RecoverySupervisor(_monitor(vehicle, station), Controller({8: "off", 11: "off"}), _mission())
+    assert sup._transfer_target(w, Jsym, _mask(8, 11)) is None
