@@ -47,6 +47,11 @@ POINT_REACHED_M = 0.02
 CAPABILITY_CONE = 0.0
 #: body directions of the force-capability grid the turned attitude is chosen on
 CAPABILITY_DIRECTIONS = 200
+#: a vehicle on a leg (thrusters believed failed off) slower than this [m/s] for this long [s]
+#: has stalled: where the leg cannot be pushed along from the reference attitude it gets a
+#: departure turn, as a resume from rest does (judged once per leg)
+STALL_SPEED_MPS = 0.05
+STALL_S = 3.0
 
 
 @dataclass(frozen=True)
@@ -83,7 +88,8 @@ class FlybySettings(MPCSettings):
             which they can (:func:`qpmpc.turning.departure_turn`), in full over the first half
             of the rest of the leg and ramped out by three quarters of it. At rest the planner
             cannot find that turn by itself (no thrust, so no coupling from attitude to
-            translation in its linearization): without it such a resume never leaves.
+            translation in its linearization): without it such a resume never leaves. The same
+            on a stall on a leg (slower than ``STALL_SPEED_MPS`` for ``STALL_S``, once per leg).
     """
 
     dt: float | None = 0.3
@@ -145,8 +151,13 @@ class FlybyMPC(SequentialMPC):
         self._s_anchor = 0.0
         self._s_resume: float | None = None
         self._nominal_capability = None
-        #: the departure turn of the last resume (TurnedPath.departure), kept across path rebuilds
+        #: the departure turn of the last resume or point reached (TurnedPath.departure), kept
+        #: across path rebuilds
         self._departure = None
+        #: the leg (index of its first point) a stall's departure turn was last judged for, and
+        #: (leg, since when [s]) the vehicle has been slower than STALL_SPEED_MPS on it, or None
+        self._departure_leg = -1
+        self._stall_since: tuple[int, float] | None = None
         #: set_stop_speeds: the progress speed's cap [m/s], and the end approach as a velocity box
         #: the progress speed is capped by ``(distances short of the end [m], per-component
         #: limits [m/s])``; None where unset
@@ -211,9 +222,12 @@ class FlybyMPC(SequentialMPC):
         cap = Capability(self.plan_dyn.model.allocation, self._u_lo, self._u_hi, CAPABILITY_DIRECTIONS, CAPABILITY_CONE)
         return cap, self._nominal_capability
 
-    def _departure_turn(self, s0: float):
-        """``TurnedPath.departure`` for a resume at progress ``s0`` (``FlybySettings.departure_turns``),
-        or None when none is needed (or none exists: then the planner is left to itself)."""
+    def _departure_turn(self, s0: float, direction: np.ndarray | None = None):
+        """``TurnedPath.departure`` for a resume, or a stall on a leg, at progress ``s0``
+        (``FlybySettings.departure_turns``): the push wanted along ``direction`` (default the
+        path's tangent at ``s0``; on a stall, the leg's, not the corner blend's), at
+        the reference attitude there without an earlier departure turn. None when none is needed
+        (or none exists: then the planner is left to itself)."""
         from .rotation import quat_to_rot
         from .turning import TurnedPath, departure_turn
 
@@ -226,8 +240,12 @@ class FlybyMPC(SequentialMPC):
         rest = s_next - s0
         if rest < 1e-3:
             return None
-        d = bp.tangent(np.array([s0]))[0]
-        R = quat_to_rot(bp.attitude(np.array([s0]))[0])
+        d = bp.tangent(np.array([s0]))[0] if direction is None else np.asarray(direction, dtype=float)
+        prev, bp.departure = bp.departure, None  # judged from the reference without an earlier turn
+        try:
+            R = quat_to_rot(bp.attitude(np.array([s0]))[0])
+        finally:
+            bp.departure = prev
         cap, nom = self._capabilities()
         delta = departure_turn(R.T @ d, cap, nom, exact=cap.exact)
         if delta is None or not np.any(delta):
@@ -355,7 +373,43 @@ class FlybyMPC(SequentialMPC):
             self._rebuild_now(t)
         if hasattr(self.bpath, "reached"):
             self.bpath.reached = int(np.searchsorted(self.bpath.s_points, s0 + POINT_REACHED_M, side="right")) - 1
+            if self.settings.departure_turns:
+                self._stall_departure(x, s0)
         return s0
+
+    def _stall_departure(self, x: np.ndarray, s0: float) -> None:
+        """A departure turn for a stall on a leg: slower than ``STALL_SPEED_MPS`` for ``STALL_S``
+        after its first point (thrusters believed failed off). Out of a point whose attitude was
+        held, where the leg cannot be pushed along from it, the planner coasts on what speed it
+        has and never turns by itself (no thrust, no coupling from attitude to translation in
+        its linearization): row 140 of the recovery campaign (7 off) coasted 200 s at 0.035 m/s
+        out of WP3. The push is wanted along the leg (the corner blend's tangent at the point is
+        not where it goes), from the leg's first point at the earliest. Judged once per leg:
+        judging again after each further stall completed 5 of the 12 crawling recovery draws
+        against 7 (docs/recovery.md). Passing a point at speed needs none (turns at every point
+        cost the one-off table flight 3 s)."""
+        bp = self.bpath
+        r = int(bp.reached)
+        t = self.traj.t_plan
+        if (t is None or not 0 <= r <= len(bp.s_points) - 2 or r <= self._departure_leg
+                or float(np.linalg.norm(x[7:10])) >= STALL_SPEED_MPS
+                or s0 >= float(bp.s_points[r + 1]) - POINT_REACHED_M):
+            self._stall_since = None
+            return
+        if self._stall_since is None or self._stall_since[0] != r:
+            self._stall_since = (r, float(t))
+            return
+        if float(t) - self._stall_since[1] < STALL_S:
+            return
+        self._departure_leg = r
+        self._stall_since = None
+        P = bp.points
+        leg = (P[r + 1] - P[r]) / np.linalg.norm(P[r + 1] - P[r])
+        # from the point at the earliest (the progress may still stand a hair short of it)
+        got = self._departure_turn(max(s0, float(bp.s_points[r])), leg)
+        if got is not None:
+            self._departure = got
+            bp.departure = got
 
     def _speed_bounds(self, ctx):
         """Bounds of the progress speed per stage: ``[0, speed_limit(sbar_k)]``."""

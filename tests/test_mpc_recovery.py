@@ -451,6 +451,35 @@ def test_a_flyby_resumed_at_rest_turns_first_where_the_leg_cannot_be_pushed_alon
     assert ys[True] > 0.5                     # on its way along the leg
 
 
+def test_a_flyby_stalled_on_a_leg_it_cannot_push_along_turns_first(three_points):
+    """The same vehicle (4 and 5 off, nothing pushes along +y) starting at rest at the first
+    point, no resume: slower than STALL_SPEED_MPS for STALL_S on the leg, it gets the departure
+    turn a resume gets, and leaves. Without it the plan never turns (recovery row 140, 7 off,
+    coasted 200 s at 0.035 m/s out of WP3, its leg along body -y). The push is judged along the
+    leg, from the point: the progress may stand a hair short of it."""
+    from qpmpc.flyby import STALL_S, FlybySettings
+
+    fly = dataclasses.replace(three_points, mode=Mode.FLYBY)
+    ys, when = {}, {}
+    for dep in (True, False):
+        ctrl = FlybyMPC(fly, 10.0, FlybySettings(departure_turns=dep))
+        plant = _plant(fly)
+        x = start_state(fly)
+        hold_off(ctrl, 4)
+        hold_off(ctrl, 5)
+        for k in range(250):                  # 25 s
+            out = ctrl.step(x, DT * k)
+            if ctrl._departure is not None and dep not in when:
+                when[dep] = DT * k
+            u = out.u.copy()
+            u[[4, 5]] = 0.0
+            x = plant.step(x, u)
+        ys[dep] = float(x[1])
+    assert False not in when and ys[False] < 0.05  # never turned, never left
+    assert STALL_S <= when[True] <= STALL_S + 1.0
+    assert ys[True] > 0.5                          # on its way along the leg
+
+
 def test_the_departure_turn_makes_the_direction_pushable():
     """The smallest turn after which +y is pushable with 4 and 5 off is large (nothing pushes
     along +y, nor along any direction with a +y component), and the exact LP confirms it;
