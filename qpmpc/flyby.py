@@ -52,6 +52,12 @@ CAPABILITY_DIRECTIONS = 200
 #: departure turn, as a resume from rest does (judged once per leg)
 STALL_SPEED_MPS = 0.05
 STALL_S = 3.0
+#: ... and only with at most this many thrusters believed failed off. On the 200-draw recovery
+#: campaign (seed 2026) the stall turns of three- and four-off vehicles took four of them out of
+#: the tube after a latch (0.21 to 1.44 m, and one, 0, 1, 6 off, ran its tank dry in the
+#: fallback's stop after bingo and drifted 45 m out): they fly on where the monitor's stop
+#: judgement and the bingo reserve are not good enough for them (docs/recovery.md)
+STALL_MAX_OFF = 2
 
 
 @dataclass(frozen=True)
@@ -387,11 +393,13 @@ class FlybyMPC(SequentialMPC):
         not where it goes), from the leg's first point at the earliest. Judged once per leg:
         judging again after each further stall completed 5 of the 12 crawling recovery draws
         against 7 (docs/recovery.md). Passing a point at speed needs none (turns at every point
-        cost the one-off table flight 3 s)."""
+        cost the one-off table flight 3 s). Not with more than ``STALL_MAX_OFF`` thrusters
+        believed off."""
         bp = self.bpath
         r = int(bp.reached)
         t = self.traj.t_plan
         if (t is None or not 0 <= r <= len(bp.s_points) - 2 or r <= self._departure_leg
+                or int(np.count_nonzero(~self.health)) > STALL_MAX_OFF
                 or float(np.linalg.norm(x[7:10])) >= STALL_SPEED_MPS
                 or s0 >= float(bp.s_points[r + 1]) - POINT_REACHED_M):
             self._stall_since = None

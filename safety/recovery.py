@@ -462,7 +462,9 @@ class RecoverySupervisor:
         force this gives accepted. Where the fallback's hold cannot damp a rotation (no clean
         torque: its hold gives force first and spins the vehicle up) this brings the rate down to
         the resume limit at a few cm/s of drift. Only far from every body, inside the tube, slow
-        and near the hold point; None otherwise (the fallback's command stands)."""
+        and near the hold point; None otherwise (the fallback's command stands). A spin that no
+        torque can stop (its axis blocked that way) is moved onto the other axes first
+        (:meth:`_transfer_target`)."""
         mon, veh = self.monitor, self.vehicle
         r, v, w = x[0:3], x[7:10], x[10:13]
         if float(np.linalg.norm(v)) > mg.RECOVERY_DESPIN_MAX_SPEED_MPS:

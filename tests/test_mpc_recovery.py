@@ -480,6 +480,26 @@ def test_a_flyby_stalled_on_a_leg_it_cannot_push_along_turns_first(three_points)
     assert ys[True] > 0.5                          # on its way along the leg
 
 
+def test_no_stall_turn_with_more_than_stall_max_off_thrusters_believed_off(three_points):
+    """Three off (4, 5 and 8): past STALL_MAX_OFF the stall is left to the planner (and the
+    monitor), as before the stall turns."""
+    from qpmpc.flyby import STALL_MAX_OFF, STALL_S, FlybySettings
+
+    assert STALL_MAX_OFF == 2
+    fly = dataclasses.replace(three_points, mode=Mode.FLYBY)
+    ctrl = FlybyMPC(fly, 10.0, FlybySettings())
+    plant = _plant(fly)
+    x = start_state(fly)
+    for j in (4, 5, 8):
+        hold_off(ctrl, j)
+    for k in range(int((STALL_S + 3.0) / DT)):
+        out = ctrl.step(x, DT * k)
+        u = out.u.copy()
+        u[[4, 5, 8]] = 0.0
+        x = plant.step(x, u)
+    assert ctrl._departure is None and ctrl._departure_leg == -1
+
+
 def test_the_departure_turn_makes_the_direction_pushable():
     """The smallest turn after which +y is pushable with 4 and 5 off is large (nothing pushes
     along +y, nor along any direction with a +y component), and the exact LP confirms it;
