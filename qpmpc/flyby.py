@@ -53,10 +53,11 @@ CAPABILITY_DIRECTIONS = 200
 STALL_SPEED_MPS = 0.05
 STALL_S = 3.0
 #: ... and only with at most this many thrusters believed failed off. On the 200-draw recovery
-#: campaign (seed 2026) the stall turns of three- and four-off vehicles took four of them out of
-#: the tube after a latch (0.21 to 1.44 m, and one, 0, 1, 6 off, ran its tank dry in the
-#: fallback's stop after bingo and drifted 45 m out): they fly on where the monitor's stop
-#: judgement and the bingo reserve are not good enough for them (docs/recovery.md)
+#: campaign (seed 2026) flown whole with no limit, row 96 (0, 1, 6 off) flew on after a resume
+#: at twice its certificate's burn, latched, ran its tank dry in the fallback's stop after bingo
+#: and drifted 45 m out of the tube; with the limit it ends held at rest inside it (the other
+#: three- and four-off draws outside the tube there are so with the limit too: not the turn's).
+#: The resumed burn and the bingo reserve are the causes (docs/recovery.md)
 STALL_MAX_OFF = 2
 
 
