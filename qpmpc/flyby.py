@@ -158,8 +158,8 @@ class FlybyMPC(SequentialMPC):
         self._s_anchor = 0.0
         self._s_resume: float | None = None
         self._nominal_capability = None
-        #: the departure turn of the last resume or point reached (TurnedPath.departure), kept
-        #: across path rebuilds
+        #: the departure turn of the last resume or stall (TurnedPath.departure), kept across path
+        #: rebuilds
         self._departure = None
         #: the leg (index of its first point) a stall's departure turn was last judged for, and
         #: (leg, since when [s]) the vehicle has been slower than STALL_SPEED_MPS on it, or None

@@ -62,7 +62,7 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.optimize import linprog, lsq_linear
+from scipy.optimize import lsq_linear
 
 from qpmpc.health import cancelled_pulse
 from qpmpc.vehicle import G0
@@ -183,7 +183,6 @@ class RecoverySupervisor:
         self._label = "nominal"
         self._pending: Certificate | None = None
         self._doubted: set[int] = set()  #: thrusters called failed since the latch (see _note_doubts)
-        self._reach_cache: dict[tuple, np.ndarray] = {}  #: _torque_reach per usable mask
         self._transfer_axis: int | None = None  #: the axis the last despin moved momentum off (None: plain)
         self._reset_identify()
 
@@ -404,7 +403,7 @@ class RecoverySupervisor:
         w_lim = self._rate_limit()
         rate = float(np.linalg.norm(x[10:13]))
         if rate > w_lim and waited < mg.RECOVERY_IDENTIFY_TIMEOUT_S:
-            ud = self._despin(x)
+            ud = self._despin(x, w_lim)
             if ud is not None:
                 if not self._despinning:
                     self._despinning = True
@@ -455,7 +454,7 @@ class RecoverySupervisor:
             return self.w_max0
         return min(self.w_max0, math.sqrt(2.0 * mg.REACH_DECEL_FACTOR * alpha * mg.RECOVERY_RATE_STOP_RAD))
 
-    def _despin(self, x: np.ndarray) -> np.ndarray | None:
+    def _despin(self, x: np.ndarray, w_lim: float) -> np.ndarray | None:
         """A despin command: the rate damped (``J w / RECOVERY_DESPIN_TIME_S``) with torque
         first and the velocity damped second (``m v / RECOVERY_DESPIN_VEL_TIME_S``, force rows
         weighted ``RECOVERY_DESPIN_FORCE_WEIGHT`` per N against 1/0.12 per N m), the coupled
@@ -488,7 +487,7 @@ class RecoverySupervisor:
         J = np.asarray(veh.inertia, dtype=float)
         F_B = R.T @ (-veh.mass * v / mg.RECOVERY_DESPIN_VEL_TIME_S)
         tau = -J @ w / mg.RECOVERY_DESPIN_TIME_S + np.cross(w, J @ w)
-        transfer = self._transfer_target(w, J, usable)
+        transfer = self._transfer_target(w, J, usable, w_lim)
         self._transfer_axis = None if transfer is None else transfer[0]
         if transfer is not None:
             i, H_star = transfer
@@ -508,29 +507,8 @@ class RecoverySupervisor:
         u[cols] = np.clip(sol.x, 0.0, veh.f_max[cols])
         return u
 
-    def _torque_reach(self, usable: np.ndarray) -> np.ndarray:
-        """``(3, 2)``: the largest torque the ``usable`` thrusters give along ``-e_i`` and ``+e_i``
-        of the body with none on the other two axes [N m], force allowed (as the plain despin
-        allows it: 0 off still gives +y torque, through 3 and its -x push); LPs, cached per mask."""
-        key = tuple(bool(b) for b in usable)
-        got = self._reach_cache.get(key)
-        if got is not None:
-            return got
-        veh = self.vehicle
-        M = np.asarray(veh.allocation, dtype=float)
-        cols = np.flatnonzero(usable)
-        out = np.zeros((3, 2))
-        if cols.size:
-            for i in range(3):
-                others = [3 + r for r in range(3) if r != i]
-                for k, sgn in enumerate((-1.0, 1.0)):
-                    res = linprog(-sgn * M[3 + i, cols], A_eq=M[others][:, cols], b_eq=np.zeros(2),
-                                  bounds=list(zip(np.zeros(cols.size), veh.f_max[cols])), method="highs")
-                    out[i, k] = max(0.0, -float(res.fun)) if res.status == 0 else 0.0
-        self._reach_cache[key] = out
-        return out
-
-    def _transfer_target(self, w: np.ndarray, J: np.ndarray, usable: np.ndarray) -> tuple[int, np.ndarray] | None:
+    def _transfer_target(self, w: np.ndarray, J: np.ndarray, usable: np.ndarray,
+                         w_lim: float | None = None) -> tuple[int, np.ndarray] | None:
         """A spin about a body axis ``i`` whose stopping torque sign nothing gives (both
         thrusters of it dead: 8 and 11 for +x) cannot be damped by torque. Euler's equations
         still move it: ``dH_i/dt = tau_i + (H x J^-1 H)_i``, for a diagonal inertia
@@ -542,21 +520,25 @@ class RecoverySupervisor:
         until the blocked rate is below ``RECOVERY_TRANSFER_EXIT`` of the resume limit or
         changes sign, and only where the term would take ``H_i`` to zero within
         ``RECOVERY_IDENTIFY_TIMEOUT_S``. "Free" and "blocked" count torque with force allowed
-        (:meth:`_torque_reach`): where the plain despin can stop the spin at all it is left to.
+        (:attr:`safety.reach.Capability.torque_support` of the ``usable`` thrusters: 0 off still
+        gives +y torque, through 3 and its -x push): where the plain despin can stop the spin at
+        all it is left to. ``w_lim``: the resume rate limit (:meth:`_rate_limit` when None).
         None otherwise (the plain despin)."""
-        reach = self._torque_reach(usable)
-        top = float(reach.max())
+        if w_lim is None:
+            w_lim = self._rate_limit()
+        sup = capability(self.vehicle, usable).torque_support  # +x, +y, +z, -x, -y, -z
+        top = float(sup.max())
         if top <= 0.0:
             return None
-        w_lim = self._rate_limit()
-        open_ = reach > mg.RECOVERY_BLOCKED_TORQUE_FRACTION * top
+        open_ = sup > mg.RECOVERY_BLOCKED_TORQUE_FRACTION * top
+        # stopping w_i > 0 needs torque about -e_i (index i + 3), w_i < 0 about +e_i (index i)
         blocked = [i for i in range(3) if abs(w[i]) > mg.RECOVERY_TRANSFER_EXIT * w_lim
-                   and not open_[i, 0 if w[i] > 0 else 1]]
+                   and not open_[i + 3 if w[i] > 0 else i]]
         if len(blocked) != 1:
             return None
         i = blocked[0]
         j, k = (i + 1) % 3, (i + 2) % 3
-        if not (open_[j].all() and open_[k].all()):
+        if not (open_[[j, j + 3]].all() and open_[[k, k + 3]].all()):
             return None
         H = J @ w
         Jinv = np.linalg.inv(J)
