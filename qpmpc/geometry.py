@@ -118,6 +118,16 @@ class EllipsoidSet:
         """Largest semi-axis of each ellipsoid [m]."""
         return self.semi_axes.max(axis=1)
 
+    def distance_lower_bound(self, p: np.ndarray) -> np.ndarray:
+        """A lower bound on the distance [m] of points ``(M, 3)`` from every ellipsoid: ``(M, K)``.
+
+        ``a_min (sqrt(L) - 1)`` with ``L`` the :meth:`level` and ``a_min`` the smallest semi-axis
+        (the ellipsoid is the unit ball stretched by at least ``a_min`` in every direction, so a
+        gap of ``sqrt(L) - 1`` in the ball's coordinates is at least ``a_min`` times as long
+        outside); negative inside. Exact for spheres.
+        """
+        return self._a_min[None, :] * (np.sqrt(self.level(p)) - 1.0)
+
     def level(self, p: np.ndarray) -> np.ndarray:
         """``(p - c)^T P (p - c)`` for points ``(M, 3)`` against every ellipsoid: ``(M, K)``."""
         p = np.asarray(p, dtype=float)
@@ -305,6 +315,55 @@ def keepout_halfspaces(p: np.ndarray, ell: EllipsoidSet, idx: np.ndarray, margin
         h[off] = 0.0
         inside &= active
     return G, h, active, inside
+
+
+def push_out_of_keepouts(p: np.ndarray, ell: EllipsoidSet, clearance: float, passes: int = 3) -> np.ndarray:
+    """Points ``(M, 3)`` moved out to at least ``clearance`` [m] from every ellipsoid of ``ell``.
+
+    A point nearer than ``clearance`` to an ellipsoid (or inside it) moves along the outward
+    normal at its nearest boundary point until it is ``clearance`` from that point; a point near
+    several takes the largest such move, and the whole is repeated ``passes`` times (a move away
+    from one ellipsoid can bring a point nearer to a neighbour, and the radial projection of a
+    point inside is not its nearest boundary point); a pass moves only the points the previous
+    one moved, so a point's result does not depend on the others given with it. Points already ``clearance``
+    clear of every ellipsoid are returned unchanged (the same values, bit for bit), judged first
+    by :meth:`EllipsoidSet.distance_lower_bound`, so a point far from everything costs one level
+    evaluation. Where the clearance shells of two ellipsoids overlap, a point between them can
+    still be nearer than ``clearance`` to one of them after the passes.
+
+    Used by the linger MPC to bend its reference round the keep-outs
+    (:func:`qpmpc.reference.bend_round_keepouts`, ``MPCSettings.reference_clearance``): tracking a reference that cuts into a keep-out makes the keep-out
+    rows bind at a price of hundreds (OSQP then needs up to its whole budget). Not a safety
+    check: the keep-out rows still hold the plan out, whatever the reference.
+    """
+    p = np.array(p, dtype=float, copy=True).reshape(-1, 3)
+    E = len(ell)
+    if E == 0 or len(p) == 0:
+        return p
+    todo = np.arange(len(p))                                        # points a pass may still move
+    for _ in range(int(passes)):
+        q = p[todo]
+        near = ell.distance_lower_bound(q) < clearance              # (len(todo), E)
+        if not near.any():
+            break
+        m, e = np.nonzero(near)
+        p_star, normal, inside = nearest_boundary_points(q[m], ell.centers[e], ell.rotations[e], ell.semi_axes[e])
+        n = normal / np.linalg.norm(normal, axis=1, keepdims=True)
+        d = np.linalg.norm(q[m] - p_star, axis=1)
+        d = np.where(inside, -d, d)                                 # signed distance from the boundary
+        need = clearance - d                                        # > 0: move this far along n
+        best = np.full(len(q), 1e-12 * max(clearance, 1.0))         # moves below this are rounding
+        target = q.copy()
+        for j in np.argsort(need):                                  # the largest need of a point wins
+            if need[j] > best[m[j]]:
+                best[m[j]] = need[j]
+                target[m[j]] = p_star[j] + clearance * n[j]
+        moved = np.any(target != q, axis=1)
+        if not moved.any():
+            break
+        p[todo[moved]] = target[moved]
+        todo = todo[moved]                                          # each point's passes are its own
+    return p
 
 
 def select_keepouts(p: np.ndarray, ell: EllipsoidSet, k_max: int, reach: float) -> tuple[np.ndarray, bool]:

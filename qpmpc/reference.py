@@ -14,12 +14,23 @@ to leave the MPC room to correct errors.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from .geometry import EllipsoidSet, push_out_of_keepouts
 from .mission import Mission
 from .rotation import quat_error, quat_exp, quat_mul
+
+#: the bend of the reference round a keep-out (:func:`bend_round_keepouts`): the shift is
+#: smoothed over time with a Gaussian of this standard deviation [s] (truncated at 3 sigma)...
+BEND_SIGMA_S = 1.0
+#: ...on a grid of absolute times this far apart [s] (so every step sees the same bend)
+BEND_GRID_S = 0.1
+#: a point is moved across its leg by at most this many times the normal move it needs (a leg
+#: aimed at an ellipsoid's centre has no sideways way round: the final projection decides)
+BEND_LATERAL_MAX = 3.0
 
 
 @dataclass(frozen=True)
@@ -109,6 +120,46 @@ class LingerSchedule:
                                 A["q0"], A["rotvec"]])
 
     @property
+    def max_speed(self) -> float:
+        """The largest reference speed of any leg [m/s]."""
+        return float(self._pack[:, 3].max()) if len(self._pack) else 0.0
+
+    def directions(self, t: np.ndarray, li: np.ndarray | None = None) -> np.ndarray:
+        """Unit direction ``(n, 3)`` of the leg in progress (or waited for) at each time."""
+        if li is None:
+            li = self.leg_index(np.atleast_1d(np.asarray(t, dtype=float)))
+        return self._pack[li, 9:12]
+
+    def leg_clearance(self, ellipsoids: EllipsoidSet) -> np.ndarray:
+        """A lower bound [m] on the distance of each leg's segment from the nearest ellipsoid.
+
+        In an ellipsoid's own scaled coordinates (the unit ball) the segment's distance from the
+        origin is ``s``; every point of the segment is then at least ``a_min (s - 1)`` from the
+        ellipsoid (:meth:`~qpmpc.geometry.EllipsoidSet.distance_lower_bound`). The reference
+        stays on its leg's segment (at rest at its ends), so a leg whose bound is at least the
+        bend's clearance needs no bend anywhere. Computed once per ellipsoid set and kept.
+        """
+        cached = getattr(self, "_leg_clearance", None)
+        if cached is not None and cached[0] is ellipsoids:
+            return cached[1]
+        n = len(self.legs)
+        if not len(ellipsoids) or not n:
+            lb = np.full(n, np.inf)
+        else:
+            p0 = np.array([g.p0 for g in self.legs])
+            p1 = np.array([g.p1 for g in self.legs])
+            S = ellipsoids._scaled_rot                                              # (E, 3, 3)
+            y0 = np.einsum("lei,eij->lej", p0[:, None, :] - ellipsoids.centers[None], S)   # (L, E, 3)
+            y1 = np.einsum("lei,eij->lej", p1[:, None, :] - ellipsoids.centers[None], S)
+            dy = y1 - y0
+            dd = np.sum(dy * dy, axis=2)
+            t = np.clip(-np.sum(y0 * dy, axis=2) / np.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
+            s = np.linalg.norm(y0 + t[..., None] * dy, axis=2)
+            lb = (ellipsoids._a_min[None, :] * (s - 1.0)).min(axis=1)
+        self._leg_clearance = (ellipsoids, lb)
+        return lb
+
+    @property
     def total_delay(self) -> float:
         return float(sum(self.delays))
 
@@ -152,3 +203,73 @@ class LingerSchedule:
         out[:, 7:10] = d * v[:, None]
         out[:, 10:13] = rot * (v / L)[:, None]  # body rate of the slerp (constant axis in B)
         return out
+
+
+def bend_round_keepouts(schedule: LingerSchedule, tk: np.ndarray, xs: np.ndarray, ellipsoids: EllipsoidSet,
+                        clearance: float) -> np.ndarray:
+    """The reference states ``xs`` (the schedule's at the times ``tk``) bent round the keep-outs.
+
+    Where the schedule's straight legs come nearer than ``clearance`` [m] to a keep-out ellipsoid
+    (or cut into it), the reference is moved out, so that the tracking cost pulls toward a path
+    the keep-out rows allow. Tracking the straight line instead prices those rows at hundreds
+    and OSQP needs up to its whole budget (docs/bench.md, "The binding keep-out case").
+
+    1. On a grid of absolute times (``BEND_GRID_S`` apart, reaching 3 ``BEND_SIGMA_S`` beyond
+       the knots) each reference position gets the move that takes it ``clearance`` out
+       (:func:`~qpmpc.geometry.push_out_of_keepouts`), turned across its leg: the component
+       along the leg is dropped and the rest lengthened so the move still clears the ellipsoid
+       to first order (at most ``BEND_LATERAL_MAX`` times). A move along the leg changes the
+       reference's timing, not its path: it made the reference speed 0.43 m/s against the 0.3
+       m/s box and its acceleration 0.7 m/s^2.
+    2. The moves are smoothed over time (Gaussian, ``BEND_SIGMA_S``): the plain projection
+       enters a sphere's shell at a kink that asks for more lateral acceleration than the
+       thrusters have.
+    3. The smoothed path is projected out again (smoothing lowers the peak), so every grid
+       point keeps ``clearance``.
+
+    The velocity reference takes the moves' rate of change; positions and velocities at the
+    knots are interpolated from the grid. The bend depends on absolute time only, not on where
+    the horizon starts, so consecutive steps track the same bent reference. Returns ``xs``
+    itself, unchanged, when no grid point can be within ``clearance`` of an ellipsoid (judged
+    at the knots from :meth:`~qpmpc.geometry.EllipsoidSet.distance_lower_bound` and the largest
+    distance the reference can travel from a knot to a grid point): a route that keeps clear
+    costs one level evaluation a step.
+    """
+    tk = np.asarray(tk, dtype=float)
+    if clearance <= 0.0 or not len(ellipsoids) or len(tk) < 2:
+        return xs
+    ext = 3.0 * BEND_SIGMA_S
+    H = BEND_GRID_S
+    legs = schedule.leg_index(np.array([tk[0] - ext - 2.0 * H, tk[-1] + ext + 2.0 * H]))
+    if schedule.leg_clearance(ellipsoids)[legs[0]:legs[1] + 1].min() >= clearance:
+        return xs
+    # one grid step more than the kernel's reach each side: the velocity at the last knot is a
+    # central difference of smoothed moves, one of them a step beyond it
+    g = np.arange(math.floor((tk[0] - ext) / H) - 1, math.ceil((tk[-1] + ext) / H) + 2) * H
+    gli = schedule.leg_index(g)
+    gs = schedule.states(g, gli)
+    p0 = gs[:, 0:3]
+    d = push_out_of_keepouts(p0, ellipsoids, clearance) - p0
+    if not d.any():
+        return xs
+    u = schedule.directions(g, gli)
+    dl = d - np.sum(d * u, axis=1, keepdims=True) * u
+    nd2 = np.sum(d * d, axis=1)
+    nl2 = np.sum(dl * dl, axis=1)
+    # the move across the leg that clears as far as ``d`` does (to first order): its length is
+    # |d| / cos(angle between d and the leg's normal plane), capped at BEND_LATERAL_MAX |d|
+    across = (nd2 > 0.0) & (nl2 > 1e-12 * nd2)
+    f = np.sqrt(nd2 / np.where(across, nl2, 1.0))
+    d = np.where(across[:, None], dl * (f * np.minimum(f, BEND_LATERAL_MAX))[:, None], d)
+    r = int(round(ext / H))
+    k = np.arange(-r, r + 1) * H
+    w = np.exp(-0.5 * (k / BEND_SIGMA_S) ** 2)
+    w /= w.sum()
+    d = np.stack([np.convolve(d[:, i], w, mode="same") for i in range(3)], axis=1)
+    d = push_out_of_keepouts(p0 + d, ellipsoids, clearance) - p0
+    vd = np.gradient(d, g, axis=0)
+    out = np.array(xs, dtype=float, copy=True)
+    for i in range(3):
+        out[:, i] += np.interp(tk, g, d[:, i])
+        out[:, 7 + i] += np.interp(tk, g, vd[:, i])
+    return out

@@ -38,6 +38,14 @@ class MPCSettings:
             interpolation when the plan is shifted).
         keepout_margin: distance the plan keeps outside each keep-out ellipsoid [m]; larger
             than the monitor's trigger margin (safety/margins.py) so nominal plans never trip it.
+        reference_clearance: linger mode: the reference positions are kept this far [m] beyond
+            ``keepout_margin`` from every keep-out ellipsoid (pushed out along the normal, the
+            velocity reference following the shift; ``LingerMPC._reference_states``), so a leg
+            that cuts a keep-out is tracked round it instead of into the keep-out rows. 0: the
+            reference is the schedule's, as it is. On the bench suite's binding corridor 0.1
+            takes OSQP from 18 steps at its 2000-iteration budget (p99 2000) to none (p99 ~390);
+            0.05 gives p99 ~480, 0.025 ~1140 (docs/bench.md). Flyby follows its path (its
+            contouring cost has no position reference), so it does not use this.
         keepout_rows: reserved keep-out rows per stage (the largest number of ellipsoids in reach).
         keepout_reach: an ellipsoid enters the QP when its distance from the horizon's span is
             below this [m].
@@ -91,6 +99,7 @@ class MPCSettings:
     dt_growth: float = 1.0
     dt_max: float = 2.0
     keepout_margin: float = 0.10
+    reference_clearance: float = 0.05
     keepout_rows: int = 8
     keepout_reach: float = 3.0
     tube_sides: int = 8
@@ -124,7 +133,8 @@ class MPCSettings:
 #: but the horizon's (its memory grows as N^2 in the pattern)
 _SETTINGS_RANGES = {
     "horizon": (2, False, True), "dt_growth": (1.0, False, False), "dt_max": (0.0, True, False),
-    "keepout_margin": (0.0, False, False), "keepout_rows": (0, False, True), "keepout_reach": (0.0, False, False),
+    "keepout_margin": (0.0, False, False), "reference_clearance": (0.0, False, False),
+    "keepout_rows": (0, False, True), "keepout_reach": (0.0, False, False),
     "tube_sides": (3, False, True), "tube_guard": (0.0, False, False), "tube_reach": (0.0, True, False),
     "q_pos": (0.0, False, False), "q_att": (0.0, False, False), "q_vel": (0.0, False, False),
     "q_rate": (0.0, False, False), "terminal_factor": (0.0, False, False), "r_u": (0.0, False, False),

@@ -70,6 +70,9 @@ class FlightClass:
     fail_kind: str = "off"
     fail_at: float = 0.0
     description: str = ""
+    #: controller settings of the class, as (name, value) pairs (a ``--suite-backend`` or other
+    #: override of the whole run wins over them)
+    settings: tuple = ()
 
 
 CLASSES: tuple[FlightClass, ...] = (
@@ -85,7 +88,13 @@ CLASSES: tuple[FlightClass, ...] = (
                 description="straight 12 m route lined with small spheres: 8 keep-out rows in the QP at every stage"),
     FlightClass("corridor-8-binding", "corridor-binding", "linger",
                 description="the same corridor shifted 1.35 m sideways: every other ring's keep-out cuts 0.25 m into the "
-                            "straight route, so the plan bends round it with keep-out rows active"),
+                            "straight route, tracked as it is (reference_clearance 0), so the plan bends round it "
+                            "with keep-out rows active",
+                settings=(("reference_clearance", 0.0),)),
+    FlightClass("corridor-8-bent", "corridor-binding", "linger",
+                description="the binding corridor with the controller's default reference, bent round the keep-outs "
+                            "(MPCSettings.reference_clearance): the same route, keep-out rows in reach but hardly "
+                            "binding"),
     FlightClass("outpost-linger", "missions/outpost.yaml", "linger",
                 description="a different station (missions/outpost-station.yaml), linger, no fault"),
     FlightClass("small-vehicle-linger", "missions/gateway-small-vehicle.yaml", "linger",
@@ -231,7 +240,7 @@ def fly_class(fc: FlightClass, *, max_time: float | None = None, rate_hz: float 
     the flight stops after the last of them unless ``fly_on``. Samples of recorded steps carry
     ``recorded = True`` (the hook's copies are inside their step time)."""
     mission = mission or class_mission(fc)
-    ctrl = make_suite_controller(mission, horizon, rate_hz, **(overrides or {}))
+    ctrl = make_suite_controller(mission, horizon, rate_hz, **{**dict(fc.settings), **(overrides or {})})
     plant = FaultyModelPlant(mission, rate_hz, fc.fail, fc.fail_kind, fc.fail_at)
     done = _Completion(mission, ctrl)
     limit = flight_time_limit(mission, ctrl, max_time)
@@ -446,6 +455,7 @@ def flight_row(fl: Flight, horizon: int) -> dict:
         "class": fl.cls.name, "step_ms_max": float(np.max(st)) if st.size else float("nan"),
         "config": "suite", "mission": fl.mission.name, "mode": fl.mission.mode.value,
         "fail": list(fl.cls.fail), "fail_kind": fl.cls.fail_kind if fl.cls.fail else None,
+        "class_settings": dict(fl.cls.settings),
         "completed": fl.completed, "sim_time_s": fl.sim_time_s, "wall_s": fl.wall_s,
         "realtime_factor": fl.sim_time_s / fl.wall_s if fl.wall_s > 0 else float("nan"),
         "step_cpu_ms_p50": _pct(col["step_cpu_ms"], 50), "step_cpu_ms_p99": _pct(col["step_cpu_ms"], 99),
@@ -623,7 +633,8 @@ def record_suite(classes: list[FlightClass], out: Path, k_steps: int, header: di
                 continue
             rel = Path(fc.name) / f"{fc.name}-s{k:05d}.npz"
             meta = save_problem(pdir / rel, got[k])
-            entries.append({"class": fc.name, "mission": mission.name, "file": str(rel), "step": int(k), **meta,
+            entries.append({"class": fc.name, "mission": mission.name, "class_settings": dict(fc.settings),
+                            "file": str(rel), "step": int(k), **meta,
                             "replay_iterations_match": k not in mismatch})
         row = flight_row(fl, SUITE_HORIZON)
         row["problems_recorded"] = len(got)

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import scipy.sparse as sp
 
+from qpmpc.mpc import MPCSettings
 from sim import bench
 from sim import bench_solvers as bsol
 from sim import bench_suite as bs
@@ -259,6 +260,28 @@ def test_binding_corridor_cuts_into_the_straight_route_but_not_the_points(ref_ve
     assert ell.level(m.positions).min() > 1.0
     dp = np.min(np.linalg.norm(m.positions[:, None, :] - c[None], axis=2) - ell.semi_axes[None, :, 0], axis=1)
     assert dp.min() > 0.1
+
+
+def test_class_settings_reach_the_controller_and_an_override_wins(monkeypatch):
+    """corridor-8-binding tracks the straight route (its keep-out rows bind: the hard QPs of the
+    problem set), corridor-8-bent the controller's default bent reference; a run's override
+    (e.g. ``--suite-backend``) is applied on top of a class's own settings."""
+    seen = []
+    orig = bs.make_suite_controller
+
+    def spy(mission, horizon=bs.SUITE_HORIZON, rate_hz=bs.RATE_HZ, **kw):
+        c = orig(mission, horizon, rate_hz, **kw)
+        seen.append(c.settings.reference_clearance)
+        return c
+
+    monkeypatch.setattr(bs, "make_suite_controller", spy)
+    by = {c.name: c for c in bs.CLASSES}
+    assert dict(by["corridor-8-binding"].settings) == {"reference_clearance": 0.0}
+    assert by["corridor-8-bent"].settings == () and by["corridor-8-bent"].mission == by["corridor-8-binding"].mission
+    bs.fly_class(by["corridor-8-binding"], max_time=0.2)
+    bs.fly_class(by["corridor-8-bent"], max_time=0.2)
+    bs.fly_class(by["corridor-8-binding"], max_time=0.2, overrides={"reference_clearance": 0.2})
+    assert seen == [0.0, MPCSettings().reference_clearance, 0.2]
 
 
 def test_suite_flights_with_the_piqp_backend(tmp_path):

@@ -13,6 +13,7 @@ from qpmpc.geometry import (
     Polyline,
     keepout_halfspaces,
     nearest_boundary_points,
+    push_out_of_keepouts,
     select_keepouts,
     tube_directions,
     tube_rows,
@@ -758,3 +759,89 @@ def test_selection_when_the_union_overflows_but_no_stage_does():
     for k in range(len(p)):
         within = set(np.nonzero(d[k] <= 4.0)[0].tolist())
         assert within <= set(idx[k][idx[k] >= 0].tolist()), (k, within, idx[k])
+
+
+# ---------------------------------------------------------------------------------------------
+# the linger reference bent round the keep-outs (push_out_of_keepouts)
+# ---------------------------------------------------------------------------------------------
+def _shell_points(rng, ell: EllipsoidSet, clearance, n=400):
+    """Points where the push could go wrong: the centre, inside, on the boundary, just inside
+    and just outside the clearance shell, and random ones in the padded bounding box."""
+    c, R, a = ell.centers[0], ell.rotations[0], ell.semi_axes[0]
+    on = points_at_levels(rng, ell, np.ones(n))
+    M = len(on)
+    ps, nrm, _ = nearest_boundary_points(on, np.repeat(c[None], M, 0), np.repeat(R[None], M, 0), np.repeat(a[None], M, 0))
+    nrm = nrm / np.linalg.norm(nrm, axis=1, keepdims=True)
+    return np.vstack([
+        c[None],
+        points_at_levels(rng, ell, rng.uniform(0.0, 1.0, n)),           # inside
+        ps,                                                              # on the boundary
+        ps + (clearance - 1e-7) * nrm,                                   # just inside the shell
+        ps + (clearance + 1e-7) * nrm,                                   # just outside it
+        ps + rng.uniform(0.0, clearance, (n, 1)) * nrm,                  # in the shell
+        samples_near(rng, ell, n=2000, pad=2.0 * clearance + 0.5),
+    ])
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+def test_push_out_skip_bound_is_a_lower_bound_on_the_distance(seed):
+    """Points are skipped on ``a_min (sqrt(L) - 1) >= clearance``: it must never exceed the true
+    distance (else a point nearer than the clearance would be left where it is), slender and
+    rotated ellipsoids included."""
+    rng = np.random.default_rng(300 + seed)
+    ell = random_ellipsoid(rng, 0.05, 4.0)
+    p = points_at_levels(rng, ell, np.r_[1.0 + 1e-9, rng.uniform(1.0, 1.2, 500), rng.uniform(1.2, 400.0, 500)])
+    lower = ell.semi_axes[0].min() * (np.sqrt(level(ell, p)) - 1.0)
+    assert np.all(lower <= distance_to(ell, p) + 1e-12)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 3])
+@pytest.mark.parametrize("clearance", [0.05, 0.2, 1.0])
+def test_push_out_leaves_every_point_at_least_the_clearance_away(seed, clearance):
+    """Every point ends at least ``clearance`` from the ellipsoid; one that moved is exactly that
+    far (on the normal of a boundary point: for a convex set that point is then its nearest),
+    and one that was already that far is returned bit for bit."""
+    rng = np.random.default_rng(400 + seed)
+    ell = random_ellipsoid(rng, 0.1, 3.0)
+    p = _shell_points(rng, ell, clearance)
+    d0 = distance_to(ell, p)
+    p_in = p.copy()
+    out = push_out_of_keepouts(p, ell, clearance)
+    assert out.shape == p.shape and np.all(np.isfinite(out))
+    d1 = distance_to(ell, out)
+    assert np.all(d1 >= clearance - 1e-9), d1.min()
+    moved = np.any(out != p, axis=1)
+    np.testing.assert_allclose(d1[moved], clearance, atol=1e-9)
+    keep = d0 >= clearance + 1e-9
+    assert np.array_equal(out[keep], p[keep])
+    assert moved[d0 < clearance - 1e-9].all()
+    assert np.array_equal(p, p_in)                                # the input is not modified
+
+
+def test_push_out_against_several_separated_ellipsoids(rng):
+    """Three ellipsoids whose clearance shells do not touch: each point ends clear of all of
+    them (the largest move wins where a point is in reach of several bounding tests)."""
+    clearance = 0.3
+    parts = []
+    for c in ([0.0, 0.0, 0.0], [3.5, 0.0, 0.0], [0.0, 3.5, 1.0]):
+        e = random_ellipsoid(rng, 0.3, 1.0)
+        parts.append((np.array(c, dtype=float), e.rotations[0], e.semi_axes[0]))
+    ell = EllipsoidSet(np.array([c for c, _, _ in parts]), np.array([R for _, R, _ in parts]),
+                       np.array([a for _, _, a in parts]))
+    pts = np.vstack([_shell_points(rng, EllipsoidSet(c[None], R[None], a[None]), clearance, n=100)
+                     for c, R, a in parts])
+    out = push_out_of_keepouts(pts, ell, clearance)
+    for j, (c, R, a) in enumerate(parts):
+        one = EllipsoidSet(c[None], R[None], a[None])
+        assert np.all(distance_to(one, out) >= clearance - 1e-9), j
+
+
+def test_push_out_degenerate_inputs():
+    empty = EllipsoidSet.from_ellipsoids([])
+    p = np.array([[0.0, 0.0, 0.0], [1.0, 2.0, 3.0]])
+    assert np.array_equal(push_out_of_keepouts(p, empty, 0.1), p)
+    ell = EllipsoidSet(np.zeros((1, 3)), np.eye(3)[None], np.ones((1, 3)))
+    assert push_out_of_keepouts(np.zeros((0, 3)), ell, 0.1).shape == (0, 3)
+    far = np.array([[10.0, 0.0, 0.0]])
+    out = push_out_of_keepouts(far, ell, 0.1)
+    assert np.array_equal(out, far) and out is not far

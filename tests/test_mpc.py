@@ -116,8 +116,10 @@ def test_reference_mission_first_20_s(reference_mission, monkeypatch):
 def test_small_mission_keepout_binds_and_the_plan_goes_around(small_mission, monkeypatch):
     """First 18 s: the straight first leg cuts the drum's keep-out (plus margin), so the rows
     bind and the vehicle bends around it, staying outside the ellipsoid. Steps whose QP did not
-    converge must be flagged fallbacks (their count is pinned by the next test)."""
-    ctrl, recs = closed_loop(small_mission, 180, monkeypatch, horizon=20)
+    converge must be flagged fallbacks (their count is pinned by the next test). The reference
+    is the schedule's straight line (``reference_clearance = 0``): the keep-out rows alone bend
+    the plan, the case a disturbance can always bring about whatever the reference."""
+    ctrl, recs = closed_loop(small_mission, 180, monkeypatch, horizon=20, reference_clearance=0.0)
     lat = check_closed_loop(ctrl, recs, lateral_max=0.1, min_binding=50, max_failures=18)
     assert lat.max() >= 0.03, "the keep-out should push the vehicle off the straight line"
     X = np.array([r[1] for r in recs])
@@ -128,14 +130,55 @@ def test_small_mission_binding_keepout_solves_every_step(small_mission, monkeypa
     """With a keep-out row binding, every step is solved to tolerance within the iteration budget
     (this was a strict xfail while one keep-out set ranked from the horizon's centre served every
     stage: OSQP then needed up to ~2900 iterations; the per-stage selection of issue 9 item 5 and
-    the keep-in rows with axial windows brought every step under the budget)."""
-    ctrl, recs = closed_loop(small_mission, 180, monkeypatch, horizon=20)
+    the keep-in rows with axial windows brought every step under the budget). Straight
+    reference, as above."""
+    ctrl, recs = closed_loop(small_mission, 180, monkeypatch, horizon=20, reference_clearance=0.0)
     check_closed_loop(ctrl, recs, lateral_max=0.1, min_binding=50, max_failures=0)
+
+
+def _distance_to(ell, j, P):
+    from qpmpc.geometry import nearest_boundary_points
+
+    idx = np.full(len(P), j)
+    ps, _, inside = nearest_boundary_points(P, ell.centers[idx], ell.rotations[idx], ell.semi_axes[idx])
+    d = np.linalg.norm(P - ps, axis=1)
+    return np.where(inside, -d, d)
+
+
+def test_bent_reference_keeps_the_binding_case_cheap(small_mission, monkeypatch):
+    """The default (``reference_clearance`` 0.05 m): the same first 18 s with the reference bent
+    round the drum's keep-out. OSQP's iterations on the straight reference reach 1130 (p99 ~890:
+    the keep-out rows bind at a price of hundreds); with the bent one every step stays far below
+    200 (issue 11's target for the binding case). The vehicle keeps the margin and about the
+    extra clearance, and its lateral excursion is what the bend asks: the line's 0.06 m cut into
+    keep-out plus margin, plus the clearance, plus the same 0.04 m of tracking the straight case
+    is allowed (0.1 m)."""
+    st = MPCSettings()
+    ctrl0, recs0 = closed_loop(small_mission, 180, monkeypatch, horizon=20, reference_clearance=0.0)
+    ctrl, recs = closed_loop(small_mission, 180, monkeypatch, horizon=20)
+    assert ctrl.settings.reference_clearance > 0.0
+    it0 = np.array([r[2].info.result.iterations for r in recs0])
+    it = np.array([r[2].info.result.iterations for r in recs])
+    assert np.percentile(it0, 99) > 500          # the straight reference: the hard case it was
+    assert np.percentile(it, 99) <= 200 and it.max() <= 200, (np.percentile(it, 99), it.max())
+    lat = check_closed_loop(ctrl, recs, lateral_max=0.06 + st.reference_clearance + 0.04, max_failures=0)
+    assert lat.max() >= 0.06 + 0.5 * st.reference_clearance, "the reference should take the vehicle round"
+    X = np.array([r[1] for r in recs])
+    d = _distance_to(ctrl.ellipsoids, 0, X[:, 0:3])
+    assert d.min() >= st.keepout_margin + 0.5 * st.reference_clearance, d.min()
+    # the reference itself is bent, and the schedule's straight line is not
+    tk = np.arange(0.0, 18.0, 0.1)
+    ref = ctrl._reference_states(tk)
+    raw = ctrl.schedule.states(tk)
+    d_raw = _distance_to(ctrl.ellipsoids, 0, raw[:, 0:3])
+    assert d_raw.min() < st.keepout_margin                        # the line cuts keep-out + margin
+    d_ref = _distance_to(ctrl.ellipsoids, 0, ref[:, 0:3])
+    assert d_ref.min() >= st.keepout_margin + st.reference_clearance - 1e-9
 
 
 @pytest.mark.slow
 def test_small_mission_completes(small_mission, monkeypatch):
-    ctrl, recs = closed_loop(small_mission, 620, monkeypatch, horizon=20)
+    ctrl, recs = closed_loop(small_mission, 620, monkeypatch, horizon=20, reference_clearance=0.0)
     check_closed_loop(ctrl, recs, lateral_max=0.1, min_binding=50, max_failures=30)
     X = np.array([r[1] for r in recs])
     assert ctrl.ellipsoids.level(X[:, 0:3]).min() >= 1.0

@@ -172,3 +172,121 @@ def test_states_before_the_start_and_after_the_end(sched, reference_mission):
     np.testing.assert_allclose(X[0, 0:3], reference_mission.points[0].r)
     np.testing.assert_allclose(X[1, 0:3], reference_mission.points[-1].r, atol=1e-9)
     np.testing.assert_allclose(X[:, 7:13], 0.0, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# the reference bent round the keep-outs (bend_round_keepouts, MPCSettings.reference_clearance)
+# ---------------------------------------------------------------------------------------------
+def _binding_corridor():
+    from sim.bench_suite import CLASSES, class_mission
+
+    return class_mission(next(c for c in CLASSES if c.name == "corridor-8-binding"))
+
+
+def _linger(mission, **kw):
+    from qpmpc.mpc import LingerMPC, MPCSettings
+
+    return LingerMPC(mission, 10.0, MPCSettings(horizon=20, **kw))
+
+
+def _signed_distances(ell, P):
+    """(M, E) exact signed distance of points from each ellipsoid (negative inside)."""
+    from qpmpc.geometry import nearest_boundary_points
+
+    out = np.empty((len(P), len(ell)))
+    for j in range(len(ell)):
+        idx = np.full(len(P), j)
+        ps, _, inside = nearest_boundary_points(P, ell.centers[idx], ell.rotations[idx], ell.semi_axes[idx])
+        d = np.linalg.norm(P - ps, axis=1)
+        out[:, j] = np.where(inside, -d, d)
+    return out
+
+
+@pytest.fixture(scope="module")
+def bent_missions(ref_vehicle):
+    from conftest import _small_mission
+
+    return {"small": _small_mission(ref_vehicle), "corridor-8-binding": _binding_corridor()}
+
+
+@pytest.mark.parametrize("name", ["small", "corridor-8-binding"])
+def test_bent_reference_keeps_the_clearance_where_the_route_cuts_a_keepout(bent_missions, name):
+    """Over the whole schedule, at the control steps' times (the bend's grid), through the
+    corners and the lingers: every reference position is at least keep-out margin + clearance
+    from every keep-out, while the schedule's straight legs cut into keep-out + margin."""
+    m = bent_missions[name]
+    ctrl = _linger(m)
+    c = ctrl.settings.keepout_margin + ctrl.settings.reference_clearance
+    tk = np.round(np.arange(0.0, ctrl.schedule.t_end + 2.0, 0.1), 10)
+    raw = ctrl.schedule.states(tk)
+    ref = ctrl._reference_states(tk)
+    assert _signed_distances(ctrl.ellipsoids, raw[:, 0:3]).min() < ctrl.settings.keepout_margin
+    assert _signed_distances(ctrl.ellipsoids, ref[:, 0:3]).min() >= c - 1e-9
+    # the velocity reference is the bent positions' rate of change (central differences)
+    fd = np.gradient(ref[:, 0:3], tk, axis=0)
+    assert np.abs(fd[1:-1] - ref[1:-1, 7:10]).max() <= 5e-3
+    # and within the velocity box (a bend along the leg took it to 0.43 m/s against 0.3)
+    assert np.abs(ref[:, 7:10]).max() <= ctrl.v_max
+    # the attitude, body rate and the points themselves are the schedule's
+    np.testing.assert_array_equal(ref[:, 3:7], raw[:, 3:7])
+    np.testing.assert_array_equal(ref[:, 10:13], raw[:, 10:13])
+    for t_arr, pt in zip(ctrl.schedule.arrivals, m.points):
+        k = int(np.argmin(np.abs(tk - t_arr)))
+        np.testing.assert_allclose(ref[k, 0:3], pt.r, atol=1e-9)
+
+
+@pytest.mark.parametrize("name", ["small", "corridor-8-binding"])
+def test_bent_reference_does_not_depend_on_where_the_horizon_starts(bent_missions, name):
+    """Consecutive steps must track the same bent path: the reference at a time is the same
+    from every window that contains it, at the window's first and last knots too."""
+    ctrl = _linger(bent_missions[name])
+    kt = ctrl.knot_times
+    worst = 0.0
+    for t0 in np.round(np.arange(0.0, 40.0, 0.3), 10):
+        a = ctrl._reference_states(np.round(t0 + kt, 10))
+        for lag in (1, 7, 20):
+            b = ctrl._reference_states(np.round(t0 - 0.1 * lag + kt, 10))
+            n = len(kt) - lag
+            worst = max(worst, float(np.abs(a[:n] - b[lag:lag + n]).max()))
+    assert worst <= 1e-12, worst
+
+
+def test_bent_reference_is_the_schedule_where_the_route_keeps_clear(reference_mission):
+    """The reference Gateway route keeps clear of its keep-outs: the reference is the schedule's,
+    bit for bit, at every step of the flight (nominal flights fly exactly as without the bend)."""
+    ctrl = _linger(reference_mission)
+    assert ctrl.settings.reference_clearance > 0.0
+    for t0 in np.round(np.arange(0.0, ctrl.schedule.t_end, 0.1), 10):
+        tk = t0 + ctrl.knot_times
+        np.testing.assert_array_equal(ctrl._reference_states(tk), ctrl.schedule.states(tk))
+
+
+def test_bend_off_is_the_schedule(bent_missions):
+    ctrl = _linger(bent_missions["small"], reference_clearance=0.0)
+    tk = np.round(np.arange(0.0, 30.0, 0.1), 10)
+    np.testing.assert_array_equal(ctrl._reference_states(tk), ctrl.schedule.states(tk))
+
+
+def test_reference_clearance_is_checked():
+    from qpmpc.errors import InvalidArgumentError
+    from qpmpc.mpc import MPCSettings
+
+    for bad in (-0.1, float("nan"), float("inf")):
+        with pytest.raises(InvalidArgumentError, match="reference_clearance"):
+            MPCSettings(reference_clearance=bad)
+
+
+def test_leg_clearance_is_a_lower_bound_on_every_legs_distance(bent_missions, reference_mission):
+    """The skip test of the bend: a leg's bound must never exceed the distance of any point of
+    the leg (its ends, where the reference rests, included) from any keep-out, on the missions
+    whose legs cut keep-outs and on the reference route, whose first leg passes within 0.16 m."""
+    for m in (*bent_missions.values(), reference_mission):
+        ctrl = _linger(m)
+        sch = ctrl.schedule
+        lb = sch.leg_clearance(ctrl.ellipsoids)
+        assert sch.leg_clearance(ctrl.ellipsoids) is lb                 # kept
+        for i, g in enumerate(sch.legs):
+            s = np.linspace(0.0, 1.0, 2001)[:, None]
+            P = g.p0 + s * (g.p1 - g.p0)
+            d = _signed_distances(ctrl.ellipsoids, P).min()
+            assert lb[i] <= d + 1e-12, (m.name, i, lb[i], d)

@@ -54,11 +54,14 @@ def test_bad_fallback_settings_are_refused(kw, fragment):
 def test_binding_corridor_with_the_fallback_never_reaches_the_budget():
     """The binding corridor's first 18 s (the first bend round the keep-outs, where OSQP alone
     needed up to its 2000 iterations): with the fallback every step is solved, in at most
-    fallback_after + PIQP's few iterations."""
+    fallback_after + PIQP's few iterations. On the schedule's straight reference
+    (``reference_clearance = 0``): the bent one makes these steps easy for OSQP alone (at most
+    50 iterations), and the fallback would not be exercised."""
     from sim import bench_suite as bs
 
     (fc,) = [c for c in bs.CLASSES if c.name == "corridor-8-binding"]
-    fl = bs.fly_class(fc, max_time=18.0, overrides={"solver_settings": {"fallback": "piqp", "fallback_after": 100}})
+    fl = bs.fly_class(fc, max_time=18.0, overrides={"solver_settings": {"fallback": "piqp", "fallback_after": 100},
+                                                    "reference_clearance": 0.0})
     it = np.array([s["iterations"] for s in fl.samples])
     assert len(it) == 181 and fl.qp_failures == 0
     assert all(s["status"] == "solved" for s in fl.samples)
