@@ -238,38 +238,95 @@ def bend_round_keepouts(schedule: LingerSchedule, tk: np.ndarray, xs: np.ndarray
     tk = np.asarray(tk, dtype=float)
     if clearance <= 0.0 or not len(ellipsoids) or len(tk) < 2:
         return xs
-    ext = 3.0 * BEND_SIGMA_S
     H = BEND_GRID_S
-    legs = schedule.leg_index(np.array([tk[0] - ext - 2.0 * H, tk[-1] + ext + 2.0 * H]))
+    r = _bend_radius()
+    legs = schedule.leg_index(np.array([tk[0] - (r + 2) * H, tk[-1] + (r + 2) * H]))
     if schedule.leg_clearance(ellipsoids)[legs[0]:legs[1] + 1].min() >= clearance:
         return xs
-    # one grid step more than the kernel's reach each side: the velocity at the last knot is a
-    # central difference of smoothed moves, one of them a step beyond it
-    g = np.arange(math.floor((tk[0] - ext) / H) - 1, math.ceil((tk[-1] + ext) / H) + 2) * H
-    gli = schedule.leg_index(g)
-    gs = schedule.states(g, gli)
-    p0 = gs[:, 0:3]
-    d = push_out_of_keepouts(p0, ellipsoids, clearance) - p0
+    bend = getattr(schedule, "_bend", None)
+    if bend is None or bend.ellipsoids is not ellipsoids or bend.clearance != clearance:
+        bend = schedule._bend = _Bend(schedule, ellipsoids, clearance)
+    # the knots' grid cells, one more each side: the velocity at the last knot is a central
+    # difference of moves, one of them a step beyond it
+    F = np.arange(math.floor(tk[0] / H) - 1, math.ceil(tk[-1] / H) + 2)
+    d = bend.moves(F)
     if not d.any():
         return xs
-    u = schedule.directions(g, gli)
-    dl = d - np.sum(d * u, axis=1, keepdims=True) * u
-    nd2 = np.sum(d * d, axis=1)
-    nl2 = np.sum(dl * dl, axis=1)
-    # the move across the leg that clears as far as ``d`` does (to first order): its length is
-    # |d| / cos(angle between d and the leg's normal plane), capped at BEND_LATERAL_MAX |d|
-    across = (nd2 > 0.0) & (nl2 > 1e-12 * nd2)
-    f = np.sqrt(nd2 / np.where(across, nl2, 1.0))
-    d = np.where(across[:, None], dl * (f * np.minimum(f, BEND_LATERAL_MAX))[:, None], d)
-    r = int(round(ext / H))
-    k = np.arange(-r, r + 1) * H
-    w = np.exp(-0.5 * (k / BEND_SIGMA_S) ** 2)
-    w /= w.sum()
-    d = np.stack([np.convolve(d[:, i], w, mode="same") for i in range(3)], axis=1)
-    d = push_out_of_keepouts(p0 + d, ellipsoids, clearance) - p0
+    g = F * H
     vd = np.gradient(d, g, axis=0)
     out = np.array(xs, dtype=float, copy=True)
     for i in range(3):
         out[:, i] += np.interp(tk, g, d[:, i])
         out[:, 7 + i] += np.interp(tk, g, vd[:, i])
     return out
+
+
+def _bend_radius() -> int:
+    """The smoothing kernel's half-width in grid steps (3 sigma)."""
+    return int(round(3.0 * BEND_SIGMA_S / BEND_GRID_S))
+
+
+def _bend_kernel() -> np.ndarray:
+    r = _bend_radius()
+    k = np.arange(-r, r + 1) * BEND_GRID_S
+    w = np.exp(-0.5 * (k / BEND_SIGMA_S) ** 2)
+    return w / w.sum()
+
+
+class _Bend:
+    """The bend's moves per grid index (time ``i * BEND_GRID_S``), computed once each and kept.
+
+    Every quantity of a grid point depends on absolute time only (the raw move on the schedule's
+    position there, the final one on the raw moves within the kernel's reach), so a step computes
+    only the grid points it has not seen: about one a step at 10 Hz. Kept on the schedule it was
+    made for (a re-timed schedule is a new object, with a new bend)."""
+
+    def __init__(self, schedule: LingerSchedule, ellipsoids: EllipsoidSet, clearance: float):
+        self.schedule = schedule
+        self.ellipsoids = ellipsoids
+        self.clearance = float(clearance)
+        self.w = _bend_kernel()
+        self.r = _bend_radius()
+        self.pos: dict[int, np.ndarray] = {}      # the schedule's position at the grid point
+        self.raw: dict[int, np.ndarray] = {}      # step 1: the move across the leg
+        self.fin: dict[int, np.ndarray] = {}      # steps 2-3: smoothed, projected again
+
+    def _raw(self, idx: np.ndarray) -> None:
+        missing = np.array([i for i in idx.tolist() if i not in self.raw], dtype=int)
+        if not missing.size:
+            return
+        sch = self.schedule
+        g = missing * BEND_GRID_S
+        li = sch.leg_index(g)
+        p0 = sch.states(g, li)[:, 0:3]
+        d = push_out_of_keepouts(p0, self.ellipsoids, self.clearance) - p0
+        u = sch.directions(g, li)
+        dl = d - np.sum(d * u, axis=1, keepdims=True) * u
+        nd2 = np.sum(d * d, axis=1)
+        nl2 = np.sum(dl * dl, axis=1)
+        # the move across the leg that clears as far as ``d`` does (to first order): its length
+        # is |d| / cos(angle between d and the leg's normal plane), capped at BEND_LATERAL_MAX |d|
+        across = (nd2 > 0.0) & (nl2 > 1e-12 * nd2)
+        f = np.sqrt(nd2 / np.where(across, nl2, 1.0))
+        d = np.where(across[:, None], dl * (f * np.minimum(f, BEND_LATERAL_MAX))[:, None], d)
+        for j, i in enumerate(missing.tolist()):
+            self.pos[i] = p0[j]
+            self.raw[i] = d[j]
+
+    def moves(self, F: np.ndarray) -> np.ndarray:
+        """The final moves ``(len(F), 3)`` at the grid indices ``F`` (consecutive)."""
+        missing = [i for i in F.tolist() if i not in self.fin]
+        if missing:
+            lo, hi = min(missing) - self.r, max(missing) + self.r
+            span = np.arange(lo, hi + 1)
+            self._raw(span)
+            R = np.array([self.raw[i] for i in span.tolist()])                 # (len(span), 3)
+            m = np.array(missing) - lo                                          # centre rows in span
+            win = R[m[:, None] - self.r + np.arange(2 * self.r + 1)[None, :]]   # (len(missing), 2r+1, 3)
+            sm = np.einsum("k,mki->mi", self.w, win)
+            p0 = np.array([self.pos[i] for i in missing])
+            fin = np.where(np.any(sm != 0.0, axis=1)[:, None],
+                           push_out_of_keepouts(p0 + sm, self.ellipsoids, self.clearance) - p0, 0.0)
+            for j, i in enumerate(missing):
+                self.fin[i] = fin[j]
+        return np.array([self.fin[i] for i in F.tolist()])
