@@ -31,6 +31,10 @@ BEND_GRID_S = 0.1
 #: a point is moved across its leg by at most this many times the normal move it needs (a leg
 #: aimed at an ellipsoid's centre has no sideways way round: the final projection decides)
 BEND_LATERAL_MAX = 3.0
+#: the bend fades out over this distance [m] toward each end of a leg: an inspection point is
+#: where the operator wants the vehicle, and one may lie in a keep-out's clearance shell (outside
+#: the ellipsoid is all ``qpmpc check`` asks); there the keep-out rows alone keep the plan out
+BEND_POINT_RAMP_M = 0.5
 
 
 @dataclass(frozen=True)
@@ -225,7 +229,11 @@ def bend_round_keepouts(schedule: LingerSchedule, tk: np.ndarray, xs: np.ndarray
        enters a sphere's shell at a kink that asks for more lateral acceleration than the
        thrusters have.
     3. The smoothed path is projected out again (smoothing lowers the peak), so every grid
-       point keeps ``clearance``.
+       point keeps ``clearance``, ``BEND_POINT_RAMP_M`` or more along its leg from both ends.
+
+    Toward the ends of a leg the moves fade to zero (``BEND_POINT_RAMP_M``, steps 1 and 3, the
+    final move scaled by the fade): the reference is exactly at an inspection point when it is
+    there, even where the point lies in a keep-out's clearance shell.
 
     The velocity reference takes the moves' rate of change; positions and velocities at the
     knots are interpolated from the grid. The bend depends on absolute time only, not on where
@@ -290,6 +298,7 @@ class _Bend:
         self.pos: dict[int, np.ndarray] = {}      # the schedule's position at the grid point
         self.raw: dict[int, np.ndarray] = {}      # step 1: the move across the leg
         self.fin: dict[int, np.ndarray] = {}      # steps 2-3: smoothed, projected again
+        self.fade: dict[int, float] = {}          # 0 at the leg's ends, 1 from BEND_POINT_RAMP_M in
 
     def _raw(self, idx: np.ndarray) -> None:
         missing = np.array([i for i in idx.tolist() if i not in self.raw], dtype=int)
@@ -309,9 +318,15 @@ class _Bend:
         across = (nd2 > 0.0) & (nl2 > 1e-12 * nd2)
         f = np.sqrt(nd2 / np.where(across, nl2, 1.0))
         d = np.where(across[:, None], dl * (f * np.minimum(f, BEND_LATERAL_MAX))[:, None], d)
+        # faded toward the leg's ends: zero at the points (holding there included)
+        L = sch._pack[li, 2]
+        along = np.sum((p0 - sch._pack[li, 6:9]) * u, axis=1)
+        fade = np.clip(np.minimum(along, L - along) / BEND_POINT_RAMP_M, 0.0, 1.0)
+        d = d * fade[:, None]
         for j, i in enumerate(missing.tolist()):
             self.pos[i] = p0[j]
             self.raw[i] = d[j]
+            self.fade[i] = fade[j]
 
     def moves(self, F: np.ndarray) -> np.ndarray:
         """The final moves ``(len(F), 3)`` at the grid indices ``F`` (consecutive)."""
@@ -325,8 +340,9 @@ class _Bend:
             win = R[m[:, None] - self.r + np.arange(2 * self.r + 1)[None, :]]   # (len(missing), 2r+1, 3)
             sm = np.einsum("k,mki->mi", self.w, win)
             p0 = np.array([self.pos[i] for i in missing])
+            fade = np.array([self.fade[i] for i in missing])[:, None]
             fin = np.where(np.any(sm != 0.0, axis=1)[:, None],
-                           push_out_of_keepouts(p0 + sm, self.ellipsoids, self.clearance) - p0, 0.0)
+                           fade * (push_out_of_keepouts(p0 + sm, self.ellipsoids, self.clearance) - p0), 0.0)
             for j, i in enumerate(missing):
                 self.fin[i] = fin[j]
         return np.array([self.fin[i] for i in F.tolist()])

@@ -290,3 +290,38 @@ def test_leg_clearance_is_a_lower_bound_on_every_legs_distance(bent_missions, re
             P = g.p0 + s * (g.p1 - g.p0)
             d = _signed_distances(ctrl.ellipsoids, P).min()
             assert lb[i] <= d + 1e-12, (m.name, i, lb[i], d)
+
+
+def test_bent_reference_stays_at_a_point_inside_the_clearance_shell(ref_vehicle):
+    """An inspection point 0.12 m from a keep-out (outside the ellipsoid, so ``qpmpc check``
+    takes it; inside margin + clearance): the reference lingers exactly at it, and the legs to
+    and from it, which cut the keep-out further on, are still bent where they are 0.5 m or more
+    from the point."""
+    from qpmpc import Body, Ellipsoid, Sphere, Station
+
+    ident = np.array([0.0, 0.0, 0.0, 1.0])
+    c = np.array([0.0, 0.0, 0.0])
+    ball = Body("ball", Sphere(0.6), c, ident, Ellipsoid(c, [1.0, 1.0, 1.0], ident))
+    # B sits 1.12 m from the centre; A -> B stays 0.12 m or more from the ball, B -> C cuts
+    # 0.13 m into it 0.7 m from B
+    B = np.array([0.0, 1.12, 0.0])
+    pts = (InspectionPoint(0.0, 0.0, [-3.0, 1.12, 0.0], ident, 1.0),
+           InspectionPoint(40.0, 5.0, B, ident, 1.0),
+           InspectionPoint(80.0, 0.0, [2.0, -0.5, 0.0], ident, 1.0))
+    m = mission_with(Station("one-ball", (ball,)), ref_vehicle, pts)
+    ctrl = _linger(m)
+    st = ctrl.settings
+    tk = np.round(np.arange(0.0, ctrl.schedule.t_end, 0.1), 10)
+    ref = ctrl._reference_states(tk)
+    raw = ctrl.schedule.states(tk)
+    at_b = ctrl.schedule.holding(tk) & (np.abs(tk - ctrl.schedule.arrivals[1]) < 6.0)
+    assert at_b.sum() >= 40
+    np.testing.assert_array_equal(ref[at_b, 0:3], np.tile(B, (at_b.sum(), 1)))
+    # at rest there, but for the central difference across the arrival and the departure
+    v = ref[at_b, 7:10]
+    np.testing.assert_array_equal(v[1:-1], 0.0)
+    assert np.abs(v).max() <= 1e-4
+    d_ref = _signed_distances(ctrl.ellipsoids, ref[:, 0:3])[:, 0]
+    far = np.min(np.linalg.norm(raw[:, None, 0:3] - np.array([p.r for p in pts])[None], axis=2), axis=1) >= 0.5
+    assert _signed_distances(ctrl.ellipsoids, raw[far, 0:3]).min() < st.keepout_margin   # the legs cut in there
+    assert d_ref[far].min() >= st.keepout_margin + st.reference_clearance - 1e-9
