@@ -30,6 +30,7 @@ import numpy as np
 from .constraints import ProgressBounds
 from .costs import Contouring
 from .errors import InvalidArgumentError
+from .geometry import EllipsoidSet
 from .mission import Mission
 from .mpc import SequentialMPC
 from .path import BlendedPath
@@ -153,7 +154,8 @@ class FlybyMPC(SequentialMPC):
         if settings is not None and not isinstance(settings, FlybySettings):
             raise InvalidArgumentError("settings", f"expected FlybySettings (or None), got {type(settings).__name__}")
         settings = settings or FlybySettings()
-        self.bpath = self._blended_path(mission, settings, mission.limits.v_max, mission.limits.w_max)
+        self.bpath = self._blended_path(mission, settings, mission.limits.v_max, mission.limits.w_max,
+                                        EllipsoidSet.from_ellipsoids(mission.station.keep_outs))
         self.path_length = self.bpath.length
         self._s_anchor = 0.0
         self._s_resume: float | None = None
@@ -175,15 +177,19 @@ class FlybyMPC(SequentialMPC):
         super().__init__(mission, control_rate_hz, settings, **kw)
 
     @staticmethod
-    def _path_kw(mission, settings, v_max, w_max) -> dict:
+    def _path_kw(mission, settings, v_max, w_max, keepouts=None) -> dict:
+        # the path is bent round the keep-outs as linger's reference is (reference_clearance)
+        bend = settings.reference_clearance > 0.0 and keepouts is not None and len(keepouts) > 0
         return dict(points=mission.positions, quats=np.array([p.q for p in mission.points]),
                     radii=np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,
                     v_max=v_max, w_max=w_max, a_brake=settings.a_brake,
-                    a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel)
+                    a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel,
+                    keepouts=keepouts if bend else None,
+                    clearance=settings.keepout_margin + settings.reference_clearance if bend else 0.0)
 
     @classmethod
-    def _blended_path(cls, mission, settings, v_max, w_max) -> BlendedPath:
-        return BlendedPath(**cls._path_kw(mission, settings, v_max, w_max))
+    def _blended_path(cls, mission, settings, v_max, w_max, keepouts=None) -> BlendedPath:
+        return BlendedPath(**cls._path_kw(mission, settings, v_max, w_max, keepouts))
 
     def _rebuild_path(self) -> None:
         """The path the plans follow: the plain blended path, or with failed (off) thrusters the
@@ -194,7 +200,7 @@ class FlybyMPC(SequentialMPC):
         (qpmpc/turning.py). (A stuck-on or scaled thruster is planned through the model; the
         body-fixed stuck wrench is best kept where the plan cancels it, so the attitude is not
         freed for it.)"""
-        kw = self._path_kw(self.mission, self.settings, self.v_max, self.w_max)
+        kw = self._path_kw(self.mission, self.settings, self.v_max, self.w_max, self.ellipsoids)
         if self._stop_cruise is not None:
             kw["v_cruise"] = min(kw["v_cruise"], self._stop_cruise)
         if self._end_box is not None:

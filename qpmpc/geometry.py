@@ -317,6 +317,28 @@ def keepout_halfspaces(p: np.ndarray, ell: EllipsoidSet, idx: np.ndarray, margin
     return G, h, active, inside
 
 
+def segment_distance_lower_bound(p0: np.ndarray, p1: np.ndarray, ell: EllipsoidSet) -> np.ndarray:
+    """A lower bound [m] on the distance of each segment ``p0[i] -> p1[i]`` ``(L, 3)`` from the
+    nearest ellipsoid of ``ell``: ``(L,)`` (``inf`` without ellipsoids).
+
+    In an ellipsoid's own scaled coordinates (the unit ball) the segment's distance from the
+    origin is ``s``; every point of the segment is then at least ``a_min (s - 1)`` from the
+    ellipsoid (:meth:`EllipsoidSet.distance_lower_bound`).
+    """
+    p0 = np.asarray(p0, dtype=float).reshape(-1, 3)
+    p1 = np.asarray(p1, dtype=float).reshape(-1, 3)
+    if not len(ell) or not len(p0):
+        return np.full(len(p0), np.inf)
+    S = ell._scaled_rot                                                         # (E, 3, 3)
+    y0 = np.einsum("lei,eij->lej", p0[:, None, :] - ell.centers[None], S)       # (L, E, 3)
+    y1 = np.einsum("lei,eij->lej", p1[:, None, :] - ell.centers[None], S)
+    dy = y1 - y0
+    dd = np.sum(dy * dy, axis=2)
+    t = np.clip(-np.sum(y0 * dy, axis=2) / np.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
+    r = np.linalg.norm(y0 + t[..., None] * dy, axis=2)
+    return (ell._a_min[None, :] * (r - 1.0)).min(axis=1)
+
+
 def push_out_of_keepouts(p: np.ndarray, ell: EllipsoidSet, clearance: float, passes: int = 3) -> np.ndarray:
     """Points ``(M, 3)`` moved out to at least ``clearance`` [m] from every ellipsoid of ``ell``.
 

@@ -31,12 +31,19 @@ import numpy as np
 
 from .rotation import quat_error, quat_exp, quat_mul
 
+#: the bend round the keep-outs (``keepouts``, ``clearance``): computed on a grid this fine in s [m]
+PATH_BEND_GRID_M = 0.02
+#: ... and smoothed along s with a Gaussian of this standard deviation [m] (about the linger
+#: bend's 1 s at the flyby's 0.27 m/s cruise)
+PATH_BEND_SIGMA_M = 0.3
+
 
 class BlendedPath:
     def __init__(self, points: np.ndarray, quats: np.ndarray, radii: np.ndarray, *, max_cut: float = 0.03,
                  v_max: float = 0.3, w_max: float = 0.15, a_brake: float = 0.07, a_lat: float = 0.05,
                  speed_factor: float = 0.95, rate_factor: float = 0.8, v_cruise: float = np.inf,
-                 a_accel: float | None = None, v_start: float = 0.03, ds: float = 0.01, end_box=None):
+                 a_accel: float | None = None, v_start: float = 0.03, ds: float = 0.01, end_box=None,
+                 keepouts=None, clearance: float = 0.0):
         P = np.asarray(points, dtype=float)
         self.points = P
         self.quats = np.asarray(quats, dtype=float)
@@ -89,6 +96,16 @@ class BlendedPath:
         self._starts = np.array([p[1] for p in pieces])
         # rotation vectors between consecutive attitudes
         self._rot = np.array([quat_error(self.quats[i + 1], self.quats[i]) for i in range(nseg)])
+        # the bend round the keep-outs (before the speed limit, which sees its curvature)
+        self._bend = None
+        self.bend_clearance = float(clearance) if keepouts is not None and len(keepouts) else 0.0
+        if self.bend_clearance > 0.0:
+            from .geometry import segment_distance_lower_bound
+
+            # the blends cut the corners by up to max_cut: the legs' bound is judged with it
+            near = segment_distance_lower_bound(P[:-1], P[1:], keepouts) < self.bend_clearance + max_cut
+            if near.any():
+                self._bend = self._make_bend(keepouts, self.bend_clearance, near)
         # speed limit on a fine grid
         self.ds = ds
         grid = np.linspace(0.0, s, max(int(np.ceil(s / ds)) + 1, 2))
@@ -122,11 +139,73 @@ class BlendedPath:
         self._vlim = v
         self.a_brake = a_brake
 
+    def _make_bend(self, keepouts, clearance: float, near_legs: np.ndarray):
+        """The path's moves round the keep-outs on a grid in s: ``(s, move, dmove/ds, d2move/ds2)``,
+        or None when nothing moves; only the legs in ``near_legs`` (their distance bound below
+        the clearance plus the blends' cut) are searched. As linger's reference (:func:`qpmpc.reference.bend_round_keepouts`),
+        in s instead of time: each grid position gets the move that takes it ``clearance`` out of
+        every keep-out, turned across the tangent, faded to zero over ``BEND_POINT_RAMP_M`` of s
+        next to every inspection point (the path passes through them), smoothed along s
+        (``PATH_BEND_SIGMA_M``) and projected out again, faded the same way."""
+        from .geometry import push_out_of_keepouts
+        from .reference import BEND_POINT_RAMP_M, across_direction
+
+        L = self.length
+        sg = np.linspace(0.0, L, max(int(np.ceil(L / PATH_BEND_GRID_M)) + 1, 2))
+        p0, t0, _ = self._eval_plain(sg)
+        d = np.zeros_like(p0)
+        on = near_legs[self.segment(sg)]           # grid points of legs that can come that near
+        d[on] = push_out_of_keepouts(p0[on], keepouts, clearance) - p0[on]
+        if not d.any():
+            return None
+        d = across_direction(d, t0)
+        gap = np.min(np.abs(sg[:, None] - self.s_points[None, :]), axis=1)
+        fade = np.clip(gap / BEND_POINT_RAMP_M, 0.0, 1.0)[:, None]
+        d = d * fade
+        h = float(sg[1] - sg[0])
+        r = max(int(round(3.0 * PATH_BEND_SIGMA_M / h)), 1)
+        k = np.arange(-r, r + 1) * h
+        w = np.exp(-0.5 * (k / PATH_BEND_SIGMA_M) ** 2)
+        w /= w.sum()
+        # dilated first (each point takes the largest move within the kernel's reach), so that
+        # the smoothed moves clear by themselves and the projection after them seldom acts (where
+        # it does, the path has a kink: 8 degrees on the binding corridor without the dilation)
+        nrm = np.linalg.norm(d, axis=1)
+        win = np.lib.stride_tricks.sliding_window_view(np.pad(nrm, r), 2 * r + 1)
+        pick = np.clip(np.arange(len(d)) - r + np.argmax(win, axis=1), 0, len(d) - 1)
+        d = d[pick]
+        sm = np.stack([np.convolve(d[:, i], w, mode="same") for i in range(3)], axis=1)
+        moved = np.any(sm != 0.0, axis=1)[:, None]
+        fin = np.where(moved, fade * (push_out_of_keepouts(p0 + sm, keepouts, clearance) - p0), 0.0)
+        dd = np.gradient(fin, sg, axis=0)
+        return sg, fin, dd, np.gradient(dd, sg, axis=0)
+
+    @property
+    def bent(self) -> bool:
+        """True when the path is moved round a keep-out somewhere (see :meth:`_make_bend`)."""
+        return self._bend is not None
+
     # ---- queries (vectorized over s) ---------------------------------------------------------
     def _piece(self, s: np.ndarray) -> np.ndarray:
         return np.clip(np.searchsorted(self._starts, s, side="right") - 1, 0, len(self.pieces) - 1)
 
     def _eval(self, s: np.ndarray):
+        """Position, unit tangent and curvature at ``s``, the bend round the keep-outs included
+        (its curvature added as ``|d2move/ds2|``, which the speed limit's lateral acceleration
+        then sees)."""
+        pos, tan, kap = self._eval_plain(s)
+        if self._bend is None:
+            return pos, tan, kap
+        sg, D, DD, DDD = self._bend
+        sc = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
+        mv = np.stack([np.interp(sc, sg, D[:, i]) for i in range(3)], axis=1)
+        dmv = np.stack([np.interp(sc, sg, DD[:, i]) for i in range(3)], axis=1)
+        ddmv = np.stack([np.interp(sc, sg, DDD[:, i]) for i in range(3)], axis=1)
+        tan = tan + dmv
+        tan /= np.linalg.norm(tan, axis=1, keepdims=True)
+        return pos + mv, tan, kap + np.linalg.norm(ddmv, axis=1)
+
+    def _eval_plain(self, s: np.ndarray):
         s = np.clip(np.atleast_1d(np.asarray(s, dtype=float)), 0.0, self.length)
         idx = self._piece(s)
         pos = np.empty((len(s), 3))

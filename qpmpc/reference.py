@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .geometry import EllipsoidSet, push_out_of_keepouts
+from .geometry import EllipsoidSet, push_out_of_keepouts, segment_distance_lower_bound
 from .mission import Mission
 from .rotation import quat_error, quat_exp, quat_mul
 
@@ -146,20 +146,8 @@ class LingerSchedule:
         cached = getattr(self, "_leg_clearance", None)
         if cached is not None and cached[0] is ellipsoids:
             return cached[1]
-        n = len(self.legs)
-        if not len(ellipsoids) or not n:
-            lb = np.full(n, np.inf)
-        else:
-            p0 = np.array([g.p0 for g in self.legs])
-            p1 = np.array([g.p1 for g in self.legs])
-            S = ellipsoids._scaled_rot                                              # (E, 3, 3)
-            y0 = np.einsum("lei,eij->lej", p0[:, None, :] - ellipsoids.centers[None], S)   # (L, E, 3)
-            y1 = np.einsum("lei,eij->lej", p1[:, None, :] - ellipsoids.centers[None], S)
-            dy = y1 - y0
-            dd = np.sum(dy * dy, axis=2)
-            t = np.clip(-np.sum(y0 * dy, axis=2) / np.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
-            s = np.linalg.norm(y0 + t[..., None] * dy, axis=2)
-            lb = (ellipsoids._a_min[None, :] * (s - 1.0)).min(axis=1)
+        lb = segment_distance_lower_bound(np.array([g.p0 for g in self.legs]).reshape(-1, 3),
+                                          np.array([g.p1 for g in self.legs]).reshape(-1, 3), ellipsoids)
         self._leg_clearance = (ellipsoids, lb)
         return lb
 
@@ -269,6 +257,22 @@ def bend_round_keepouts(schedule: LingerSchedule, tk: np.ndarray, xs: np.ndarray
     return out
 
 
+def across_direction(d: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Moves ``d`` ``(n, 3)`` turned across the unit directions of travel ``u`` ``(n, 3)``.
+
+    The component along ``u`` is dropped and the rest lengthened so the move still clears as far
+    along its own direction as ``d`` did (to first order: ``|d| / cos`` of the angle between ``d``
+    and the plane normal to ``u``), at most ``BEND_LATERAL_MAX`` times ``|d|``. A move with
+    nothing across ``u`` (aimed along the travel) is kept as it is.
+    """
+    dl = d - np.sum(d * u, axis=1, keepdims=True) * u
+    nd2 = np.sum(d * d, axis=1)
+    nl2 = np.sum(dl * dl, axis=1)
+    across = (nd2 > 0.0) & (nl2 > 1e-12 * nd2)
+    f = np.sqrt(nd2 / np.where(across, nl2, 1.0))
+    return np.where(across[:, None], dl * (f * np.minimum(f, BEND_LATERAL_MAX))[:, None], d)
+
+
 def _bend_radius() -> int:
     """The smoothing kernel's half-width in grid steps (3 sigma)."""
     return int(round(3.0 * BEND_SIGMA_S / BEND_GRID_S))
@@ -310,14 +314,7 @@ class _Bend:
         p0 = sch.states(g, li)[:, 0:3]
         d = push_out_of_keepouts(p0, self.ellipsoids, self.clearance) - p0
         u = sch.directions(g, li)
-        dl = d - np.sum(d * u, axis=1, keepdims=True) * u
-        nd2 = np.sum(d * d, axis=1)
-        nl2 = np.sum(dl * dl, axis=1)
-        # the move across the leg that clears as far as ``d`` does (to first order): its length
-        # is |d| / cos(angle between d and the leg's normal plane), capped at BEND_LATERAL_MAX |d|
-        across = (nd2 > 0.0) & (nl2 > 1e-12 * nd2)
-        f = np.sqrt(nd2 / np.where(across, nl2, 1.0))
-        d = np.where(across[:, None], dl * (f * np.minimum(f, BEND_LATERAL_MAX))[:, None], d)
+        d = across_direction(d, u)
         # faded toward the leg's ends: zero at the points (holding there included)
         L = sch._pack[li, 2]
         along = np.sum((p0 - sch._pack[li, 6:9]) * u, axis=1)

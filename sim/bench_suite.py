@@ -95,6 +95,10 @@ CLASSES: tuple[FlightClass, ...] = (
                 description="the binding corridor with the controller's default reference, bent round the keep-outs "
                             "(MPCSettings.reference_clearance): the same route, keep-out rows in reach but hardly "
                             "binding"),
+    FlightClass("corridor-8-flyby", "corridor-binding", "flyby",
+                description="the binding corridor flown in flyby mode, its path bent round the keep-outs "
+                            "(MPCSettings.reference_clearance; on the straight path the plan stops dead before "
+                            "the first keep-out)"),
     FlightClass("outpost-linger", "missions/outpost.yaml", "linger",
                 description="a different station (missions/outpost-station.yaml), linger, no fault"),
     FlightClass("small-vehicle-linger", "missions/gateway-small-vehicle.yaml", "linger",

@@ -147,3 +147,101 @@ def test_last_point_is_reached_at_rest(model_flyby, flyby_mission):
     s = np.array([r[2] for r in log])
     mid = (s > 1.0) & (s < ctrl.path_length - 1.0)
     assert speeds[mid].min() > 0.01
+
+
+# ---------------------------------------------------------------------------------------------
+# the path bent round the keep-outs (BlendedPath keepouts/clearance, MPCSettings.reference_clearance)
+# ---------------------------------------------------------------------------------------------
+def _binding_corridor_flyby():
+    from sim.bench_suite import FlightClass, class_mission
+
+    return class_mission(FlightClass("corridor-8-flyby", "corridor-binding", "flyby"))
+
+
+def _signed(ell, P):
+    from qpmpc.geometry import nearest_boundary_points
+
+    out = np.empty((len(P), len(ell)))
+    for j in range(len(ell)):
+        idx = np.full(len(P), j)
+        ps, _, inside = nearest_boundary_points(P, ell.centers[idx], ell.rotations[idx], ell.semi_axes[idx])
+        d = np.linalg.norm(P - ps, axis=1)
+        out[:, j] = np.where(inside, -d, d)
+    return out
+
+
+def test_flyby_path_is_bent_round_the_keepouts_it_cuts():
+    """The binding corridor's straight legs cut 0.25 m into keep-out + margin. The controller's
+    path keeps margin + clearance from every keep-out wherever it is 0.5 m of s or more from an
+    inspection point, passes through the points themselves, keeps a unit tangent that matches
+    its positions (no kink: the moves are dilated before they are smoothed, so the projection
+    after them does not act), and its speed limit holds the bend's lateral acceleration."""
+    from qpmpc.reference import BEND_POINT_RAMP_M
+
+    m = _binding_corridor_flyby()
+    c = FlybyMPC(m, 10.0)
+    st = c.settings
+    bp = c.bpath
+    assert bp.bent and bp.bend_clearance == pytest.approx(st.keepout_margin + st.reference_clearance)
+    plain = FlybyMPC(m, 10.0, FlybySettings(reference_clearance=0.0)).bpath
+    assert not plain.bent
+    s = np.linspace(0.0, bp.length, 6001)
+    p, p0 = bp.position(s), plain.position(s)
+    far = np.min(np.abs(s[:, None] - bp.s_points[None]), axis=1) >= BEND_POINT_RAMP_M
+    assert _signed(c.ellipsoids, p0[far]).min() < st.keepout_margin          # the straight legs cut in
+    assert _signed(c.ellipsoids, p[far]).min() >= bp.bend_clearance - 2e-3   # (grid interpolation)
+    np.testing.assert_allclose(bp.position(bp.s_points), m.positions, atol=1e-12)
+    t = bp.tangent(s)
+    np.testing.assert_allclose(np.linalg.norm(t, axis=1), 1.0, atol=1e-12)
+    num = np.gradient(p, s, axis=0)
+    num /= np.linalg.norm(num, axis=1, keepdims=True)
+    assert np.max(np.linalg.norm(num[1:-1] - t[1:-1], axis=1)) < 1e-2
+    # the speed limit holds the bend's lateral acceleration (curvature from the positions)
+    # (at twice the bend's grid step: between its nodes the moves are linear)
+    from qpmpc.path import PATH_BEND_GRID_M
+
+    sc = np.arange(0.0, bp.length, 2 * PATH_BEND_GRID_M)
+    pc = bp.position(sc)
+    moved = np.linalg.norm(pc - plain.position(sc), axis=1) > 0.01
+    kappa = np.linalg.norm(np.gradient(np.gradient(pc, sc, axis=0), sc, axis=0), axis=1)
+    assert moved.any() and kappa[moved].max() > 0.1
+    v = bp.speed_limit(sc)
+    assert np.all(v[moved] ** 2 * kappa[moved] <= st.a_lat * 1.1), (v[moved] ** 2 * kappa[moved]).max()
+    assert np.all(bp.speed_limit(s) <= plain.speed_limit(s) + 1e-12)
+
+
+def test_reference_flyby_path_is_not_bent(flyby_mission):
+    """The Gateway route keeps clear of its keep-outs: the path is the plain blended path, bit
+    for bit (nominal flyby flights fly as before)."""
+    c = FlybyMPC(flyby_mission, 10.0)
+    plain = FlybyMPC(flyby_mission, 10.0, FlybySettings(reference_clearance=0.0)).bpath
+    assert not c.bpath.bent
+    s = np.linspace(0.0, c.bpath.length, 4001)
+    np.testing.assert_array_equal(c.bpath.position(s), plain.position(s))
+    np.testing.assert_array_equal(c.bpath.speed_limit(s), plain.speed_limit(s))
+
+
+def test_flyby_through_a_keepout_completes_with_the_bend_and_stalls_without():
+    """The flyby on the binding corridor: on the straight path the contouring cost (400 per m^2)
+    outweighs the progress reward and the plan stops dead 0.5 m before the first keep-out that
+    cuts the leg (x = 2.51 m, at rest from 35 s on, for as long as it is flown); on the bent
+    path it completes the route."""
+    from sim.bench import fly_model
+
+    m = _binding_corridor_flyby()
+    straight = FlybyMPC(m, 10.0, FlybySettings(reference_clearance=0.0))
+    X = np.array([x for _, x, _, _ in fly_model(straight, m, 450)])
+    assert X[-1, 0] < 3.0 and np.linalg.norm(X[-100:, 7:10], axis=1).max() < 0.005   # stuck before x = 3
+    bent = FlybyMPC(m, 10.0)
+    recs = list(fly_model(bent, m, 700))
+    X = np.array([x for _, x, _, _ in recs])
+    end = m.positions[-1]
+    done = np.nonzero((np.linalg.norm(X[:, 0:3] - end, axis=1) <= 0.1) & (np.linalg.norm(X[:, 7:10], axis=1) < 0.01))[0]
+    assert done.size, "the bent flyby did not come to rest at the last point"
+    assert bent.qp_failures == 0
+    P = X[: done[0] + 1, 0:3]
+    assert _signed(bent.ellipsoids, P).min() >= st_margin(bent) - 1e-6
+
+
+def st_margin(ctrl):
+    return ctrl.settings.keepout_margin
