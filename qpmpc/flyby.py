@@ -60,6 +60,11 @@ STALL_S = 3.0
 #: three- and four-off draws outside the tube there are so with the limit too: not the turn's).
 #: The resumed burn and the bingo reserve are the causes (docs/recovery.md)
 STALL_MAX_OFF = 2
+#: the contract's passing radius: a point is passed once the vehicle comes within
+#: min(POINT_PASS_RADIUS_M, r_in) of it (shared/CONTRACT.md, the completion rule)...
+POINT_PASS_RADIUS_M = 0.25
+#: ...and a corner blend cuts a point by at most this fraction of it (the rest is tracking room)
+POINT_CUT_FRACTION = 0.8
 
 
 @dataclass(frozen=True)
@@ -70,7 +75,10 @@ class FlybySettings(MPCSettings):
         q_contour, q_lag: weights of the contouring and lag errors [1/m^2].
         q_prog: reward per metre of progress.
         r_vs: weight pulling the progress speed toward the speed-limit profile.
-        max_cut: how far a corner blend may cut a corner [m].
+        max_cut: how far a corner blend may cut a corner [m], capped at each point at
+            ``POINT_CUT_FRACTION`` of ``min(POINT_PASS_RADIUS_M, r_in)`` so that the path passes
+            every point within the contract's passing radius (a small vehicle's narrow tube
+            included: r_in need only exceed the vehicle's radius).
         a_brake: deceleration the speed-limit profile plans with [m/s^2].
         a_lat: lateral acceleration allowed on the corner blends [m/s^2].
         v_cruise: largest progress speed [m/s] (the velocity box may allow more along diagonals).
@@ -180,8 +188,10 @@ class FlybyMPC(SequentialMPC):
     def _path_kw(mission, settings, v_max, w_max, keepouts=None) -> dict:
         # the path is bent round the keep-outs as linger's reference is (reference_clearance)
         bend = settings.reference_clearance > 0.0 and keepouts is not None and len(keepouts) > 0
+        r_in = np.array([p.r_in for p in mission.points])
+        cuts = np.minimum(settings.max_cut, POINT_CUT_FRACTION * np.minimum(POINT_PASS_RADIUS_M, r_in))
         return dict(points=mission.positions, quats=np.array([p.q for p in mission.points]),
-                    radii=np.array([p.r_in for p in mission.points]), max_cut=settings.max_cut,
+                    radii=r_in, max_cut=cuts,
                     v_max=v_max, w_max=w_max, a_brake=settings.a_brake,
                     a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel,
                     keepouts=keepouts if bend else None,

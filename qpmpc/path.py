@@ -5,7 +5,7 @@ operator's plan (and the keep-in tube is built around them), so the path stays *
 polyline everywhere except within a few centimetres of each corner, where a circular arc
 tangent to both legs makes the tangent continuous (the contouring linearization needs a tangent
 that does not jump). Each blend's radius is chosen so that it cuts the corner by at most
-``max_cut`` and uses at most a quarter of either adjacent leg. A spline would wander off the
+``max_cut`` (one number, or one per point) and uses at most a quarter of either adjacent leg. A spline would wander off the
 legs between the points, costing lateral deviation everywhere.
 
 Along the path ``s`` in ``[0, L]`` [m]:
@@ -48,6 +48,8 @@ class BlendedPath:
         self.points = P
         self.quats = np.asarray(quats, dtype=float)
         self.radii = np.asarray(radii, dtype=float)
+        # the cut allowed at each point (a scalar: the same everywhere)
+        cuts = np.broadcast_to(np.asarray(max_cut, dtype=float), (len(P),)).copy()
         d = np.diff(P, axis=0)
         L = np.linalg.norm(d, axis=1)
         u = d / L[:, None]
@@ -63,7 +65,7 @@ class BlendedPath:
             if th < 1e-6:
                 continue
             # cut = rho (1/cos(th/2) - 1), tangent length = rho tan(th/2)
-            r_cut = max_cut / (1.0 / np.cos(th / 2) - 1.0)
+            r_cut = cuts[i] / (1.0 / np.cos(th / 2) - 1.0)
             r_len = 0.25 * min(L[i - 1], L[i]) / np.tan(th / 2)
             rho[i] = min(r_cut, r_len)
             tl[i] = rho[i] * np.tan(th / 2)
@@ -103,7 +105,7 @@ class BlendedPath:
             from .geometry import segment_distance_lower_bound
 
             # the blends cut the corners by up to max_cut: the legs' bound is judged with it
-            near = segment_distance_lower_bound(P[:-1], P[1:], keepouts) < self.bend_clearance + max_cut
+            near = segment_distance_lower_bound(P[:-1], P[1:], keepouts) < self.bend_clearance + float(cuts.max())
             if near.any():
                 self._bend = self._make_bend(keepouts, self.bend_clearance, near)
         # speed limit on a fine grid

@@ -245,3 +245,20 @@ def test_flyby_through_a_keepout_completes_with_the_bend_and_stalls_without():
 
 def st_margin(ctrl):
     return ctrl.settings.keepout_margin
+
+
+def test_corner_cut_is_capped_by_the_passing_radius(flyby_mission):
+    """A point is passed once the vehicle comes within min(0.25, r_in) of it (the contract's
+    rule). A larger ``max_cut`` than that fraction of it allows would let the blend miss the point
+    (0.3 on the reference route: the flight passed only its first point in 330 s); the cut is
+    capped at each point at POINT_CUT_FRACTION of the passing radius, and below the cap the
+    setting is what it was."""
+    from qpmpc.flyby import POINT_CUT_FRACTION, POINT_PASS_RADIUS_M
+
+    m = flyby_mission
+    cap = POINT_CUT_FRACTION * np.minimum(POINT_PASS_RADIUS_M, np.array([p.r_in for p in m.points]))
+    for cut, want in ((0.3, cap), (0.1, np.minimum(0.1, cap))):
+        c = FlybyMPC(m, 10.0, FlybySettings(max_cut=cut))
+        miss = np.linalg.norm(c.bpath.position(c.bpath.s_points[1:-1]) - m.positions[1:-1], axis=1)
+        assert np.all(miss <= want[1:-1] + 1e-9), (cut, miss)
+        assert np.any(miss >= 0.9 * want[1:-1]), (cut, miss)   # the cap (or the setting) is what binds
