@@ -80,3 +80,18 @@ def sigint_as_terminal() -> None:
     child flies on and the test fails. A terminal's Ctrl-C, which the tests mean, reaches a
     process that has the default."""
     signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+def signed_distances(ell, P):
+    """``(M, E)``: the exact signed distance [m] of points ``P`` from each ellipsoid of the
+    EllipsoidSet ``ell`` (negative inside), from qpmpc.geometry.nearest_boundary_points."""
+    from qpmpc.geometry import nearest_boundary_points
+
+    P = np.asarray(P, dtype=float).reshape(-1, 3)
+    out = np.empty((len(P), len(ell)))
+    for j in range(len(ell)):
+        idx = np.full(len(P), j)
+        ps, _, inside = nearest_boundary_points(P, ell.centers[idx], ell.rotations[idx], ell.semi_axes[idx])
+        d = np.linalg.norm(P - ps, axis=1)
+        out[:, j] = np.where(inside, -d, d)
+    return out

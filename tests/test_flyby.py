@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from _helpers import signed_distances
 
 from qpmpc.dynamics import Dynamics, RigidBodyModel, make_state
 from qpmpc.flyby import FlybyMPC, FlybySettings
@@ -158,18 +159,6 @@ def _binding_corridor_flyby():
     return class_mission(FlightClass("corridor-8-flyby", "corridor-binding", "flyby"))
 
 
-def _signed(ell, P):
-    from qpmpc.geometry import nearest_boundary_points
-
-    out = np.empty((len(P), len(ell)))
-    for j in range(len(ell)):
-        idx = np.full(len(P), j)
-        ps, _, inside = nearest_boundary_points(P, ell.centers[idx], ell.rotations[idx], ell.semi_axes[idx])
-        d = np.linalg.norm(P - ps, axis=1)
-        out[:, j] = np.where(inside, -d, d)
-    return out
-
-
 def test_flyby_path_is_bent_round_the_keepouts_it_cuts():
     """The binding corridor's straight legs cut 0.25 m into keep-out + margin. The controller's
     path keeps margin + clearance from every keep-out wherever it is 0.5 m of s or more from an
@@ -188,8 +177,8 @@ def test_flyby_path_is_bent_round_the_keepouts_it_cuts():
     s = np.linspace(0.0, bp.length, 6001)
     p, p0 = bp.position(s), plain.position(s)
     far = np.min(np.abs(s[:, None] - bp.s_points[None]), axis=1) >= BEND_POINT_RAMP_M
-    assert _signed(c.ellipsoids, p0[far]).min() < st.keepout_margin          # the straight legs cut in
-    assert _signed(c.ellipsoids, p[far]).min() >= bp.bend_clearance - 2e-3   # (grid interpolation)
+    assert signed_distances(c.ellipsoids, p0[far]).min() < st.keepout_margin          # the straight legs cut in
+    assert signed_distances(c.ellipsoids, p[far]).min() >= bp.bend_clearance - 2e-3   # (grid interpolation)
     np.testing.assert_allclose(bp.position(bp.s_points), m.positions, atol=1e-12)
     t = bp.tangent(s)
     np.testing.assert_allclose(np.linalg.norm(t, axis=1), 1.0, atol=1e-12)
@@ -240,11 +229,7 @@ def test_flyby_through_a_keepout_completes_with_the_bend_and_stalls_without():
     assert done.size, "the bent flyby did not come to rest at the last point"
     assert bent.qp_failures == 0
     P = X[: done[0] + 1, 0:3]
-    assert _signed(bent.ellipsoids, P).min() >= st_margin(bent) - 1e-6
-
-
-def st_margin(ctrl):
-    return ctrl.settings.keepout_margin
+    assert signed_distances(bent.ellipsoids, P).min() >= bent.settings.keepout_margin - 1e-6
 
 
 def test_corner_cut_is_capped_by_the_passing_radius(flyby_mission):

@@ -17,7 +17,7 @@ import math
 
 import numpy as np
 import pytest
-from _helpers import RaisingSolve
+from _helpers import RaisingSolve, signed_distances
 
 import qpmpc.constraints.keepout as keepout_mod
 from qpmpc.mpc import LingerMPC, MPCSettings
@@ -136,15 +136,6 @@ def test_small_mission_binding_keepout_solves_every_step(small_mission, monkeypa
     check_closed_loop(ctrl, recs, lateral_max=0.1, min_binding=50, max_failures=0)
 
 
-def _distance_to(ell, j, P):
-    from qpmpc.geometry import nearest_boundary_points
-
-    idx = np.full(len(P), j)
-    ps, _, inside = nearest_boundary_points(P, ell.centers[idx], ell.rotations[idx], ell.semi_axes[idx])
-    d = np.linalg.norm(P - ps, axis=1)
-    return np.where(inside, -d, d)
-
-
 def test_bent_reference_keeps_the_binding_case_cheap(small_mission, monkeypatch):
     """The default (``reference_clearance`` 0.05 m): the same first 18 s with the reference bent
     round the drum's keep-out. OSQP's iterations on the straight reference reach 1130 (p99 ~890:
@@ -164,15 +155,15 @@ def test_bent_reference_keeps_the_binding_case_cheap(small_mission, monkeypatch)
     lat = check_closed_loop(ctrl, recs, lateral_max=0.06 + st.reference_clearance + 0.04, max_failures=0)
     assert lat.max() >= 0.06 + 0.5 * st.reference_clearance, "the reference should take the vehicle round"
     X = np.array([r[1] for r in recs])
-    d = _distance_to(ctrl.ellipsoids, 0, X[:, 0:3])
+    d = signed_distances(ctrl.ellipsoids, X[:, 0:3])[:, 0]
     assert d.min() >= st.keepout_margin + 0.5 * st.reference_clearance, d.min()
     # the reference itself is bent, and the schedule's straight line is not
     tk = np.arange(0.0, 18.0, 0.1)
     ref = ctrl._reference_states(tk)
     raw = ctrl.schedule.states(tk)
-    d_raw = _distance_to(ctrl.ellipsoids, 0, raw[:, 0:3])
+    d_raw = signed_distances(ctrl.ellipsoids, raw[:, 0:3])[:, 0]
     assert d_raw.min() < st.keepout_margin                        # the line cuts keep-out + margin
-    d_ref = _distance_to(ctrl.ellipsoids, 0, ref[:, 0:3])
+    d_ref = signed_distances(ctrl.ellipsoids, ref[:, 0:3])[:, 0]
     assert d_ref.min() >= st.keepout_margin + st.reference_clearance - 1e-9
 
 

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from _helpers import signed_distances
 
 from qpmpc import InspectionPoint, Limits, Mission, Mode
 from qpmpc.reference import LingerSchedule
@@ -189,19 +190,6 @@ def _linger(mission, **kw):
     return LingerMPC(mission, 10.0, MPCSettings(horizon=20, **kw))
 
 
-def _signed_distances(ell, P):
-    """(M, E) exact signed distance of points from each ellipsoid (negative inside)."""
-    from qpmpc.geometry import nearest_boundary_points
-
-    out = np.empty((len(P), len(ell)))
-    for j in range(len(ell)):
-        idx = np.full(len(P), j)
-        ps, _, inside = nearest_boundary_points(P, ell.centers[idx], ell.rotations[idx], ell.semi_axes[idx])
-        d = np.linalg.norm(P - ps, axis=1)
-        out[:, j] = np.where(inside, -d, d)
-    return out
-
-
 @pytest.fixture(scope="module")
 def bent_missions(ref_vehicle):
     from conftest import _small_mission
@@ -220,8 +208,8 @@ def test_bent_reference_keeps_the_clearance_where_the_route_cuts_a_keepout(bent_
     tk = np.round(np.arange(0.0, ctrl.schedule.t_end + 2.0, 0.1), 10)
     raw = ctrl.schedule.states(tk)
     ref = ctrl._reference_states(tk)
-    assert _signed_distances(ctrl.ellipsoids, raw[:, 0:3]).min() < ctrl.settings.keepout_margin
-    assert _signed_distances(ctrl.ellipsoids, ref[:, 0:3]).min() >= c - 1e-9
+    assert signed_distances(ctrl.ellipsoids, raw[:, 0:3]).min() < ctrl.settings.keepout_margin
+    assert signed_distances(ctrl.ellipsoids, ref[:, 0:3]).min() >= c - 1e-9
     # the velocity reference is the bent positions' rate of change (central differences)
     fd = np.gradient(ref[:, 0:3], tk, axis=0)
     assert np.abs(fd[1:-1] - ref[1:-1, 7:10]).max() <= 5e-3
@@ -288,7 +276,7 @@ def test_leg_clearance_is_a_lower_bound_on_every_legs_distance(bent_missions, re
         for i, g in enumerate(sch.legs):
             s = np.linspace(0.0, 1.0, 2001)[:, None]
             P = g.p0 + s * (g.p1 - g.p0)
-            d = _signed_distances(ctrl.ellipsoids, P).min()
+            d = signed_distances(ctrl.ellipsoids, P).min()
             assert lb[i] <= d + 1e-12, (m.name, i, lb[i], d)
 
 
@@ -321,7 +309,7 @@ def test_bent_reference_stays_at_a_point_inside_the_clearance_shell(ref_vehicle)
     v = ref[at_b, 7:10]
     np.testing.assert_array_equal(v[1:-1], 0.0)
     assert np.abs(v).max() <= 1e-4
-    d_ref = _signed_distances(ctrl.ellipsoids, ref[:, 0:3])[:, 0]
+    d_ref = signed_distances(ctrl.ellipsoids, ref[:, 0:3])[:, 0]
     far = np.min(np.linalg.norm(raw[:, None, 0:3] - np.array([p.r for p in pts])[None], axis=2), axis=1) >= 0.5
-    assert _signed_distances(ctrl.ellipsoids, raw[far, 0:3]).min() < st.keepout_margin   # the legs cut in there
+    assert signed_distances(ctrl.ellipsoids, raw[far, 0:3]).min() < st.keepout_margin   # the legs cut in there
     assert d_ref[far].min() >= st.keepout_margin + st.reference_clearance - 1e-9
