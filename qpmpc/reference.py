@@ -123,11 +123,6 @@ class LingerSchedule:
                                 A["v_c"][:, None], A["t_acc"][:, None], acc[:, None], A["p0"], A["dir"],
                                 A["q0"], A["rotvec"]])
 
-    @property
-    def max_speed(self) -> float:
-        """The largest reference speed of any leg [m/s]."""
-        return float(self._pack[:, 3].max()) if len(self._pack) else 0.0
-
     def directions(self, t: np.ndarray, li: np.ndarray | None = None) -> np.ndarray:
         """Unit direction ``(n, 3)`` of the leg in progress (or waited for) at each time."""
         if li is None:
@@ -225,11 +220,11 @@ def bend_round_keepouts(schedule: LingerSchedule, tk: np.ndarray, xs: np.ndarray
 
     The velocity reference takes the moves' rate of change; positions and velocities at the
     knots are interpolated from the grid. The bend depends on absolute time only, not on where
-    the horizon starts, so consecutive steps track the same bent reference. Returns ``xs``
-    itself, unchanged, when no grid point can be within ``clearance`` of an ellipsoid (judged
-    at the knots from :meth:`~qpmpc.geometry.EllipsoidSet.distance_lower_bound` and the largest
-    distance the reference can travel from a knot to a grid point): a route that keeps clear
-    costs one level evaluation a step.
+    the horizon starts, so consecutive steps track the same bent reference; each grid point is
+    computed once and kept (:class:`_Bend`). Returns ``xs`` itself, unchanged, when every leg the
+    grid touches keeps ``clearance`` from every ellipsoid (:meth:`LingerSchedule.leg_clearance`,
+    a bound computed once), or when nothing moves: a route that keeps clear costs two leg
+    lookups a step.
     """
     tk = np.asarray(tk, dtype=float)
     if clearance <= 0.0 or not len(ellipsoids) or len(tk) < 2:

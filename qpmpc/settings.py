@@ -38,14 +38,15 @@ class MPCSettings:
             interpolation when the plan is shifted).
         keepout_margin: distance the plan keeps outside each keep-out ellipsoid [m]; larger
             than the monitor's trigger margin (safety/margins.py) so nominal plans never trip it.
-        reference_clearance: linger mode: the reference positions are kept this far [m] beyond
-            ``keepout_margin`` from every keep-out ellipsoid (pushed out along the normal, the
-            velocity reference following the shift; ``LingerMPC._reference_states``), so a leg
-            that cuts a keep-out is tracked round it instead of into the keep-out rows. 0: the
-            reference is the schedule's, as it is. On the bench suite's binding corridor 0.1
-            takes OSQP from 18 steps at its 2000-iteration budget (p99 2000) to none (p99 ~390);
-            0.05 gives p99 ~480, 0.025 ~1140 (docs/bench.md). Flyby follows its path (its
-            contouring cost has no position reference), so it does not use this.
+        reference_clearance: the plans' reference is kept this far [m] beyond ``keepout_margin``
+            from every keep-out ellipsoid where the route's legs come nearer: linger's timed
+            reference (:func:`qpmpc.reference.bend_round_keepouts`) and flyby's path
+            (``BlendedPath(keepouts=...)``) are bent round them, so a leg that cuts a keep-out is
+            tracked round it instead of into the keep-out rows. 0: the reference is the
+            schedule's straight legs. On the bench suite's binding corridor (linger) 0.05 takes
+            OSQP from 18 steps at its 2000-iteration budget (p99 2000) to none (p99 45); in flyby
+            the straight path is a dead end there (the plan stops before the first keep-out) and
+            the bent one completes (docs/bench.md, "The binding keep-out case").
         keepout_rows: reserved keep-out rows per stage (the largest number of ellipsoids in reach).
         keepout_reach: an ellipsoid enters the QP when its distance from the horizon's span is
             below this [m].
