@@ -313,3 +313,36 @@ def test_bent_reference_stays_at_a_point_inside_the_clearance_shell(ref_vehicle)
     far = np.min(np.linalg.norm(raw[:, None, 0:3] - np.array([p.r for p in pts])[None], axis=2), axis=1) >= 0.5
     assert signed_distances(ctrl.ellipsoids, raw[far, 0:3]).min() < st.keepout_margin   # the legs cut in there
     assert d_ref[far].min() >= st.keepout_margin + st.reference_clearance - 1e-9
+
+
+def test_bent_reference_after_a_resume_is_bent_from_the_new_schedule(bent_missions):
+    """A linger resume re-times the rest of the route from where the vehicle is (a new schedule,
+    its first leg from that position): the bend is the new schedule's (its own kept grid), the
+    first knot is where the vehicle is, and the resumed leg, which still cuts the drum's
+    keep-out, is tracked round it with the clearance."""
+    from sim.bench import model_plant, start_state
+
+    m = bent_missions["small"]
+    ctrl = _linger(m)
+    plant = model_plant(m, 10.0)
+    x = start_state(m)
+    for k in range(40):                        # 4 s into the first leg, short of the drum
+        x = plant.step(x, ctrl.step(x, 0.1 * k).u)
+    old = ctrl.schedule
+    ctrl.resume(x, 4.0)
+    assert ctrl.schedule is not old and getattr(ctrl.schedule, "_bend", None) is None
+    st = ctrl.settings
+    tk = np.round(np.arange(4.0, ctrl.schedule.arrivals[1], 0.1), 10)
+    ref = ctrl._reference_states(tk)
+    np.testing.assert_allclose(ref[0, 0:3], x[0:3], atol=1e-9)
+    raw = ctrl.schedule.states(tk)
+    assert signed_distances(ctrl.ellipsoids, raw[:, 0:3]).min() < st.keepout_margin
+    assert signed_distances(ctrl.ellipsoids, ref[:, 0:3]).min() >= st.keepout_margin + st.reference_clearance - 1e-9
+    assert ctrl.schedule._bend is not None
+    X = []
+    for k in range(40, 180):
+        out = ctrl.step(x, 0.1 * k)
+        x = plant.step(x, out.u)
+        X.append(x)
+    assert ctrl.qp_failures == 0
+    assert signed_distances(ctrl.ellipsoids, np.array(X)[:, 0:3]).min() >= st.keepout_margin - 1e-6
