@@ -125,6 +125,8 @@ class BlendedPath:
         span = np.diff(self.s_points)[seg]
         drate = np.max(np.abs(self._rot[seg]), axis=1) / span
         cap = np.minimum(cap, np.where(drate > 0, rate_factor * w_max / np.maximum(drate, 1e-12), np.inf))
+        # on a bend s is not arc length: the vehicle moves |dp/ds| times the progress speed
+        cap = cap / self.stretch(grid)
         # braking: backward pass, and rest at the end
         v = cap.copy()
         v[-1] = 0.0
@@ -181,6 +183,18 @@ class BlendedPath:
         fin = np.where(moved, fade * (push_out_of_keepouts(p0 + sm, keepouts, clearance) - p0), 0.0)
         dd = np.gradient(fin, sg, axis=0)
         return sg, fin, dd, np.gradient(dd, sg, axis=0)
+
+    def stretch(self, s) -> np.ndarray:
+        """``|dp/ds|`` at ``s``: 1 on the plain path (arc length), above 1 where it is bent (the
+        speed limit is the vehicle's speed divided by it)."""
+        s = np.atleast_1d(np.asarray(s, dtype=float))
+        if self._bend is None:
+            return np.ones(len(s))
+        sg, _, DD, _ = self._bend
+        sc = np.clip(s, 0.0, self.length)
+        _, tan, _ = self._eval_plain(sc)
+        dmv = np.stack([np.interp(sc, sg, DD[:, i]) for i in range(3)], axis=1)
+        return np.linalg.norm(tan + dmv, axis=1)
 
     @property
     def bent(self) -> bool:

@@ -197,6 +197,12 @@ def test_flyby_path_is_bent_round_the_keepouts_it_cuts():
     v = bp.speed_limit(sc)
     assert np.all(v[moved] ** 2 * kappa[moved] <= st.a_lat * 1.1), (v[moved] ** 2 * kappa[moved]).max()
     assert np.all(bp.speed_limit(s) <= plain.speed_limit(s) + 1e-12)
+    # s is not arc length on the bend: the vehicle's own speed, |dp/ds| times the progress
+    # speed, is what stays within the plain path's limit (the velocity box, the cruise speed)
+    stretch = np.linalg.norm(np.gradient(pc, sc, axis=0), axis=1)
+    assert stretch[moved].max() > 1.01
+    np.testing.assert_allclose(bp.stretch(sc)[1:-1], stretch[1:-1], atol=5e-3)
+    assert np.all(bp.speed_limit(sc) * bp.stretch(sc) <= plain.speed_limit(sc) + 1e-9)
 
 
 def test_reference_flyby_path_is_not_bent(flyby_mission):
