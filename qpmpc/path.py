@@ -5,8 +5,10 @@ operator's plan (and the keep-in tube is built around them), so the path stays *
 polyline everywhere except within a few centimetres of each corner, where a circular arc
 tangent to both legs makes the tangent continuous (the contouring linearization needs a tangent
 that does not jump). Each blend's radius is chosen so that it cuts the corner by at most
-``max_cut`` (one number, or one per point) and uses at most a quarter of either adjacent leg. A spline would wander off the
-legs between the points, costing lateral deviation everywhere.
+``max_cut`` (one number, or one per point) and uses at most a quarter of either adjacent leg.
+A spline would wander off the legs between the points, costing lateral deviation everywhere.
+Where a leg comes near a keep-out (``keepouts``, ``clearance``) the path is bent round it
+(:meth:`BlendedPath._make_bend`); there ``s`` is not arc length (:meth:`BlendedPath.stretch`).
 
 Along the path ``s`` in ``[0, L]`` [m]:
 
@@ -149,7 +151,8 @@ class BlendedPath:
         the clearance plus the blends' cut) are searched. As linger's reference (:func:`qpmpc.reference.bend_round_keepouts`),
         in s instead of time: each grid position gets the move that takes it ``clearance`` out of
         every keep-out, turned across the tangent, faded to zero over ``BEND_POINT_RAMP_M`` of s
-        next to every inspection point (the path passes through them), smoothed along s
+        next to every inspection point (the path passes through them), dilated (each grid point
+        takes the largest move within the kernel's reach), smoothed along s
         (``PATH_BEND_SIGMA_M``) and projected out again, faded the same way."""
         from .geometry import push_out_of_keepouts
         from .reference import BEND_POINT_RAMP_M, across_direction
