@@ -187,7 +187,7 @@ class FlybyMPC(SequentialMPC):
     @staticmethod
     def _path_kw(mission, settings, v_max, w_max, keepouts=None) -> dict:
         # the path is bent round the keep-outs as linger's reference is (reference_clearance)
-        bend = settings.reference_clearance > 0.0 and keepouts is not None and len(keepouts) > 0
+        bend = settings.bend_distance > 0.0 and keepouts is not None and len(keepouts) > 0
         r_in = np.array([p.r_in for p in mission.points])
         cuts = np.minimum(settings.max_cut, POINT_CUT_FRACTION * np.minimum(POINT_PASS_RADIUS_M, r_in))
         return dict(points=mission.positions, quats=np.array([p.q for p in mission.points]),
@@ -195,7 +195,7 @@ class FlybyMPC(SequentialMPC):
                     v_max=v_max, w_max=w_max, a_brake=settings.a_brake,
                     a_lat=settings.a_lat, v_cruise=settings.v_cruise, a_accel=settings.a_accel,
                     keepouts=keepouts if bend else None,
-                    clearance=settings.keepout_margin + settings.reference_clearance if bend else 0.0)
+                    clearance=settings.bend_distance if bend else 0.0)
 
     @classmethod
     def _blended_path(cls, mission, settings, v_max, w_max, keepouts=None) -> BlendedPath:

@@ -353,10 +353,11 @@ def push_out_of_keepouts(p: np.ndarray, ell: EllipsoidSet, clearance: float, pas
     evaluation. Where the clearance shells of two ellipsoids overlap, a point between them can
     still be nearer than ``clearance`` to one of them after the passes.
 
-    Used by the linger MPC to bend its reference round the keep-outs
-    (:func:`qpmpc.reference.bend_round_keepouts`, ``MPCSettings.reference_clearance``): tracking a reference that cuts into a keep-out makes the keep-out
-    rows bind at a price of hundreds (OSQP then needs up to its whole budget). Not a safety
-    check: the keep-out rows still hold the plan out, whatever the reference.
+    Used to bend the plans' reference round the keep-outs (``MPCSettings.reference_clearance``:
+    linger's :func:`qpmpc.reference.bend_round_keepouts`, flyby's ``BlendedPath``): tracking a
+    reference that cuts into a keep-out makes the keep-out rows bind at a price of hundreds
+    (OSQP then needs up to its whole budget). Not a safety check: the keep-out rows still hold
+    the plan out, whatever the reference.
     """
     p = np.array(p, dtype=float, copy=True).reshape(-1, 3)
     E = len(ell)

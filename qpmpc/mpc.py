@@ -880,25 +880,13 @@ class LingerMPC(SequentialMPC):
         # defects) and let the tracking cost pull it to the reference
         return np.tile(x, (self.N + 1, 1)), np.zeros((self.N, self.nuu)), None
 
-    @property
-    def _ref_clearance(self) -> float:
-        """How far [m] the reference is kept from the keep-out ellipsoids (0: not bent)."""
-        st = self.settings
-        return st.keepout_margin + st.reference_clearance if st.reference_clearance > 0.0 else 0.0
-
     def _reference_states(self, tk):
         """The schedule's states at ``tk``, bent round the keep-outs by ``reference_clearance``
         (:func:`~qpmpc.reference.bend_round_keepouts`; the schedule's own where the route keeps
         clear, as the reference Gateway route does)."""
         xs = self.schedule.states(tk, self._legs(tk))
-        c = self._ref_clearance
+        c = self.settings.bend_distance
         return bend_round_keepouts(self.schedule, tk, xs, self.ellipsoids, c) if c > 0.0 else xs
-        p = push_out_of_keepouts(xs[:, 0:3], self.ellipsoids, self._ref_clearance)
-        dp = p - xs[:, 0:3]
-        if dp.any():
-            xs[:, 0:3] = p
-            xs[:, 7:10] += np.gradient(dp, tk, axis=0)
-        return xs
 
     def _box_limits(self, tk):
         hold = self.schedule.holding(tk, self._legs(tk))

@@ -129,6 +129,12 @@ class MPCSettings:
     def __post_init__(self):
         _check_settings(self, _SETTINGS_RANGES)
 
+    @property
+    def bend_distance(self) -> float:
+        """How far [m] the bent reference keeps from the keep-out ellipsoids:
+        ``keepout_margin + reference_clearance``, or 0 when ``reference_clearance`` is 0 (no bend)."""
+        return self.keepout_margin + self.reference_clearance if self.reference_clearance > 0.0 else 0.0
+
 
 #: every numeric setting of :class:`MPCSettings`: (low, low excluded, integer); no upper bounds
 #: but the horizon's (its memory grows as N^2 in the pattern)
