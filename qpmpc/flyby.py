@@ -78,7 +78,14 @@ class FlybySettings(MPCSettings):
         max_cut: how far a corner blend may cut a corner [m], capped at each point at
             ``POINT_CUT_FRACTION`` of ``min(POINT_PASS_RADIUS_M, r_in)`` so that the path passes
             every point within the contract's passing radius (a small vehicle's narrow tube
-            included: r_in need only exceed the vehicle's radius).
+            included: r_in need only exceed the vehicle's radius). The default 0.2 is that cap
+            on the reference route (r_in 1 m). It is one geometry for every flight, healthy or
+            not: the path is never re-shaped mid-flight (the progress is measured along it). On
+            missions/gateway.yaml in MuJoCo it flies nominal 159.0 s, 29.50 N s, lateral mean
+            0.0092 m (0.1: 161.7 s, 30.03 N s, 0.0035 m), and with thruster 0 stuck off from
+            t = 0, not told, 170.0 s, 46.94 N s, 0.0143 m (0.1: 176.4 s, 49.30 N s, 0.0089 m):
+            the wider blends ask less lateral thrust at the corners, which a degraded vehicle
+            may have to turn to find.
         a_brake: deceleration the speed-limit profile plans with [m/s^2].
         a_lat: lateral acceleration allowed on the corner blends [m/s^2].
         v_cruise: largest progress speed [m/s] (the velocity box may allow more along diagonals).
@@ -115,7 +122,7 @@ class FlybySettings(MPCSettings):
     r_vs: float = 50.0
     q_pos: float = 0.0
     q_vel: float = 20.0
-    max_cut: float = 0.10
+    max_cut: float = 0.20
     a_brake: float = 0.07
     a_lat: float = 0.10
     v_cruise: float = 0.27
