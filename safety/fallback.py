@@ -26,7 +26,9 @@ Phases (from :meth:`StopAndHold.reset` on):
           force along every body direction the approach is capped at ``HOLD_SPEED_MPS``, a
           back-away follows the way out only, and once the speed exceeds ``HOLD_PUMP_FACTOR``
           times the hold speed the hold damps the velocity only (``hold_pumps``): the PD given
-          along the directions left, which turn with the body, can pump the speed up.
+          along the directions left, which turn with the body, can pump the speed up. Damping
+          only, it asks at least ``HOLD_CREEP_FACTOR`` times ``FORCED_MIN_N`` against the
+          velocity (dead-beat capped), so no drift is left at the deadband's edge.
 
 Attitude, in every phase: :math:`\tau = J(-k_q\, \delta\theta - k_\omega \omega) + \omega \times
 J\omega` (``delta theta`` the body-frame rotation vector from the latched or turned attitude)
@@ -164,6 +166,9 @@ BACKED_AWAY_DONE_M = 0.05
 #: a hold without torque-free force along every direction that exceeds this factor of the hold
 #: speed damps the velocity only from then on (see the hold in StopAndHold._step)
 HOLD_PUMP_FACTOR = 1.5
+#: a hold that damps the velocity only asks at least this factor of FORCED_MIN_N against the
+#: velocity while the speed is larger than that force's velocity change in one step (~0.2 mm/s)
+HOLD_CREEP_FACTOR = 1.05
 #: a brake with nothing to push against the velocity, the body spinning faster than this [rad/s]
 #: about an axis within PRECESS_DONE_RAD of the velocity, tilts the spin with clean torque first
 PRECESS_MIN_RATE_RADPS = 0.2
@@ -598,6 +603,19 @@ class StopAndHold:
             if vn > v_cap:
                 v_des *= v_cap / vn
             F_S = m * self.kd * (v_des - v)
+            if self._damp_only:
+                # A damping demand under FORCED_MIN_N is given only where the torque-free fit
+                # gives it, and with no position term nothing else ever grows it: a drift
+                # whose direction the torque-free force never reaches (0, 2, 7, 9 off, spinning)
+                # went on at the speed whose demand is FORCED_MIN_N, 3.3 mm/s, for good: the
+                # table's four-failure flight at 8b75f3c drifted 0.3 m in 90 s of its final
+                # hold, 0.05 m into a keep-out. So the demand is raised to HOLD_CREEP_FACTOR
+                # times FORCED_MIN_N (a push against v, dead-beat capped: it never adds kinetic
+                # energy) while that much takes no more than the speed there is.
+                fn = float(np.linalg.norm(F_S))
+                f_min = HOLD_CREEP_FACTOR * FORCED_MIN_N
+                if 0.0 < fn < f_min <= m * speed / self.dt:
+                    F_S *= f_min / fn
         F_B = R.T @ F_S
         # Stage 1: the force closest to the demand that needs no torque (torque rows dominate).
         # Stage 2: that force first, then what is left for the attitude torque. A force that

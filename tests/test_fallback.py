@@ -520,3 +520,34 @@ def test_slow_holds_with_failed_thrusters_never_speed_up(vehicle, failed):
         speed = np.linalg.norm(X[:, 7:10], axis=1)
         assert fb.phase == "hold"
         assert np.max(speed) < margins_pump_bound(), (failed, float(np.max(speed)))
+
+
+def test_a_damping_only_hold_leaves_no_drift_at_the_deadband_edge(vehicle):
+    # The table's four-failure flight at 8b75f3c (0, 2, 7, 9 off): the identification's pulses
+    # took its final hold over HOLD_PUMP_FACTOR times the hold speed, so it damped the velocity
+    # only; its demand fell under FORCED_MIN_N at 3.3 mm/s (m k_d v), the torque-free force never
+    # reached the drift's direction while it spun at 0.4 rad/s, and it drifted on at 3.3 mm/s,
+    # 0.3 m in 90 s, 0.05 m into a keep-out. Replayed from that flight's state at 185 s and from
+    # random attitudes, drift directions and 0.4 rad/s spins, each kicked 2 cm/s along its drift
+    # after 3 s of hold (the pulse): before, three of these six drifted on at 3.2-3.3 mm/s.
+    failed = (0, 2, 7, 9)
+    x185 = np.array([-1.40185207, -3.78170411, -0.168751059, -0.758373746, 0.623021011, -0.0546225756, 0.183658529,
+                     -0.00225706133, -0.00214717289, 0.000334782362, 0.245282407, 0.25811509, -0.184226277])
+    x185[3:7] /= np.linalg.norm(x185[3:7])
+    rng = np.random.default_rng(1)
+    for trial in range(6):
+        x0 = x185.copy()
+        if trial:
+            x0[3:7] = quat_exp(rng.normal(size=3))
+            d, w = rng.normal(size=3), rng.normal(size=3)
+            x0[7:10], x0[10:13] = 0.0032 * d / np.linalg.norm(d), 0.4 * w / np.linalg.norm(w)
+        fb = StopAndHold(vehicle, DT, _mask(*failed))
+        X1, _ = _fly(vehicle, fb, x0, 3.0, plant_failed=failed)
+        x = X1[-1].copy()
+        x[7:10] += 0.02 * x[7:10] / np.linalg.norm(x[7:10])
+        X, _ = _fly(vehicle, fb, x, 120.0, plant_failed=failed)
+        speed = np.linalg.norm(X[:, 7:10], axis=1)
+        assert fb.phase == "hold" and fb.hold_pumps == 1, trial  # damping only, as in the flight
+        assert np.max(speed[-600:]) < 0.0005, (trial, float(np.max(speed[-600:])))
+        assert np.linalg.norm(X[-1, 0:3] - X[-600, 0:3]) < 0.02, trial  # over the last minute
+        assert np.max(speed[20:]) < margins_pump_bound()  # and the floor never pumps
