@@ -444,10 +444,13 @@ class FlybyMPC(SequentialMPC):
             bp.departure = got
 
     def _speed_bounds(self, ctx):
-        """Bounds of the progress speed per stage: ``[0, speed_limit(sbar_k)]``."""
+        """Bounds of the progress speed per stage: ``[0, speed_limit(sbar_k)]`` (``[0, 0]``
+        holding on the propellant reserve: the progress stands where it is)."""
+        if self.holding_on_reserve:
+            return 0.0, np.zeros(len(ctx.sbar) - 1)
         return 0.0, self.bpath.speed_limit(ctx.sbar[:-1])
 
     def _box_limits(self, tk):
         s = self._sbar[1:]
-        end = s >= self.path_length - self.settings.end_zone
+        end = (s >= self.path_length - self.settings.end_zone) | self.holding_on_reserve
         return np.where(end, self.settings.hold_speed, self.v_max), np.full(len(tk), self.w_max)

@@ -122,6 +122,12 @@ class ThrusterHealthEstimator:
         self.identifier.reset()
         self.failed[:] = False
 
+    def set_dynamics(self, dynamics: Dynamics) -> None:
+        """The model from now on (the same vehicle, its mass changed by the propellant burned):
+        its predictions and its mass in the identification's signatures."""
+        self.dyn = dynamics
+        self.identifier.set_mass(dynamics.model.mass)
+
     def update(self, x_prev: np.ndarray, u_prev: np.ndarray, x_now: np.ndarray, pred: np.ndarray | None = None,
                dt: float | None = None) -> np.ndarray:
         """Fold in one step; returns the mask of thrusters held stuck off (the current

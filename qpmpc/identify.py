@@ -190,6 +190,7 @@ class FaultIdentifier:
         self.mass_range = (float(mass_range[0]), float(mass_range[1]))
         self.vehicle_params = bool(vehicle_params)
         self.onset_energy = _positive("onset_energy", onset_energy)
+        self._M = M
         self.MF_m = M[:3] / self.mass
         self.JinvMt = np.linalg.solve(J, M[3:])
         # hypothesis ids: [0, n) off j, [n, 2n) on j, [2n, 3n) scale j, 3n mass, 3n + 1 inertia.
@@ -202,6 +203,12 @@ class FaultIdentifier:
         self.reset()
 
     # ---- state --------------------------------------------------------------------------------
+    def set_mass(self, mass: float) -> None:
+        """The model mass from now on [kg] (a vehicle burning propellant: the signatures of the
+        steps to come use it; those in the window keep the mass they were formed with)."""
+        self.mass = _positive("mass", mass)
+        self.MF_m = self._M[:3] / self.mass
+
     def reset(self) -> None:
         """Forget the window and the estimate."""
         K, n = self.window, self.n

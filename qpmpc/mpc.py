@@ -82,6 +82,7 @@ from .settings import (  # noqa: F401 - re-exported: the settings' historical ho
 )
 from .solvers import make_backend
 from .trajectory import Trajectory
+from .vehicle import G0
 
 __all__ = ["QUAT_NORM_TOL", "SOFT_ROW_TOL", "ControlOutput", "LingerMPC", "MPCSettings", "SequentialMPC"]
 
@@ -94,6 +95,25 @@ MAX_RESIDUAL_PERIODS = 3.0
 #: the planning model is rebuilt when an identified factor (thrust scale, mass, inertia) or a
 #: stuck-on force moves by more than this fraction from the value it was built with
 FAULT_MODEL_TOL = 0.02
+#: with the vehicle's tank modelled (``Vehicle.propellant_mass``) the model's mass follows the
+#: propellant the controller counts as burned (:attr:`SequentialMPC.propellant_used_kg`): the
+#: models are rebuilt when it has moved by more than this fraction of the full mass (20 g of the
+#: reference 10 kg: every 8 s of a stuck-on thruster and its canceller, 1 N)
+MASS_FOLLOW_TOL = 0.002
+#: The controller's own propellant reserve (with the tank modelled). A flight the monitor does
+#: not watch must not fly its tank dry at speed: when what its count leaves
+#: (``tank - propellant_used_kg``) falls to ``RESERVE_TANK_FRACTION`` of the tank plus the
+#: propellant of a stop from the measured speed (``RESERVE_STOP_FACTOR`` times ``m |v|`` of
+#: thrust: along a body diagonal the reference layout spends sqrt(3) N s of thrust per N s of
+#: impulse) and of the identified stuck-on thrust over that stop (``|v| / RESERVE_DECEL_MPS2 +
+#: RESERVE_EXTRA_S``), the controller stops where it is and holds there for good
+#: (:attr:`SequentialMPC.reserve_at`). Smaller than the monitor's bingo reserve by design
+#: (safety/margins.py: 5 % of the tank and a 60 s hold on top), so a monitored flight is held by
+#: the monitor first and flies as before.
+RESERVE_TANK_FRACTION = 0.01
+RESERVE_STOP_FACTOR = 2.0
+RESERVE_DECEL_MPS2 = 0.05
+RESERVE_EXTRA_S = 5.0
 #: a probe pulse (MPCSettings.probe_after_fault): this fraction of the thruster's force, for
 #: PROBE_STEPS control steps, then PROBE_QUIET_STEPS without one (the residual of one thruster at
 #: a time); the supervisor's excitation at rest uses the same size (0.25 N of 0.5 N, 2 steps)
@@ -157,6 +177,20 @@ class SequentialMPC:
         self.uniform = bool(np.all(self.knot_dt == self.dt))
         self.vehicle = veh = model_vehicle or mission.vehicle
         self.dyn = Dynamics(RigidBodyModel.from_vehicle(veh), self.dt)
+        self._mass_full = float(veh.mass)
+        self._tank_kg = None if veh.propellant_mass is None else float(veh.propellant_mass)
+        self._burn_per_Ns = 1.0 / (float(veh.isp) * G0)
+        #: propellant burned [kg] as the controller counts it: every command it sent or observed
+        #: (``step``'s and ``observe``'s pairing), a thruster identified stuck on at its identified
+        #: force instead, at most the tank. The planning and identification models' mass is the
+        #: full vehicle's less this (to ``MASS_FOLLOW_TOL``). None: the vehicle does not model its
+        #: tank, and the mass stays the vehicle's.
+        self.propellant_used_kg: float | None = None if self._tank_kg is None else 0.0
+        #: the time [s] the count fell to the controller's reserve (``RESERVE_TANK_FRACTION``):
+        #: from then on it stops and holds at ``reserve_hold`` (position and attitude where it
+        #: was then); None: not reached (or no tank modelled)
+        self.reserve_at: float | None = None
+        self.reserve_hold: np.ndarray | None = None
         self.nu = veh.n_thrusters
         self.f_max = veh.f_max.copy()
         self.nd, self.nuu = NDX + self.n_s, self.nu + self.n_vs
@@ -307,6 +341,7 @@ class SequentialMPC:
         self._u_prev = self._u_rate_prev = u
         if gap is not None:
             self._identify(x, gap, None)
+        self._check_reserve(x, t)
         self._x_prev, self._t_prev = x.copy(), t
 
     def needs_excitation(self) -> np.ndarray:
@@ -385,6 +420,10 @@ class SequentialMPC:
             self.estimator.reset()
         self.inferred_failed[:] = False
         self.health = self.told_healthy.copy()
+        if self.propellant_used_kg is not None:  # a new controller's full tank
+            self.propellant_used_kg = 0.0
+            self.reserve_at, self.reserve_hold = None, None
+            self._follow_mass(self._mass_full)
         self._set_fault_model(np.zeros(self.nu), np.ones(self.nu), 1.0, 1.0)
         self._refresh_bounds()
 
@@ -500,8 +539,9 @@ class SequentialMPC:
 
     # ---- the identification and the planning model it gives ------------------------------------
     def _pairing(self, t: float) -> float | None:
-        """The residual's span ``t - t_prev`` [s] if the previous measurement pairs with ``t``."""
-        if self.estimator is None or self._x_prev is None or self._t_prev is None:
+        """The residual's span ``t - t_prev`` [s] if the previous measurement pairs with ``t``
+        (the identification's residual and the propellant count are formed over it)."""
+        if (self.estimator is None and self.propellant_used_kg is None) or self._x_prev is None or self._t_prev is None:
             return None
         gap = t - self._t_prev
         if not gap > 1e-9 or gap > MAX_RESIDUAL_PERIODS * self.control_dt * (1.0 + 1e-9):
@@ -511,13 +551,77 @@ class SequentialMPC:
     def _identify(self, x: np.ndarray, gap: float, pred) -> bool:
         """Fold one residual (previous measurement and command -> ``x`` over ``gap``) into the
         estimate; update the mask and the planning model. True if the planning model changed."""
+        lighter = self._count_burn(gap)
+        if self.estimator is None:
+            return lighter
         failed = self.estimator.update(self._x_prev, self._u_prev, x, pred=pred, dt=gap)
         if not np.array_equal(failed, self.inferred_failed):  # the identification's judgement, both ways
             self.inferred_failed = failed
             self.health = self.told_healthy & ~self.inferred_failed
         changed = self._set_fault_model(*self.estimator.parameters())
         self._refresh_bounds()
-        return changed
+        return changed or lighter
+
+    def _count_burn(self, gap: float) -> bool:
+        """Add the propellant of the command held over the last ``gap`` [s] (a thruster
+        identified stuck on at its force) to :attr:`propellant_used_kg`; when the mass it leaves
+        has moved by more than ``MASS_FOLLOW_TOL`` from the model's, rebuild the models with it.
+        True if they were rebuilt. (Without it a stuck-on thruster fought by its canceller, 1 N
+        for 110 s, left the models 4 % heavier than the vehicle; the residual that mismatch gave
+        restarted the identification's window while the canceller was commanded at full thrust
+        throughout, where "canceller off" fits as well as "stuck on" and is cheaper: the
+        canceller was named off and the controller stopped using it, 15 s before the tank ran
+        dry; the 12 stuck-on flights of benchmarks/identify_sweep.py, thrusters 2 and 3.)"""
+        if self.propellant_used_kg is None:
+            return False
+        f = np.where(self.stuck_on_force > 0.0, self.stuck_on_force, self._u_prev)
+        self.propellant_used_kg = min(self.propellant_used_kg + float(np.sum(f)) * float(gap) * self._burn_per_Ns,
+                                      self._tank_kg)
+        m_now = self._mass_full - self.propellant_used_kg
+        if abs(m_now - float(self.dyn.model.mass)) <= MASS_FOLLOW_TOL * self._mass_full:
+            return False
+        self._follow_mass(m_now)
+        return True
+
+    def propellant_reserve_kg(self, x: np.ndarray) -> float | None:
+        """The controller's reserve [kg] at the measured state ``x`` (see ``RESERVE_TANK_FRACTION``);
+        None without a tank."""
+        if self._tank_kg is None:
+            return None
+        v = float(np.linalg.norm(np.asarray(x, dtype=float)[7:10]))
+        stop_s = v / RESERVE_DECEL_MPS2 + RESERVE_EXTRA_S
+        impulse = RESERVE_STOP_FACTOR * float(self.dyn.model.mass) * v + float(np.sum(self.stuck_on_force)) * stop_s
+        return RESERVE_TANK_FRACTION * self._tank_kg + impulse * self._burn_per_Ns
+
+    def _check_reserve(self, x: np.ndarray, t: float) -> bool:
+        """Latch :attr:`reserve_at` when the count has fallen to the reserve (True the step it does)."""
+        if self.propellant_used_kg is None or self.reserve_at is not None or not np.all(np.isfinite(x)):
+            return False
+        if self._tank_kg - self.propellant_used_kg > self.propellant_reserve_kg(x):
+            return False
+        self.reserve_at = float(t)
+        hold = x.copy()
+        hold[3:7] /= np.linalg.norm(hold[3:7])
+        hold[7:13] = 0.0
+        self.reserve_hold = hold
+        return True
+
+    @property
+    def holding_on_reserve(self) -> bool:
+        """The controller has reached its propellant reserve and holds where it was then."""
+        return self.reserve_hold is not None
+
+    def _follow_mass(self, mass: float) -> None:
+        """Rebuild the nominal model with ``mass`` (inertia and allocation as they are: the
+        tank is at the centre of mass), the identification's with it, and the planning model."""
+        m = self.dyn.model
+        if float(m.mass) == float(mass):
+            return
+        self.dyn = Dynamics(RigidBodyModel(float(mass), np.asarray(m.inertia), np.asarray(m.allocation)), self.dt)
+        if self.estimator is not None:
+            self.estimator.set_dynamics(self.dyn)
+        self._fault_key = None  # rebuild the planning model from the new nominal one
+        self._set_fault_model(self.stuck_on_force, self.thrust_scale, self.mass_scale, self.inertia_scale)
 
     def _set_fault_model(self, on_force, scale, mass_scale, inertia_scale) -> bool:
         """Plan with the identified vehicle: the thrust scales in ``B``, the mass and inertia
@@ -621,6 +725,8 @@ class SequentialMPC:
             # the planning model changed: linearize with it (inputs projected on its bounds)
             xf_all, Ak, Bk = tr.linearize(None)
             xb, ub = tr.xbar, tr.ubar
+        if it == 0:
+            self._check_reserve(x, t)
         tk = t + self._knot_times[1:]
         ref = self.cost.reference(tk)
         # every error state of the step in one call: the initial-state error x (-) xbar_0, the
@@ -723,7 +829,8 @@ class SequentialMPC:
 
     def _box_limits(self, tk: np.ndarray):
         """Velocity and rate limits at the stage times ``(N,)``, ``(N,)``."""
-        return np.full(len(tk), self.v_max), np.full(len(tk), self.w_max)
+        v = self.settings.hold_speed if self.holding_on_reserve else self.v_max
+        return np.full(len(tk), v), np.full(len(tk), self.w_max)
 
     def _tube_segments(self, tk: np.ndarray, pbar: np.ndarray) -> np.ndarray:
         """The route segment each stage's keep-in rows are built around."""
@@ -855,7 +962,8 @@ class LingerMPC(SequentialMPC):
 
     def _cost(self) -> Cost:
         return LingerTracking(self.settings, self._reference_states,
-                              lambda tk: ~self.schedule.holding(tk, self._legs(tk)))
+                              lambda tk: np.zeros(len(tk), dtype=bool) if self.holding_on_reserve
+                              else ~self.schedule.holding(tk, self._legs(tk)))
 
     def _degradation_changed(self):
         """With failed (off) thrusters the attitude between the points is a preference: its weight
@@ -884,12 +992,14 @@ class LingerMPC(SequentialMPC):
         """The schedule's states at ``tk``, bent round the keep-outs by ``reference_clearance``
         (:func:`~qpmpc.reference.bend_round_keepouts`; the schedule's own where the route keeps
         clear, as the reference Gateway route does)."""
+        if self.holding_on_reserve:  # at rest where the reserve was reached (reserve_at)
+            return np.tile(self.reserve_hold, (len(tk), 1))
         xs = self.schedule.states(tk, self._legs(tk))
         c = self.settings.bend_distance
         return bend_round_keepouts(self.schedule, tk, xs, self.ellipsoids, c) if c > 0.0 else xs
 
     def _box_limits(self, tk):
-        hold = self.schedule.holding(tk, self._legs(tk))
+        hold = self.schedule.holding(tk, self._legs(tk)) | self.holding_on_reserve
         v = np.where(hold, self.settings.hold_speed, self.v_max)
         return v, np.full(len(tk), self.w_max)
 

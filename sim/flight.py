@@ -396,6 +396,11 @@ def fly(mission: Mission, cfg: FlightConfig, *, warnings: list[str] | None = Non
         "fail_kind": cfg.fail_kind if cfg.fail else None,
         "fail_scale": float(cfg.fail_scale) if (cfg.fail and cfg.fail_kind == "scale") else None,
         "controller_told": bool(cfg.tell_controller and cfg.fail),
+        # the controller's own propellant count (its models' mass follows it) and when it fell to
+        # the controller's reserve, after which it holds where it was (qpmpc/mpc.py,
+        # RESERVE_TANK_FRACTION); null without a tank, or not reached
+        "controller_propellant_used_kg": getattr(controller, "propellant_used_kg", None),
+        "controller_reserve_at_s": getattr(controller, "reserve_at", None),
         "interrupted": False,
         "points_passed": len(s["passed_at"]),
         "passed_at_s": s["passed_at"],
