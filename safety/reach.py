@@ -1154,8 +1154,11 @@ def stop_models(vehicle: Vehicle, healthy=None, stuck_on=None, *, rate: float = 
     pi at :attr:`Capability.coupled_alpha` (rate capped at ``FALLBACK_MAX_RATE_RADPS``), coasting
     meanwhile, then braking along the best direction at ``decel_factor`` of its LP value. The
     translation the coupled forces give during that turn is *not* in this model (a rest-to-rest
-    turn with opposite couples cancels its impulse to first order, not exactly): the monitor's
-    reachability and tube checks keep judging the flight.
+    turn with opposite couples cancels their velocity, not the distance they move the vehicle
+    meanwhile), so this one is no bound: on the RK4 model the fallback travelled further than it
+    in 46 of 119 random four-off states, up to 3.45 times (benchmarks/coupled_stops.py; the
+    candidate bound it measures and why it is not used: docs/safety.md, "What the monitor cannot
+    do"). The monitor's reachability and tube checks keep judging the flight.
 
     ``rate``: the body rate [rad/s] a turn first has to stop (the flight's rate limit).
     """
