@@ -78,14 +78,17 @@ class FlybySettings(MPCSettings):
         max_cut: how far a corner blend may cut a corner [m], capped at each point at
             ``POINT_CUT_FRACTION`` of ``min(POINT_PASS_RADIUS_M, r_in)`` so that the path passes
             every point within the contract's passing radius (a small vehicle's narrow tube
-            included: r_in need only exceed the vehicle's radius). The default 0.2 is that cap
-            on the reference route (r_in 1 m). It is one geometry for every flight, healthy or
-            not: the path is never re-shaped mid-flight (the progress is measured along it). On
-            missions/gateway.yaml in MuJoCo it flies nominal 159.0 s, 29.50 N s, lateral mean
-            0.0092 m (0.1: 161.7 s, 30.03 N s, 0.0035 m), and with thruster 0 stuck off from
-            t = 0, not told, 170.0 s, 46.94 N s, 0.0143 m (0.1: 176.4 s, 49.30 N s, 0.0089 m):
-            the wider blends ask less lateral thrust at the corners, which a degraded vehicle
-            may have to turn to find.
+            included: r_in need only exceed the vehicle's radius). It is one geometry for every
+            flight, healthy or not: the path is never re-shaped mid-flight (the progress is
+            measured along it). The default 0.1 is half the cap on the reference route (r_in
+            1 m). The cap itself (0.2, session 22) flew the table's one-off flight faster
+            (missions/gateway.yaml, MuJoCo, thruster 0 stuck off from t = 0: 170.0 s, 46.99 N s
+            against 176.5 s, 49.47 N s) but the recovery campaign worse: one off 30 of 32
+            completed against 32 (draws 38 and 140, thrusters 6 and 7 off at 31 and 39 s,
+            latched on keep-in slack at WP3's 151-degree corner and every resume beside it
+            latched at once), and draw 328 (4, 5, 6, 11 off) 0.086 m into a keep-out. With 0.1
+            38 and 140 complete (189.4 and 188.0 s) and 328 ends held with no keep-out
+            violation (keep-in 0.208 m, as at cebe902; docs/recovery.md, session 23).
         a_brake: deceleration the speed-limit profile plans with [m/s^2].
         a_lat: lateral acceleration allowed on the corner blends [m/s^2].
         v_cruise: largest progress speed [m/s] (the velocity box may allow more along diagonals).
@@ -122,7 +125,7 @@ class FlybySettings(MPCSettings):
     r_vs: float = 50.0
     q_pos: float = 0.0
     q_vel: float = 20.0
-    max_cut: float = 0.20
+    max_cut: float = 0.10
     a_brake: float = 0.07
     a_lat: float = 0.10
     v_cruise: float = 0.27
