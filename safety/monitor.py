@@ -664,6 +664,14 @@ class Monitor:
         their force, scaled times their factor): the residual's prediction uses it."""
         ue = np.array(u, dtype=float)
         for i, (kind, value) in self.known.items():
+            if kind == "off" and i in self._guard_restored:
+                # The runaway guard put it back in use: it is predicted as commanded, so the
+                # residual can judge it anew (predicted off, its not answering the fallback's
+                # commands explained every step, and the isolator could never name it again:
+                # recovery campaign draw 170, 0, 1, 4 off and identified so at two resumes, the
+                # guard put all three back, and the hold commanded them for 245 s without coming
+                # to rest, spun up to 0.84 rad/s and burned the tank dry)
+                continue
             ue[i] = 0.0 if kind == "off" else (value if kind == "on" else ue[i] * value)
         return ue
 

@@ -736,3 +736,48 @@ def test_a_thruster_the_guard_put_back_goes_out_again_when_the_isolator_names_it
     assert put_back
     assert dropped is not None, "the isolator named 4 off again but the fallback kept using it"
     assert not mon.fallback.healthy[4] and mon.suspected.get(4) == "off"
+
+
+def test_a_thruster_identified_off_at_a_resume_that_the_guard_put_back_can_be_named_off_again(vehicle, station):
+    """Recovery campaign draw 170 (0, 1, 4 off, identified so at two resumes): latched a third
+    time, the runaway guard put all three back in use, and the residual predicted them with the
+    identified (off) vehicle, so their not answering the hold's commands was explained every step:
+    the isolator never named them again, and the hold commanded them for 245 s without coming to
+    rest, spun up to 0.84 rad/s and burned the tank dry. Put back, a thruster is predicted as
+    commanded: the isolator names it off again and the fallback drops it."""
+    mon, k, v = _fly_with_fault(vehicle, station, (4,))
+    assert v is not None and v.reason == "residual" and mon.suspected == {4: "off"}
+    t = (k + 1) * DT
+    mon.resume(t, {4: "off"})  # identified off, certified
+    assert mon.known == {4: ("off", 0.0)} and not mon.latched
+    plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
+    x = _state([-4.0, -2.0, 0.0], v=(0.0, -0.03, 0.0))  # stopping needs +y (thrusters 4 and 5)
+    u_prev, put_back, dropped, latched = None, None, None, None
+    for j in range(150):
+        tj = t + (1 + j) * DT
+        if j == 2:
+            mon._latch(tj, "qp_failures", {})  # latched again (any reason)
+            latched = mon.latched and not mon.fallback.healthy[4]
+        mon.check(tj, x, None, None, u_prev)
+        if not mon.latched:
+            u = np.zeros(12)
+        else:
+            if j == 8:
+                mon.fallback.guard_trips += 1  # the guard trips: 4 is back in use (StopAndHold._guard)
+                mon.fallback.set_health(np.ones(12, bool))
+                mon.fallback.reset()
+            u = mon.command(x)
+            if j == 8:
+                put_back = bool(mon.fallback.healthy[4]) and 4 not in mon.suspected
+            if put_back and dropped is None and mon.suspected.get(4) == "off" and not mon.fallback.healthy[4]:
+                dropped = j
+        ua = u.copy()
+        ua[4] = 0.0  # 4 is dead
+        for _ in range(SUB):
+            x = plant.step(x, ua)
+        u_prev = u
+    assert latched and put_back
+    assert dropped is not None, "4 (identified off, put back by the guard) was never named off again"
+    assert not mon.fallback.healthy[4]
+    # put back by the guard, 4 is predicted as commanded until the next resume
+    assert mon.effective_command(np.full(12, 0.1))[4] == pytest.approx(0.1)
