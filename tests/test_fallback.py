@@ -419,15 +419,26 @@ def test_a_hold_without_torque_free_force_along_every_direction_still_backs_away
     wall = Body("wall", Box(np.array([4.0, 4.0, 0.2])), np.array([0.0, 0.0, -0.1]), np.array([0, 0, 0, 1.0]),
                 Ellipsoid(np.zeros(3), np.ones(3), np.array([0, 0, 0, 1.0])))
     world = FclWorld(Station("s", (wall,)))
+    # With 0, 2, 3 off nothing pushes along -x in this attitude, and the body does not turn: the
+    # 5 mm/s along x stayed for good (a drift under the hold speed, left to the end of the 90 s),
+    # until a hold that gets no thrust at all while it drifts brakes anew (session 24: the coupled
+    # turn it plans points a push against the drift, and a new hold is latched where it stops).
     fb = StopAndHold(vehicle, DT, _mask(*failed), world=world)
     x0 = np.r_[0.5, 0.2, 0.35, 0, 0, 0, 1, 0.005, 0, -0.005, 0, 0, 0]  # 0.05 m clearance, drifting in
-    X, _ = _fly(vehicle, fb, x0, 90.0, plant_failed=failed)
+    backed = {"m": 0.0}
+
+    def observe(fb, x):
+        backed["m"] = max(backed["m"], fb.backed_away_m)
+
+    X, _ = _fly(vehicle, fb, x0, 90.0, plant_failed=failed, observe=observe)
     clear = np.array([world.clearance(p, vehicle.radius).distance for p in X[:, 0:3]])
     speed = np.linalg.norm(X[:, 7:10], axis=1)
-    assert fb.phase == "hold" and fb.backed_away_m > 0.2
+    assert fb.phase == "hold" and backed["m"] > 0.2
     assert clear.min() > 0.0
     assert clear[-1] > margins.FALLBACK_STANDOFF_M - 0.06
-    assert np.max(speed[20:]) < 1.5 * 0.01 and speed[-1] < 0.01
+    # (0, 2, 3: 0.0002 m/s at the end, 0.005 before; 11 off ends at 1.5 mm/s, as before, slowly
+    # rising: a creep under the hold speed, which no rebrake judges)
+    assert np.max(speed[20:]) < 1.5 * 0.01 and speed[-1] < 0.002, float(speed[-1])
 
 
 def test_a_slow_coupled_turn_chooses_a_push_and_rate_its_own_pushes_do_not_undo(vehicle):
@@ -551,3 +562,39 @@ def test_a_damping_only_hold_leaves_no_drift_at_the_deadband_edge(vehicle):
         assert np.max(speed[-600:]) < 0.0005, (trial, float(np.max(speed[-600:])))
         assert np.linalg.norm(X[-1, 0:3] - X[-600, 0:3]) < 0.02, trial  # over the last minute
         assert np.max(speed[20:]) < margins_pump_bound()  # and the floor never pumps
+
+
+def test_a_hold_that_gets_no_thrust_while_it_drifts_brakes_anew(vehicle):
+    # Recovery campaign draw 386 at 6245287 (2, 3, 6, 10 off): held for good at 516.5 s at
+    # 0.0083 m/s, the hold's coupled pushes took the vehicle to 0.0127 m/s along a direction
+    # nothing pushes against in the attitude the body came to rest in, and there it got no thrust
+    # at all (the demand was above FORCED_MIN_N, under the pump speed, so the hold neither damped
+    # only nor turned): 11.5 m out of the tube by 1502 s, 0.160 m into a keep-out. Replayed from
+    # that flight's state on the RK4 model: before, 0.0127 m/s for good, 2.3 m in 200 s.
+    failed = (2, 3, 6, 10)
+    x0 = np.array([-7.25515482, -1.16533244, -3.42336086, -0.905277833, -0.177037871, 0.177361431, -0.343034343,
+                   0.0071739749, 0.00162869109, -0.00384259945, -0.000242401606, 1.09594608e-05, 0.150000201])
+    x0[3:7] /= np.linalg.norm(x0[3:7])
+    fb = StopAndHold(vehicle, DT, _mask(*failed))
+    X, _ = _fly(vehicle, fb, x0, 500.0, plant_failed=failed)
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    drift = np.linalg.norm(X[:, 0:3] - x0[0:3], axis=1)
+    assert fb.hold_rebrakes >= 1 and fb.phase == "hold"
+    # at rest over the last minute (0.0127 m/s before); the hold's coupled pushes leave the body
+    # spinning at ~0.5 rad/s, which only its slow rate damping takes off
+    assert np.max(speed[-600:]) < 0.001, float(np.max(speed[-600:]))
+    assert drift.max() < 1.2, float(drift.max())  # 0.99 m measured (2.3 m by 200 s before, and growing)
+    assert np.linalg.norm(X[-1, 0:3] - X[-600, 0:3]) < 0.05  # held over the last minute
+
+
+def test_a_hold_that_is_given_what_it_asks_never_brakes_anew(vehicle):
+    # The rebrake judges a hold that gets no thrust while it drifts: holds that work (all
+    # thrusters; one or three off from slow random drifts) never trip it.
+    rng = np.random.default_rng(24)
+    for failed in [(), (5,), (0, 2, 3), (3, 8, 9)]:
+        for _ in range(2):
+            d = rng.normal(size=3)
+            x0 = np.r_[0, 0, 0, quat_exp(rng.normal(size=3)), 0.008 * d / np.linalg.norm(d), 0.05 * rng.normal(size=3)]
+            fb = StopAndHold(vehicle, DT, _mask(*failed))
+            _fly(vehicle, fb, x0, 60.0, plant_failed=failed)
+            assert fb.phase == "hold" and fb.hold_rebrakes == 0, failed
