@@ -28,7 +28,12 @@ Phases (from :meth:`StopAndHold.reset` on):
           times the hold speed the hold damps the velocity only (``hold_pumps``): the PD given
           along the directions left, which turn with the body, can pump the speed up. Damping
           only, it asks at least ``HOLD_CREEP_FACTOR`` times ``FORCED_MIN_N`` against the
-          velocity (dead-beat capped), so no drift is left at the deadband's edge.
+          velocity (dead-beat capped), so no drift is left at the deadband's edge. A hold that
+          drifts at or above the hold speed asking for more than ``FORCED_MIN_N`` and commands no
+          thrust at all for ``HOLD_STALL_STEPS`` steps (nothing pushes along the demand in this
+          attitude, and the body does not turn) brakes anew, with the turns the braking model
+          plans, and latches a new hold where it stops (``hold_rebrakes``, at most
+          ``MAX_HOLD_REBRAKES`` per reset).
 
 Attitude, in every phase: :math:`\tau = J(-k_q\, \delta\theta - k_\omega \omega) + \omega \times
 J\omega` (``delta theta`` the body-frame rotation vector from the latched or turned attitude)
