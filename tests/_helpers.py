@@ -95,3 +95,13 @@ def signed_distances(ell, P):
         d = np.linalg.norm(P - ps, axis=1)
         out[:, j] = np.where(inside, -d, d)
     return out
+
+
+def load_benchmark(name: str):
+    """The module ``benchmarks/<name>.py`` (the benchmarks are scripts, not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod

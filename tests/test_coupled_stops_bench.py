@@ -1,18 +1,14 @@
 """benchmarks/coupled_stops.py runs and measures what it says (a small sample; the figures are in docs/safety.md)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 
+from _helpers import load_benchmark
+
 
 def _bench():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "coupled_stops.py"
-    spec = importlib.util.spec_from_file_location("coupled_stops", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("coupled_stops")
 
 
 def test_coupled_stops_benchmark_compares_the_model_with_the_flown_travel(tmp_path):

@@ -701,6 +701,38 @@ def test_keep_in_leg_is_the_nearest_segment():
     assert KeepIn([([0.0, 0, 0], 1.0)]).leg([1.0, 0, 0]) == -1
 
 
+def _guard_puts_4_back(mon, plant, x, t0, steps, *, trip_at, latch_at=None):
+    """Fly ``mon``'s fallback with thruster 4 dead in ``plant`` from ``x`` at ``t0``: latched at
+    step ``latch_at`` (``None``: latched already), the runaway guard trips at ``trip_at`` (as when
+    the speed rises under the fallback, see StopAndHold._guard: 4 is back in use and the fallback
+    brakes anew). Returns (4 was put back and not suspected then, the step the fallback dropped it
+    again after the isolator named it off, or None)."""
+    u_prev, put_back, dropped = None, None, None
+    for j in range(steps):
+        tj = t0 + j * DT
+        if j == latch_at:
+            mon._latch(tj, "qp_failures", {})  # latched (any reason), without 4
+            assert mon.latched and not mon.fallback.healthy[4]
+        mon.check(tj, x, None, None, u_prev)
+        u = np.zeros(12)
+        if mon.latched:
+            if j == trip_at:
+                mon.fallback.guard_trips += 1
+                mon.fallback.set_health(np.ones(12, bool))
+                mon.fallback.reset()
+            u = mon.command(x)
+            if j == trip_at:
+                put_back = bool(mon.fallback.healthy[4]) and 4 not in mon.suspected
+            if put_back and dropped is None and mon.suspected.get(4) == "off" and not mon.fallback.healthy[4]:
+                dropped = j
+        ua = u.copy()
+        ua[4] = 0.0  # 4 is dead
+        for _ in range(SUB):
+            x = plant.step(x, ua)
+        u_prev = u
+    return put_back, dropped
+
+
 def test_a_thruster_the_guard_put_back_goes_out_again_when_the_isolator_names_it_off(vehicle, station):
     """The runaway guard puts suspected-off thrusters back when the speed rises under the
     fallback; failures nobody has named yet fool it (linger census seed 2028, row 22: 1, 3, 5,
@@ -714,25 +746,7 @@ def test_a_thruster_the_guard_put_back_goes_out_again_when_the_isolator_names_it
     # moving along -y: stopping needs +y (thrusters 4 and 5)
     x = _state([-4.0, -2.0, 0.0], v=(0.0, -0.03, 0.0))
     mon.fallback.reset()
-    u_prev, put_back, dropped = None, None, None
-    for j in range(120):
-        mon.check((k + 1 + j) * DT, x, None, None, u_prev)
-        if j == 5:
-            # the guard trips (as it does when the speed rises under the fallback, see
-            # StopAndHold._guard): 4 is back in use and the fallback brakes anew
-            mon.fallback.guard_trips += 1
-            mon.fallback.set_health(np.ones(12, bool))
-            mon.fallback.reset()
-        u = mon.command(x)
-        if j == 5:
-            put_back = bool(mon.fallback.healthy[4]) and 4 not in mon.suspected
-        if put_back and dropped is None and mon.suspected.get(4) == "off" and not mon.fallback.healthy[4]:
-            dropped = j
-        ua = u.copy()
-        ua[4] = 0.0  # 4 is dead
-        for _ in range(SUB):
-            x = plant.step(x, ua)
-        u_prev = u
+    put_back, dropped = _guard_puts_4_back(mon, plant, x, (k + 1) * DT, 120, trip_at=5)
     assert put_back
     assert dropped is not None, "the isolator named 4 off again but the fallback kept using it"
     assert not mon.fallback.healthy[4] and mon.suspected.get(4) == "off"
@@ -752,31 +766,8 @@ def test_a_thruster_identified_off_at_a_resume_that_the_guard_put_back_can_be_na
     assert mon.known == {4: ("off", 0.0)} and not mon.latched
     plant = Dynamics(RigidBodyModel.from_vehicle(vehicle), DT / SUB)
     x = _state([-4.0, -2.0, 0.0], v=(0.0, -0.03, 0.0))  # stopping needs +y (thrusters 4 and 5)
-    u_prev, put_back, dropped, latched = None, None, None, None
-    for j in range(150):
-        tj = t + (1 + j) * DT
-        if j == 2:
-            mon._latch(tj, "qp_failures", {})  # latched again (any reason)
-            latched = mon.latched and not mon.fallback.healthy[4]
-        mon.check(tj, x, None, None, u_prev)
-        if not mon.latched:
-            u = np.zeros(12)
-        else:
-            if j == 8:
-                mon.fallback.guard_trips += 1  # the guard trips: 4 is back in use (StopAndHold._guard)
-                mon.fallback.set_health(np.ones(12, bool))
-                mon.fallback.reset()
-            u = mon.command(x)
-            if j == 8:
-                put_back = bool(mon.fallback.healthy[4]) and 4 not in mon.suspected
-            if put_back and dropped is None and mon.suspected.get(4) == "off" and not mon.fallback.healthy[4]:
-                dropped = j
-        ua = u.copy()
-        ua[4] = 0.0  # 4 is dead
-        for _ in range(SUB):
-            x = plant.step(x, ua)
-        u_prev = u
-    assert latched and put_back
+    put_back, dropped = _guard_puts_4_back(mon, plant, x, t + DT, 150, trip_at=8, latch_at=2)
+    assert put_back
     assert dropped is not None, "4 (identified off, put back by the guard) was never named off again"
     assert not mon.fallback.healthy[4]
     # put back by the guard, 4 is predicted as commanded until the next resume

@@ -1,18 +1,14 @@
 """benchmarks/slow_holds.py runs and measures what it says (a small sample; the figures are in docs/safety.md)."""
 
-import importlib.util
 import json
-from pathlib import Path
 
 import safety.fallback as fallback
 
+from _helpers import load_benchmark
+
 
 def _bench():
-    path = Path(__file__).resolve().parents[1] / "benchmarks" / "slow_holds.py"
-    spec = importlib.util.spec_from_file_location("slow_holds", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_benchmark("slow_holds")
 
 
 def test_slow_holds_benchmark_flies_both_variants_and_restores_the_setting(tmp_path):
