@@ -175,8 +175,8 @@ HOLD_PUMP_FACTOR = 1.5
 #: velocity while the speed is larger than that force's velocity change in one step (~0.2 mm/s)
 HOLD_CREEP_FACTOR = 1.05
 #: a hold that drifted at or above HOLD_SPEED_MPS on each of the last HOLD_STALL_STEPS steps while
-#: it asked for more than FORCED_MIN_N and its commands gave less than HOLD_NO_PUSH_N along what it
-#: asked is not holding: nothing pushes there in this attitude, and it does not turn (draw 386 of
+#: it asked for more than FORCED_MIN_N and commanded less than HOLD_NO_PUSH_N of thrust in all is
+#: not holding: nothing pushes there in this attitude, and it does not turn (draw 386 of
 #: the recovery campaign, 2, 3, 6, 10 off: 0.0129 m/s with no thrust at all for 1000 s). It brakes
 #: anew from there (``hold_rebrakes``: the braking model plans its turns), at most
 #: MAX_HOLD_REBRAKES times per reset
@@ -311,8 +311,8 @@ class StopAndHold:
         self._back_dir = np.zeros(3)
         self._back_steps = 0  # > 0: moving to a backed-away hold point, at most this many more steps
         self._damp_only = False  # this hold damps the velocity only (it pumped: see the hold in _step)
-        self._hold_errs: list[bool] = []  # the hold's recent steps: drifting, its demand not given (HOLD_STALL_STEPS)
-        self._hold_demand = np.zeros(3)  # [N] (S) the force the hold asked for this step
+        self._hold_unmet: list[bool] = []  # the hold's recent steps: drifting, asking, no thrust (HOLD_STALL_STEPS)
+        self._hold_asks = False  # this step is the hold's, at or above the hold speed, asking > FORCED_MIN_N
         self._rebrakes = 0  # holds braked anew since this reset
         self.steps = 0
         self.forced_steps = 0  #: steps whose force needed torque (a rotation was accepted)
@@ -362,13 +362,10 @@ class StopAndHold:
         u = np.where(np.isfinite(u), u, 0.0)
         u = np.clip(u, 0.0, self.f_max)
         u[~self.healthy] = 0.0
-        if self.phase == "hold":  # does this command give what the hold asked? (_hold_stalled)
-            D = self._hold_demand
-            dn = float(np.linalg.norm(D))
-            self._hold_errs.append(float(np.linalg.norm(x[7:10])) >= HOLD_SPEED_MPS and dn > FORCED_MIN_N
-                                   and not float(np.sum(u)) > HOLD_NO_PUSH_N)
-            if len(self._hold_errs) > HOLD_STALL_STEPS:
-                self._hold_errs.pop(0)
+        if self.phase == "hold":  # did the hold's demand get any thrust? (_hold_stalled)
+            self._hold_unmet.append(self._hold_asks and not float(np.sum(u)) > HOLD_NO_PUSH_N)
+            if len(self._hold_unmet) > HOLD_STALL_STEPS:
+                self._hold_unmet.pop(0)
         if self.phase == "brake":  # what this command should do to the velocity (S), for the stall test
             R = quat_to_rot(x[3:7] / qn)
             dv = R @ (self.M[:3] @ u + self._stuck_wrench[:3]) * (self.dt / self.vehicle.mass)
@@ -645,7 +642,8 @@ class StopAndHold:
                 f_min = HOLD_CREEP_FACTOR * FORCED_MIN_N
                 if 0.0 < fn < f_min <= m * speed / self.dt:
                     F_S *= f_min / fn
-        self._hold_demand = F_S if self.phase == "hold" else np.zeros(3)
+        self._hold_asks = (self.phase == "hold" and speed >= HOLD_SPEED_MPS
+                           and float(np.linalg.norm(F_S)) > FORCED_MIN_N)
         F_B = R.T @ F_S
         # Stage 1: the force closest to the demand that needs no torque (torque rows dominate).
         # Stage 2: that force first, then what is left for the attitude torque. A force that
@@ -987,14 +985,14 @@ class StopAndHold:
     def _hold_stalled(self) -> bool:
         """The hold has not held: on each of the last ``HOLD_STALL_STEPS`` steps the speed was at
         least ``HOLD_SPEED_MPS``, the hold asked for more than ``FORCED_MIN_N`` and its command
-        gave less than ``HOLD_NO_PUSH_N`` along it; and fewer than ``MAX_HOLD_REBRAKES`` holds
+        was less than ``HOLD_NO_PUSH_N`` of thrust in all; and fewer than ``MAX_HOLD_REBRAKES`` holds
         braked anew since the last reset."""
-        e = self._hold_errs
+        e = self._hold_unmet
         return len(e) >= HOLD_STALL_STEPS and self._rebrakes < MAX_HOLD_REBRAKES and all(e)
 
     def _latch_hold(self, r: np.ndarray) -> None:
         self.phase = "hold"
-        self._hold_errs = []
+        self._hold_unmet = []
         p = np.array(r, dtype=float)
         rho = self.vehicle.radius
         if self.world is not None and self.standoff > 0:
