@@ -451,9 +451,9 @@ class FlybyMPC(SequentialMPC):
         holding on the propellant reserve: the progress stands where it is)."""
         if self.holding_on_reserve:
             return 0.0, np.zeros(len(ctx.sbar) - 1)
-        return 0.0, self.bpath.speed_limit(ctx.sbar[:-1])
+        return 0.0, np.minimum(self.bpath.speed_limit(ctx.sbar[:-1]), self._speed_caps(ctx.tk))
 
     def _box_limits(self, tk):
         s = self._sbar[1:]
         end = (s >= self.path_length - self.settings.end_zone) | self.holding_on_reserve
-        return np.where(end, self.settings.hold_speed, self.v_max), np.full(len(tk), self.w_max)
+        return np.where(end, self.settings.hold_speed, np.minimum(self.v_max, self._speed_caps(tk))), np.full(len(tk), self.w_max)

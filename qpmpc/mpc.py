@@ -102,18 +102,34 @@ FAULT_MODEL_TOL = 0.02
 MASS_FOLLOW_TOL = 0.002
 #: The controller's own propellant reserve (with the tank modelled). A flight the monitor does
 #: not watch must not fly its tank dry at speed: when what its count leaves
-#: (``tank - propellant_used_kg``) falls to ``RESERVE_TANK_FRACTION`` of the tank plus the
-#: propellant of a stop from the measured speed (``RESERVE_STOP_FACTOR`` times ``m |v|`` of
-#: thrust: along a body diagonal the reference layout spends sqrt(3) N s of thrust per N s of
-#: impulse) and of the identified stuck-on thrust over that stop (``|v| / RESERVE_DECEL_MPS2 +
-#: RESERVE_EXTRA_S``), the controller stops where it is and holds there for good
-#: (:attr:`SequentialMPC.reserve_at`). Smaller than the monitor's bingo reserve by design
-#: (safety/margins.py: 5 % of the tank and a 60 s hold on top), so a monitored flight is held by
-#: the monitor first and flies as before.
+#: (``tank - propellant_used_kg``) falls to the reserve, the controller stops where it is and
+#: holds there for good (:attr:`SequentialMPC.reserve_at`). The reserve is ``r0 + r1 |v|``
+#: (:meth:`SequentialMPC._reserve_terms`): ``RESERVE_TANK_FRACTION`` of the tank; a stop from the
+#: measured speed, ``RESERVE_STOP_FACTOR`` times ``m |v|`` of thrust (along a body diagonal the
+#: reference layout spends sqrt(3) N s of thrust per N s of impulse); and, with a thruster
+#: identified stuck on, its force and the least thrust of the usable thrusters that cancels its
+#: wrench (:meth:`SequentialMPC.cancel_thrust_n`) over the stop (``|v| / RESERVE_DECEL_MPS2``),
+#: the end of the body's rotation (``|w| / RESERVE_ANG_DECEL_RADPS2``) and ``RESERVE_EXTRA_S``
+#: of hold on top (the 60 s the monitor's bingo also counts, safety/margins.py, which keeps 5 %
+#: of the tank on top: smaller than the monitor's bingo by design, so a monitored flight is held
+#: by the monitor first and flies as before).
 RESERVE_TANK_FRACTION = 0.01
 RESERVE_STOP_FACTOR = 2.0
 RESERVE_DECEL_MPS2 = 0.05
-RESERVE_EXTRA_S = 5.0
+RESERVE_ANG_DECEL_RADPS2 = 0.05
+RESERVE_EXTRA_S = 60.0
+#: The controller flies no faster than the speed whose stop's share of the reserve, times
+#: ``RESERVE_SPEED_MARGIN``, fits in what its count leaves beyond the rest of the reserve
+#: (:meth:`SequentialMPC.propellant_speed_cap`, at least the hold speed): the reserve is then
+#: reached slow, where its stop is cheap. Without the cap and with the stuck-on force counted
+#: alone, a flyby with thruster 7 stuck on at 20 s (monitor off) was at 0.27 m/s when the
+#: reserve was reached 4.2 s before the tank ran dry. Its stop took 3.5 N of thrust for 0.4 N of
+#: braking, and it drifted into the station at 0.10 m/s (thrusters 7 and 9 stuck on,
+#: benchmarks/identify_sweep.py, session 24). With the canceller and the cap but a 20 s hold, 7's
+#: reserve was reached at a corner at 0.13 m/s and 0.2 rad/s. The hold burned the 29 N s left
+#: without stopping the spin, and the vehicle drifted into the station at 0.034 m/s. With 60 s
+#: the reserve is reached in cruise and all 12 are at rest when the tank runs dry (session 25).
+RESERVE_SPEED_MARGIN = 2.0
 #: a probe pulse (MPCSettings.probe_after_fault): this fraction of the thruster's force, for
 #: PROBE_STEPS control steps, then PROBE_QUIET_STEPS without one (the residual of one thruster at
 #: a time); the supervisor's excitation at rest uses the same size (0.25 N of 0.5 N, 2 steps)
@@ -191,6 +207,11 @@ class SequentialMPC:
         #: was then); None: not reached (or no tank modelled)
         self.reserve_at: float | None = None
         self.reserve_hold: np.ndarray | None = None
+        #: [m/s] the speed the propellant count allows (:meth:`propellant_speed_cap`; inf without
+        #: a tank), set each step with the reserve check
+        self.speed_cap = math.inf
+        self._cap_from = (math.inf, 0.0)  # (measured speed [m/s], its time [s]) of the last check
+        self._cancel_cache: tuple | None = None
         self.nu = veh.n_thrusters
         self.f_max = veh.f_max.copy()
         self.nd, self.nuu = NDX + self.n_s, self.nu + self.n_vs
@@ -423,6 +444,8 @@ class SequentialMPC:
         if self.propellant_used_kg is not None:  # a new controller's full tank
             self.propellant_used_kg = 0.0
             self.reserve_at, self.reserve_hold = None, None
+            self.speed_cap = math.inf
+            self._cap_from = (math.inf, 0.0)
             self._follow_mass(self._mass_full)
         self._set_fault_model(np.zeros(self.nu), np.ones(self.nu), 1.0, 1.0)
         self._refresh_bounds()
@@ -583,20 +606,81 @@ class SequentialMPC:
         self._follow_mass(m_now)
         return True
 
+    def cancel_thrust_n(self) -> float:
+        """[N] the least total thrust of the usable thrusters (healthy, not stuck on) that cancels
+        the wrench of the thrusters identified stuck on (an LP over the planning model's
+        allocation, no upper bounds); 0 with none stuck on, and all the usable thrust when nothing
+        cancels it."""
+        on = self.stuck_on_force > 0.0
+        if not on.any():
+            return 0.0
+        usable = self.health & ~on
+        key = (self.stuck_on_force.tobytes(), usable.tobytes(), self.thrust_scale.tobytes())
+        if self._cancel_cache is not None and self._cancel_cache[0] == key:
+            return self._cancel_cache[1]
+        from scipy.optimize import linprog
+
+        M = np.asarray(self.plan_dyn.model.allocation, dtype=float)
+        cols = np.flatnonzero(usable)
+        cancel = float(np.sum(self.f_max[cols]))
+        # without upper bounds: an identified force a hair above f_max (0.52 N of 0.5) still
+        # costs its canceller about as much (the bounded LP has no solution then)
+        if len(cols):
+            res = linprog(np.ones(len(cols)), A_eq=M[:, cols], b_eq=-M[:, on] @ self.stuck_on_force[on],
+                          bounds=(0.0, None), method="highs")
+            if res.status == 0:
+                cancel = float(np.sum(np.maximum(res.x, 0.0)))
+        self._cancel_cache = (key, cancel)
+        return cancel
+
+    def _reserve_terms(self, w: float = 0.0) -> tuple[float, float]:
+        """The controller's reserve as ``r0 + r1 |v|`` [kg, kg s/m] at the body rate ``|w|``
+        [rad/s] (see ``RESERVE_TANK_FRACTION``)."""
+        burn = float(np.sum(self.stuck_on_force)) + self.cancel_thrust_n()  # [N] while stuck on
+        r0 = RESERVE_TANK_FRACTION * self._tank_kg + burn * (RESERVE_EXTRA_S + w / RESERVE_ANG_DECEL_RADPS2) * self._burn_per_Ns
+        r1 = (RESERVE_STOP_FACTOR * float(self.dyn.model.mass) + burn / RESERVE_DECEL_MPS2) * self._burn_per_Ns
+        return r0, r1
+
     def propellant_reserve_kg(self, x: np.ndarray) -> float | None:
         """The controller's reserve [kg] at the measured state ``x`` (see ``RESERVE_TANK_FRACTION``);
         None without a tank."""
         if self._tank_kg is None:
             return None
-        v = float(np.linalg.norm(np.asarray(x, dtype=float)[7:10]))
-        stop_s = v / RESERVE_DECEL_MPS2 + RESERVE_EXTRA_S
-        impulse = RESERVE_STOP_FACTOR * float(self.dyn.model.mass) * v + float(np.sum(self.stuck_on_force)) * stop_s
-        return RESERVE_TANK_FRACTION * self._tank_kg + impulse * self._burn_per_Ns
+        x = np.asarray(x, dtype=float)
+        r0, r1 = self._reserve_terms(float(np.linalg.norm(x[10:13])))
+        return r0 + r1 * float(np.linalg.norm(x[7:10]))
+
+    def propellant_speed_cap(self) -> float:
+        """[m/s] the speed the controller may fly with what its count leaves: the largest whose
+        reserve, its stop's share ``RESERVE_SPEED_MARGIN`` times, fits in it, at least the hold speed (with
+        ``v_max`` and the flyby's speed profile, the plans' velocity and progress-speed limits;
+        ``inf`` without a tank)."""
+        if self._tank_kg is None or self.propellant_used_kg is None:
+            return math.inf
+        r0, r1 = self._reserve_terms()
+        left = self._tank_kg - self.propellant_used_kg
+        v = (left - r0) / (RESERVE_SPEED_MARGIN * r1)
+        return float(max(v, self.settings.hold_speed))
+
+    def _speed_caps(self, tk: np.ndarray):
+        """The tank's speed limit per stage ``(N,)``: from the measured speed down to
+        :attr:`speed_cap` at ``RESERVE_DECEL_MPS2`` (a cap that fell below the speed is reached
+        as the reserve's stop would, not at stage 1: the soft box's slack made OSQP's solution
+        inaccurate, and the monitor latched on QP failures); ``inf`` (a scalar) without a tank.
+        The velocity boxes take it as they take ``v_max`` (per component), the flyby's progress
+        speed as its bound."""
+        if not math.isfinite(self.speed_cap):
+            return math.inf
+        v0, t0 = self._cap_from
+        return np.maximum(self.speed_cap, v0 - RESERVE_DECEL_MPS2 * (np.asarray(tk, dtype=float) - t0))
 
     def _check_reserve(self, x: np.ndarray, t: float) -> bool:
-        """Latch :attr:`reserve_at` when the count has fallen to the reserve (True the step it does)."""
+        """Latch :attr:`reserve_at` when the count has fallen to the reserve (True the step it
+        does); set :attr:`speed_cap`."""
         if self.propellant_used_kg is None or self.reserve_at is not None or not np.all(np.isfinite(x)):
             return False
+        self.speed_cap = self.propellant_speed_cap()
+        self._cap_from = (float(np.linalg.norm(x[7:10])), float(t))
         if self._tank_kg - self.propellant_used_kg > self.propellant_reserve_kg(x):
             return False
         self.reserve_at = float(t)
@@ -829,8 +913,8 @@ class SequentialMPC:
 
     def _box_limits(self, tk: np.ndarray):
         """Velocity and rate limits at the stage times ``(N,)``, ``(N,)``."""
-        v = self.settings.hold_speed if self.holding_on_reserve else self.v_max
-        return np.full(len(tk), v), np.full(len(tk), self.w_max)
+        v = self.settings.hold_speed if self.holding_on_reserve else np.minimum(self.v_max, self._speed_caps(tk))
+        return np.broadcast_to(v, (len(tk),)).astype(float), np.full(len(tk), self.w_max)
 
     def _tube_segments(self, tk: np.ndarray, pbar: np.ndarray) -> np.ndarray:
         """The route segment each stage's keep-in rows are built around."""
@@ -1000,7 +1084,7 @@ class LingerMPC(SequentialMPC):
 
     def _box_limits(self, tk):
         hold = self.schedule.holding(tk, self._legs(tk)) | self.holding_on_reserve
-        v = np.where(hold, self.settings.hold_speed, self.v_max)
+        v = np.where(hold, self.settings.hold_speed, np.minimum(self.v_max, self._speed_caps(tk)))
         return v, np.full(len(tk), self.w_max)
 
     def _tube_segments(self, tk, pbar):

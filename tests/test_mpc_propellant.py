@@ -127,11 +127,12 @@ def test_a_stuck_on_thruster_is_counted_at_its_identified_force(short_mission, m
 
 @pytest.mark.parametrize("mode", ["linger", "flyby"])
 @pytest.mark.parametrize("reserve", [True, False])
-def test_the_controller_stops_and_holds_on_its_reserve_before_the_tank_is_empty(short_mission, monkeypatch, mode,
-                                                                                reserve):
-    # A 4 g tank (1.6 N s) and a 6 m leg to fly in 40 s: not enough to fly it. No monitor: the
-    # controller's own reserve must stop the vehicle and hold it while it still has propellant.
-    # Without the reserve (disabled here) it flies until the tank is dry and coasts on at speed.
+def test_with_a_small_tank_the_controller_flies_no_faster_than_it_can_stop(short_mission, monkeypatch, mode, reserve):
+    # A 4 g tank (1.6 N s) and a 6 m leg to fly in 40 s: not enough to fly it at the schedule's
+    # speed. No monitor: the controller's speed cap (RESERVE_SPEED_MARGIN x the reserve of a stop
+    # fits in what its count leaves) keeps it at ~0.03 m/s, it flies on slow and never runs dry.
+    # Without the reserve (disabled here, and the cap with it) it flies until the tank is dry and
+    # coasts on at speed.
     from qpmpc.flyby import FlybyMPC, FlybySettings
     from qpmpc.mission import Mode
 
@@ -145,20 +146,74 @@ def test_the_controller_stops_and_holds_on_its_reserve_before_the_tank_is_empty(
         ctrl = FlybyMPC(m, 10.0, FlybySettings(horizon=10))
     plant = BurningPlant(veh)
     x = start_state(m)
-    X = []
+    X, caps = [], []
     for k in range(400):
         out = ctrl.step(x, DT * k)
         x = plant.step(x, out.u, DT * k)
         X.append(x)
+        caps.append(ctrl.speed_cap)
     X = np.array(X)
     speed = np.linalg.norm(X[:, 7:10], axis=1)
     if not reserve:  # the case the reserve is for: dry, then coasting at speed (past the point)
-        assert ctrl.reserve_at is None and plant.empty_at is not None
+        # (after the tank is dry the identification reads the missing thrust as faults and its
+        # count is at 0: the reserve may latch then, which stops nothing)
+        assert plant.empty_at is not None and (ctrl.reserve_at is None or ctrl.reserve_at > plant.empty_at)
         assert np.min(speed[int(round(plant.empty_at / DT)):]) > 0.03
         return
-    assert ctrl.reserve_at is not None and plant.empty_at is None and plant.left > 0.0
-    k_res = int(round(ctrl.reserve_at / DT))
-    assert speed[k_res] > 0.03  # at speed, mid-leg: the reserve stopped it, not the schedule
-    assert np.linalg.norm(X[k_res, 0:3] - m.points[1].r) > 3.0
-    assert np.max(speed[k_res + 100:]) < 0.01  # at rest from 10 s after it
-    assert np.linalg.norm(X[-1, 0:3] - ctrl.reserve_hold[0:3]) < 0.15
+    assert plant.empty_at is None and plant.left > 0.001  # a quarter of the tank left
+    assert caps[0] < 0.05 < m.limits.v_max  # the cap binds from the start ...
+    assert np.all(np.diff(caps) <= 1e-12)  # ... and only falls as the count does
+    assert np.max(speed) <= caps[0] + 0.002
+    assert X[-1, 1] > 1.0  # flying on, slowly
+
+
+@pytest.mark.parametrize("fixed", [True, False])
+def test_a_stuck_on_thruster_that_empties_the_tank_leaves_the_vehicle_at_rest(short_mission, monkeypatch, fixed):
+    # Thruster 7 stuck on from 1 s and a 200 g tank (78 N s): the stuck-on thruster and its
+    # canceller burn 1 N, so the tank runs dry whatever the controller does. No monitor: the
+    # controller's reserve must be reached, and the stop done, while there is propellant, so the
+    # vehicle is at rest when nothing gives thrust any more. Without the speed cap and with the
+    # stuck-on force counted alone in the stop's propellant (``fixed=False``: the controller of
+    # session 24, with the 60 s hold of session 25) the reserve is reached at 44.9 s at speed and
+    # the vehicle drifts at 0.012 m/s after the tank runs dry; with them it is reached at 17.1 s,
+    # slow, and the drift after is 0.0045 m/s. That drift is along y, thruster 7's own axis: its
+    # canceller (5) is at its limit, so no untilted thrust brakes along y and the hold's planner
+    # does not find the turn that would (the coupled-turn gap, docs/recovery.md "Limits").
+    # On the Gateway, thrusters 7 and 9 stuck on at 20 s drifted into the station at 0.10 m/s
+    # before (benchmarks/identify_sweep.py, monitor off; 0.002 m/s and at rest now). Flyby, as
+    # there: the linger controller spins this vehicle up to w_max (0.1 rad/s) about z from 4 s
+    # and its hold on the reserve never stops it (it drifts off as the tank runs dry); noticed in
+    # session 25, not fixed (docs/recovery.md, "Limits").
+    from qpmpc.flyby import FlybyMPC, FlybySettings
+    from qpmpc.mission import Mode
+
+    mode = "flyby"
+
+    if not fixed:
+        monkeypatch.setattr(mpc_mod, "RESERVE_SPEED_MARGIN", 1e-9)
+        monkeypatch.setattr(mpc_mod.SequentialMPC, "cancel_thrust_n", lambda self: 0.0)
+    veh = dataclasses.replace(short_mission.vehicle, propellant_mass=0.2)
+    m = ball_mission(veh, [(0.0, 0.0, [3.0, 0.0, 0.0]), (40.0, 0.0, [3.0, 6.0, 0.0])], name="long", mode=Mode(mode))
+    ctrl = FlybyMPC(m, 10.0, FlybySettings(horizon=10))
+    plant = BurningPlant(veh, on=[7], onset=1.0)
+    x = start_state(m)
+    X, est, cancel = [], [], []
+    for k in range(850):
+        out = ctrl.step(x, DT * k)
+        x = plant.step(x, out.u, DT * k)
+        X.append(x)
+        est.append(dict(ctrl.fault_estimate))
+        cancel.append(ctrl.cancel_thrust_n())
+    X = np.array(X)
+    speed = np.linalg.norm(X[:, 7:10], axis=1)
+    assert plant.empty_at is not None
+    dry = int(round(plant.empty_at / DT))
+    assert est[dry - 1] == {"7": "on"}  # the estimate the stop had
+    assert ctrl.reserve_at is not None and plant.empty_at is not None and ctrl.reserve_at < plant.empty_at
+    if fixed:  # thruster 5, opposite 7, cancels it (the LP over the usable thrusters)
+        assert cancel[dry - 1] == pytest.approx(0.5, abs=0.05)
+        assert ctrl.reserve_at < 25.0
+        assert np.max(speed[dry:]) < 0.006
+    else:
+        assert ctrl.reserve_at > 35.0
+        assert np.max(speed[dry:]) > 0.009

@@ -194,7 +194,7 @@ def test_set_limits_bounds_the_boxes_and_the_flyby_progress_speed(three_points):
         x = plant.step(x, out.u)
         vmax_seen = max(vmax_seen, float(np.max(np.abs(x[7:10]))))
     assert 0.03 < vmax_seen <= 0.06 + 0.005
-    v, w = ctrl._box_limits(np.zeros(3))
+    v, w = ctrl._box_limits(np.full(ctrl.N, DT * 150))  # one limit per stage
     assert np.all(v <= 0.06) and np.all(w == 0.05)
 
 
