@@ -5,7 +5,8 @@ controller's health estimate (qpmpc/health.py, qpmpc/identify.py) held at every 
 flight: the time from the fault's onset to the correct hypothesis, the thrusters declared failed
 (the controller's mask) and when, whether a healthy thruster was declared failed, and whether the
 canceller of a stuck-on thruster was. Declarations after the propellant tank ran dry (a
-stuck-on thruster can empty it) are listed but not counted as false: no thruster gives thrust then.
+stuck-on thruster can empty it) are listed but not counted as false: no thruster gives thrust then;
+the fastest the vehicle coasts after that is reported.
 
     .venv/bin/python benchmarks/identify_sweep.py [--max-time S] [--monitor] [--only on|off|scale|nominal]
 """
@@ -71,7 +72,18 @@ def run(mission, kind, j, fail_at, max_time, monitor, scale=0.5):
             "healthy_declared_failed": healthy_failed, "canceller": canceller,
             "canceller_declared_failed": canceller in before if canceller is not None else None,
             "monitor_suspected": (s.get("monitor") or {}).get("suspected"),
-            "collided": s.get("collided"), "completed": s.get("completed"), "wall_s": round(wall, 1)}
+            "collided": s.get("collided"), "completed": s.get("completed"),
+            "speed_after_empty_max_mps": _speed_after(res.rows, empty), "min_clearance_m": s.get("min_clearance_m"),
+            "wall_s": round(wall, 1)}
+
+
+def _speed_after(rows, t_empty):
+    """[m/s] the fastest the vehicle moved after the tank ran dry (None: it did not): with no
+    thrust left it coasts at that speed."""
+    if t_empty is None:
+        return None
+    v = [float(np.linalg.norm(np.asarray(r[8:11], dtype=float))) for r in rows if r[0] >= t_empty]
+    return round(max(v), 4) if v else None
 
 
 def main(argv=None):
