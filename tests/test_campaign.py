@@ -284,6 +284,11 @@ def test_campaign_outputs_and_statistics(reference):
         assert sum(c["runs"] for c in s["by_class"].values()) == RUNS
         assert set(s["by_class"]) == {r["fault_class"] for r in rows}
     assert summary[0]["collided_stoppable"] == 0 and summary[0]["keepout_violations_stoppable"] == 0
+    # what the rows were flown with: the checkout, the machine, the versions a flight depends on
+    prov = summary[0]["provenance"]
+    assert prov == summary[1]["provenance"]
+    assert prov["versions"]["mujoco"] and prov["versions"]["osqp"] and prov["machine"]["cpu"]
+    assert "commit" in prov and prov["package"]
     import pyarrow.parquet as pq
 
     assert pq.read_table(reference / "campaign.parquet").to_pylist() == rows

@@ -289,6 +289,11 @@ def main(args) -> int:
     output.write_sorted(csv_path, rows)
     output.write_parquet(out / "campaign.parquet", rows)
     summary = statistics.summarize(rows, seed=seed, runs=runs, recovery=bool(setup["recovery"]))
+    from ..report.provenance import run_record
+
+    record = run_record()  # of the checkout and machine writing this (a resume may have flown rows elsewhere)
+    for g in summary:
+        g["provenance"] = record
     tmp = out / "campaign.json.tmp"
     tmp.write_text(json.dumps(_finite(summary), indent=2, allow_nan=False))
     os.replace(tmp, out / "campaign.json")

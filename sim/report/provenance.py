@@ -65,6 +65,17 @@ def machine() -> dict:
             "python": platform.python_version(), "host": platform.node()}
 
 
+def run_record(repo: Path = REPO) -> dict:
+    """What a campaign's results were flown with: the checkout (:func:`git_commit`), the machine
+    (:func:`machine`) and the versions of the packages a flight's numbers depend on: the same
+    commit can fly differently on another machine (docs/evidence/COMMITS.md). No load or time:
+    the same checkout on the same machine writes the same record."""
+    from sim.bench import _version
+
+    return {"package": package_version(), **git_commit(repo), "machine": machine(),
+            "versions": {m: _version(m) for m in ("numpy", "scipy", "osqp", "mujoco", "python-fcl", "pyarrow")}}
+
+
 def model_files(mission_file: Path) -> list[tuple[str, Path]]:
     """``(role, path)`` of a mission file and the station, vehicle and mesh files it names (built-ins included)."""
     from ..files import BUILTIN_STATIONS, BUILTIN_VEHICLES, InputError, read_yaml
