@@ -456,4 +456,4 @@ class FlybyMPC(SequentialMPC):
     def _box_limits(self, tk):
         s = self._sbar[1:]
         end = (s >= self.path_length - self.settings.end_zone) | self.holding_on_reserve
-        return np.where(end, self.settings.hold_speed, np.minimum(self.v_max, self._speed_caps(tk))), np.full(len(tk), self.w_max)
+        return np.where(end, self.settings.hold_speed, self._v_box(tk)), np.full(len(tk), self.w_max)

@@ -615,12 +615,12 @@ class SequentialMPC:
         if not on.any():
             return 0.0
         usable = self.health & ~on
-        key = (self.stuck_on_force.tobytes(), usable.tobytes(), self.thrust_scale.tobytes())
+        M = np.asarray(self.plan_dyn.model.allocation, dtype=float)
+        key = (self.stuck_on_force.tobytes(), usable.tobytes(), M.tobytes())  # what the LP reads
         if self._cancel_cache is not None and self._cancel_cache[0] == key:
             return self._cancel_cache[1]
         from scipy.optimize import linprog
 
-        M = np.asarray(self.plan_dyn.model.allocation, dtype=float)
         cols = np.flatnonzero(usable)
         cancel = float(np.sum(self.f_max[cols]))
         # without upper bounds: an identified force a hair above f_max (0.52 N of 0.5) still
@@ -673,6 +673,11 @@ class SequentialMPC:
             return math.inf
         v0, t0 = self._cap_from
         return np.maximum(self.speed_cap, v0 - RESERVE_DECEL_MPS2 * (np.asarray(tk, dtype=float) - t0))
+
+    def _v_box(self, tk: np.ndarray):
+        """The velocity box away from holds per stage: ``v_max`` lowered to the tank's
+        :meth:`_speed_caps` (a scalar ``v_max`` without a tank)."""
+        return np.minimum(self.v_max, self._speed_caps(tk))
 
     def _check_reserve(self, x: np.ndarray, t: float) -> bool:
         """Latch :attr:`reserve_at` when the count has fallen to the reserve (True the step it
@@ -913,7 +918,7 @@ class SequentialMPC:
 
     def _box_limits(self, tk: np.ndarray):
         """Velocity and rate limits at the stage times ``(N,)``, ``(N,)``."""
-        v = self.settings.hold_speed if self.holding_on_reserve else np.minimum(self.v_max, self._speed_caps(tk))
+        v = self.settings.hold_speed if self.holding_on_reserve else self._v_box(tk)
         return np.broadcast_to(v, (len(tk),)).astype(float), np.full(len(tk), self.w_max)
 
     def _tube_segments(self, tk: np.ndarray, pbar: np.ndarray) -> np.ndarray:
@@ -1084,7 +1089,7 @@ class LingerMPC(SequentialMPC):
 
     def _box_limits(self, tk):
         hold = self.schedule.holding(tk, self._legs(tk)) | self.holding_on_reserve
-        v = np.where(hold, self.settings.hold_speed, np.minimum(self.v_max, self._speed_caps(tk)))
+        v = np.where(hold, self.settings.hold_speed, self._v_box(tk))
         return v, np.full(len(tk), self.w_max)
 
     def _tube_segments(self, tk, pbar):
