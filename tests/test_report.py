@@ -472,3 +472,24 @@ def test_identification_requirement_counts_a_healthy_thruster_named_failed(tmp_p
     r7 = {r.id: r for r in _report(tmp_path, good, camp, out="r2").requirements}["R7"]
     assert r7.verdict == "not met" and "1 of 7 flights" in r7.measured and "row 2 (5 7)" in r7.measured
     assert "2 of 2 faulted" in r7.measured
+
+
+def test_a_copy_of_the_mission_elsewhere_is_listed_once(tmp_path):
+    # a campaign's setup records the mission where it was flown (another checkout): the same file
+    # by content must not add a row to the provenance, or the page depends on the checkout
+    import shutil
+
+    from sim.report.inputs import load_inputs
+    from sim.report.provenance import build_provenance
+
+    here = Path(__file__).resolve().parents[1] / "missions" / "gateway.yaml"
+    elsewhere = tmp_path / "other-checkout" / "gateway.yaml"
+    elsewhere.parent.mkdir()
+    shutil.copy(here, elsewhere)
+    inputs = load_inputs([str(Path(__file__).resolve().parents[1] / "docs" / "evidence" / "bench")])
+    prov = build_provenance(inputs, [], [here, elsewhere])
+    missions = [m for m in prov["model_files"] if m["role"] == "mission"]
+    assert len(missions) == 1
+    elsewhere.write_text(elsewhere.read_text() + "\n# changed\n")
+    prov = build_provenance(inputs, [], [here, elsewhere])
+    assert len([m for m in prov["model_files"] if m["role"] == "mission"]) == 2

@@ -86,13 +86,13 @@ def build(paths, out: Path | None, *, mission_file=None, argv=None, figures: boo
         raise InputError([F.Problem(str(default), "(file)", "no such mission file (--mission)")])
     notes: list = []
     cache: dict = {}
-    mission_files: list[Path] = []
+    # --mission first: a recorded copy of it elsewhere (the checkout a flight was flown in) is
+    # then listed under this checkout's path (build_provenance lists one file per content)
+    mission_files: list[Path] = [default] if default is not None else []
     for f in inputs.flights:
         f.mission, f.mission_file = _mission_for(f, default, cache, notes)
         if f.mission_file is not None and f.mission_file not in mission_files:
             mission_files.append(f.mission_file)
-    if default is not None and default not in mission_files:
-        mission_files.append(default)
     for c in inputs.campaigns:
         m = c.setup.get("mission")
         if isinstance(m, str) and Path(m).is_file() and Path(m) not in mission_files:

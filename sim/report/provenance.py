@@ -138,11 +138,14 @@ def build_provenance(inputs: Inputs, argv: list[str], mission_files: list[Path])
     seen = set()
     for mf in mission_files:
         for role, p in model_files(mf):
-            rp = p.resolve()
-            if rp in seen:
+            # once per file and per content: a campaign's recorded mission that is a copy of the
+            # --mission file elsewhere (the checkout it was flown in) is the same input, and the
+            # page stays the same in any checkout
+            h = sha256(p)
+            if p.resolve() in seen or (role, h) in seen:
                 continue
-            seen.add(rp)
-            files.append({"role": role, "path": display_path(p), "sha256": sha256(p)})
+            seen.update({p.resolve(), (role, h)})
+            files.append({"role": role, "path": display_path(p), "sha256": h})
     inputs_hashed = [{"path": inputs.rel(p), "sha256": sha256(p), "bytes": p.stat().st_size} for p in inputs.files_read]
     bench_machine = next((r.get("machine") for b in inputs.benches for r in b.rows if isinstance(r.get("machine"), dict)), None)
     return {
